@@ -1,0 +1,35 @@
+"""Shared fixtures: paths to the real data (tests marked `realdata` skip when it is absent)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("CUAE_SHARED_DATA", REPO.parent / "shared" / "data"))
+
+torch.set_num_threads(min(2, torch.get_num_threads()))
+
+
+@pytest.fixture(scope="session")
+def interaction_root() -> Path:
+    root = SHARED_DATA / "interaction"
+    if not root.is_dir():
+        pytest.skip(f"real INTERACTION data not found at {root}")
+    return root
+
+
+@pytest.fixture(scope="session")
+def celeba_root() -> Path:
+    root = SHARED_DATA / "celeba"
+    if not root.is_dir():
+        pytest.skip(f"real CelebA data not found at {root}")
+    return root
+
+
+@pytest.fixture()
+def gen() -> torch.Generator:
+    return torch.Generator().manual_seed(0)

@@ -1,0 +1,10 @@
+from cuae_cli.main import SUBCOMMANDS, main
+
+
+def test_no_command_prints_help_and_exits_2(capsys):
+    assert main([]) == 2
+    assert "COMMAND" in capsys.readouterr().out
+
+
+def test_every_subcommand_is_listed():
+    assert {"data", "train", "fit-mixture", "evaluate", "viz", "serve", "predict", "demo"} <= set(SUBCOMMANDS)
