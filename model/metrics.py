@@ -1,0 +1,203 @@
+"""Trajectory metrics as pure functions: minADE/minFDE, INTERPRET miss rate, winner- and mixture-NLL.
+
+Conventions (reference implementation section 5, data.md):
+- pred (B, M, T, 2) and gt (B, T, 2) in metres, same frame. Modes with any non-finite coordinate (the authors mark
+  empty clusters with +inf) drop out of every min and get zero weight in the mixture.
+- ADE = mean over the valid steps of the L2 error; FDE = L2 error at the last valid step; min over modes.
+- Miss (INTERPRET): a mode misses if, in the frame aligned with the ground-truth yaw at the last step,
+  |lateral error| > 1 m or |longitudinal error| > thr(v); thr = 1 (v < 1.4 m/s), 1 + (v - 1.4)/(11 - 1.4)
+  (1.4 <= v <= 11), 2 (v > 11), v = ground-truth speed at the last step. A case misses if all its modes miss.
+- NLL at 1 s / 2 s / 3 s: step indices 9 / 19 / 29, 2-D Gaussian with the per-step 2x2 covariance.
+  winner_nll: NLL of one winner mode; default winner = the min-ADE mode (one winner for all horizons);
+    `winner="min_dist"` picks the closest mode at that step, `winner="min_nll"` the authors' min over modes of the NLL.
+  mixture_nll: the true mixture NLL -log sum_m p_m N(gt_t; mu_m,t, Sigma_m,t) (log-sum-exp).
+  mixture_nll_weighted_average: the authors' sum_m p_m NLL_m (their CXP "mixture NLL"), kept as an option.
+Masks are optional: `mask` (B, T) bool marks valid ground-truth steps (all valid when None).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from model.distributions import gaussian_nll_2d
+
+NLL_STEPS = {"1s": 9, "2s": 19, "3s": 29}
+MISS_LATERAL_M = 1.0
+
+
+def _check(pred: torch.Tensor, gt: torch.Tensor) -> None:
+    if pred.dim() != 4 or pred.shape[-1] != 2:
+        raise ValueError(f"pred must be (B, M, T, 2); got {tuple(pred.shape)}")
+    if gt.shape != (pred.shape[0], pred.shape[2], 2):
+        raise ValueError(f"gt must be (B, T, 2) = {(pred.shape[0], pred.shape[2], 2)}; got {tuple(gt.shape)}")
+
+
+def _valid_modes(pred: torch.Tensor) -> torch.Tensor:
+    """(B, M) True where the mode's trajectory is finite everywhere."""
+    return torch.isfinite(pred).flatten(2).all(-1)
+
+
+def _last_valid_index(mask: torch.Tensor | None, B: int, T: int, device: torch.device) -> torch.Tensor:
+    if mask is None:
+        return torch.full((B,), T - 1, dtype=torch.long, device=device)
+    steps = torch.arange(T, device=device).expand(B, T)
+    return torch.where(mask, steps, torch.full_like(steps, -1)).max(-1).values.clamp_min(0)
+
+
+def displacement(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """(B, M, T) L2 error per mode and step, inf for non-finite modes."""
+    _check(pred, gt)
+    err = torch.linalg.vector_norm(pred - gt.unsqueeze(1), dim=-1)
+    return torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf))
+
+
+def ade(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, M) average displacement error over the valid steps (inf for non-finite modes)."""
+    d = displacement(pred, gt)  # (B, M, T)
+    if mask is None:
+        return d.mean(-1)
+    m = mask.unsqueeze(1).to(d.dtype)
+    d = torch.where(mask.unsqueeze(1), d, torch.zeros_like(d))
+    return d.sum(-1) / m.sum(-1).clamp_min(1.0)
+
+
+def fde(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, M) final displacement error at the last valid step."""
+    d = displacement(pred, gt)
+    last = _last_valid_index(mask, d.shape[0], d.shape[2], d.device)
+    return d.gather(2, last.view(-1, 1, 1).expand(-1, d.shape[1], 1)).squeeze(-1)
+
+
+def min_ade(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """(B,) minimum over modes of ADE."""
+    return ade(pred, gt, mask).min(-1).values
+
+
+def min_fde(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """(B,) minimum over modes of FDE."""
+    return fde(pred, gt, mask).min(-1).values
+
+
+def miss_threshold_lon_m(speed_mps: torch.Tensor) -> torch.Tensor:
+    """INTERPRET longitudinal threshold thr(v) in metres for the ground-truth speed at the last step."""
+    v = speed_mps.abs()
+    ramp = 1.0 + (v - 1.4) / (11.0 - 1.4)
+    return torch.where(v < 1.4, torch.ones_like(v), torch.where(v > 11.0, torch.full_like(v, 2.0), ramp))
+
+
+def miss(
+    pred: torch.Tensor,
+    gt: torch.Tensor,
+    gt_yaw_last: torch.Tensor,
+    gt_speed_last: torch.Tensor,
+    mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """(B,) bool: True where every mode misses (INTERPRET definition, module docstring).
+
+    Args:
+        gt_yaw_last: (B,) ground-truth yaw at the last step, rad, in the frame of pred/gt.
+        gt_speed_last: (B,) ground-truth speed at the last step, m/s.
+    """
+    _check(pred, gt)
+    B, M, T, _ = pred.shape
+    last = _last_valid_index(mask, B, T, pred.device)
+    p_last = pred.gather(2, last.view(-1, 1, 1, 1).expand(-1, M, 1, 2)).squeeze(2)  # (B, M, 2)
+    g_last = gt.gather(1, last.view(-1, 1, 1).expand(-1, 1, 2)).squeeze(1)  # (B, 2)
+    err = p_last - g_last.unsqueeze(1)
+    c, s = torch.cos(gt_yaw_last).unsqueeze(1), torch.sin(gt_yaw_last).unsqueeze(1)
+    lon = err[..., 0] * c + err[..., 1] * s
+    lat = -err[..., 0] * s + err[..., 1] * c
+    thr = miss_threshold_lon_m(gt_speed_last).unsqueeze(1)
+    mode_hit = (lat.abs() <= MISS_LATERAL_M) & (lon.abs() <= thr) & _valid_modes(pred)
+    return ~mode_hit.any(-1)
+
+
+def step_nll(pred: torch.Tensor, cov: torch.Tensor, gt: torch.Tensor, step_idx: int) -> torch.Tensor:
+    """(B, M) per-mode 2-D Gaussian NLL of gt at `step_idx` (inf for non-finite modes)."""
+    _check(pred, gt)
+    if cov.shape != (*pred.shape, 2):
+        raise ValueError(f"cov must be (B, M, T, 2, 2) = {(*pred.shape, 2)}; got {tuple(cov.shape)}")
+    T = pred.shape[2]
+    if not -T <= step_idx < T:
+        raise ValueError(f"step_idx {step_idx} out of range for T={T}")
+    valid = _valid_modes(pred)
+    err = pred[:, :, step_idx] - gt[:, step_idx].unsqueeze(1)  # (B, M, 2)
+    c = cov[:, :, step_idx]
+    eye = torch.eye(2, dtype=c.dtype, device=c.device)
+    err = torch.where(valid.unsqueeze(-1), err, torch.zeros_like(err))
+    c = torch.where(valid.view(*valid.shape, 1, 1), c, eye.expand_as(c))
+    nll = gaussian_nll_2d(err, c)
+    return torch.where(valid, nll, torch.full_like(nll, math.inf))
+
+
+def winner_nll(
+    pred: torch.Tensor,
+    cov: torch.Tensor,
+    gt: torch.Tensor,
+    step_idx: int,
+    winner: str = "min_ade",
+    mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """(B,) NLL at `step_idx` of the winner mode: "min_ade" (default), "min_dist" (at the step) or "min_nll"."""
+    nll = step_nll(pred, cov, gt, step_idx)  # (B, M)
+    if winner == "min_nll":
+        return nll.min(-1).values
+    if winner == "min_ade":
+        idx = ade(pred, gt, mask).argmin(-1)
+    elif winner == "min_dist":
+        idx = displacement(pred, gt)[:, :, step_idx].argmin(-1)
+    else:
+        raise ValueError(f"winner must be 'min_ade', 'min_dist' or 'min_nll'; got {winner!r}")
+    return nll.gather(1, idx.unsqueeze(1)).squeeze(1)
+
+
+def _log_prob(prob: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
+    if prob.shape != pred.shape[:2]:
+        raise ValueError(f"prob must be (B, M) = {tuple(pred.shape[:2])}; got {tuple(prob.shape)}")
+    p = torch.where(_valid_modes(pred), prob.clamp_min(0.0), torch.zeros_like(prob))
+    total = p.sum(-1, keepdim=True)
+    if bool((total <= 0).any()):
+        raise ValueError("prob: some row has no positive weight on a finite mode")
+    return torch.log(p / total)
+
+
+def mixture_nll(
+    pred: torch.Tensor, cov: torch.Tensor, prob: torch.Tensor, gt: torch.Tensor, step_idx: int
+) -> torch.Tensor:
+    """(B,) true mixture NLL -log sum_m p_m N(gt_t; mu_m,t, Sigma_m,t) at `step_idx` (prob renormalised)."""
+    nll = step_nll(pred, cov, gt, step_idx)
+    return -torch.logsumexp(_log_prob(prob, pred) - nll, dim=-1)
+
+
+def mixture_nll_weighted_average(
+    pred: torch.Tensor, cov: torch.Tensor, prob: torch.Tensor, gt: torch.Tensor, step_idx: int
+) -> torch.Tensor:
+    """(B,) the authors' CXP "mixture NLL": sum_m p_m NLL_m (an upper bound of `mixture_nll`)."""
+    nll = step_nll(pred, cov, gt, step_idx)
+    w = _log_prob(prob, pred).exp()
+    return torch.where(w > 0, w * nll, torch.zeros_like(nll)).sum(-1)
+
+
+def trajectory_metrics(
+    pred: torch.Tensor,
+    cov: torch.Tensor,
+    prob: torch.Tensor,
+    gt: torch.Tensor,
+    gt_yaw_last: torch.Tensor,
+    gt_speed_last: torch.Tensor,
+    mask: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """Every per-sample metric (B,): minADE, minFDE, miss (float 0/1), nll_mix_{1,2,3}s, nll_win_{1,2,3}s."""
+    out = {
+        "minADE": min_ade(pred, gt, mask),
+        "minFDE": min_fde(pred, gt, mask),
+        "miss": miss(pred, gt, gt_yaw_last, gt_speed_last, mask).to(pred.dtype),
+    }
+    for name, idx in NLL_STEPS.items():
+        if idx >= pred.shape[2]:
+            continue
+        out[f"nll_mix_{name}"] = mixture_nll(pred, cov, prob, gt, idx)
+        out[f"nll_win_{name}"] = winner_nll(pred, cov, gt, idx, mask=mask)
+    return out
