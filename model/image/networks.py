@@ -1,0 +1,114 @@
+"""Encoder, decoder and attribute prior of the conditional image models (UAE setup, paper Sec. IV-A).
+
+UAE setup (reference-implementation.md section 9), with channels scaled by `width` so CPU training is practical:
+    posterior encoder  6 x [Conv2d k3 s2 p1 -> BatchNorm -> LeakyReLU], channels 32..1024 * width, 64x64 -> 1x1;
+                       the flattened features are concatenated with the 40 attributes before fc_mu / fc_logvar
+                       (the posterior sees image AND attributes).
+    decoder            [z ; attributes] -> Linear -> (1024*width, 8, 8) -> 3 x [ConvT k4 s2 p1 -> BN -> LeakyReLU]
+                       (8 -> 16 -> 32 -> 64) -> ConvT k3 s1 p1 -> 3 channels -> Sigmoid.
+                       The UAE ends in Tanh although its data lie in [0, 1]; a Sigmoid matches the [0, 1] pixel range
+                       (documented deviation).
+    prior              MLP [64, 64] over the 40 attributes with a shared first layer: Linear(40, 64) -> LeakyReLU,
+                       then per head (mu, logvar) Linear(64, 64) -> LeakyReLU -> Linear(64, D).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+ENC_CHANNELS = (32, 64, 128, 256, 512, 1024)
+DEC_CHANNELS = (1024, 512, 256, 128)  # CelebA: 8 -> 16 -> 32 -> 64
+IMAGE_SIZE = 64
+N_ATTRS = 40
+
+
+@dataclass
+class NetConfig:
+    latent_dim: int = 64
+    width: float = 1.0  # channel multiplier; 1.0 = the UAE's channels
+    n_attrs: int = N_ATTRS
+    prior_hidden: int = 64
+    image_size: int = IMAGE_SIZE
+
+    def __post_init__(self) -> None:
+        if self.image_size != IMAGE_SIZE:
+            raise ValueError(f"image_size must be {IMAGE_SIZE} (six stride-2 convs to 1x1); got {self.image_size}")
+        if not self.width > 0:
+            raise ValueError(f"width must be > 0; got {self.width}")
+        if self.latent_dim < 1:
+            raise ValueError(f"latent_dim must be >= 1; got {self.latent_dim}")
+
+
+def _ch(c: int, width: float) -> int:
+    return max(4, int(round(c * width)))
+
+
+class PosteriorEncoder(nn.Module):
+    """q(z | image, attributes): (B,3,64,64) [0,1], (B,40) -> mu (B,D), logvar (B,D)."""
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c in ENC_CHANNELS:
+            c_out = _ch(c, cfg.width)
+            layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1), nn.BatchNorm2d(c_out), nn.LeakyReLU()]
+            c_in = c_out
+        self.conv = nn.Sequential(*layers)
+        self.fc_mu = nn.Linear(c_in + cfg.n_attrs, cfg.latent_dim)
+        self.fc_logvar = nn.Linear(c_in + cfg.n_attrs, cfg.latent_dim)
+
+    def forward(self, images: torch.Tensor, attrs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.conv(images).flatten(1)  # (B, C)
+        h = torch.cat([h, attrs], dim=-1)
+        return self.fc_mu(h), self.fc_logvar(h)
+
+
+class Decoder(nn.Module):
+    """p(image | z, attributes): (B,D), (B,40) -> (B,3,64,64) in [0,1]."""
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        chans = [_ch(c, cfg.width) for c in DEC_CHANNELS]
+        self.c0 = chans[0]
+        self.fc = nn.Linear(cfg.latent_dim + cfg.n_attrs, chans[0] * 8 * 8)
+        layers: list[nn.Module] = []
+        for c_in, c_out in zip(chans[:-1], chans[1:], strict=True):
+            layers += [nn.ConvTranspose2d(c_in, c_out, 4, stride=2, padding=1), nn.BatchNorm2d(c_out), nn.LeakyReLU()]
+        layers += [nn.ConvTranspose2d(chans[-1], 3, 3, stride=1, padding=1), nn.Sigmoid()]
+        self.deconv = nn.Sequential(*layers)
+
+    def forward(self, z: torch.Tensor, attrs: torch.Tensor) -> torch.Tensor:
+        h = self.fc(torch.cat([z, attrs], dim=-1)).view(-1, self.c0, 8, 8)
+        return self.deconv(h)
+
+
+class AttributePrior(nn.Module):
+    """p(z | attributes): MLP [64, 64] with a shared first layer; (B,40) -> mu (B,D), logvar (B,D)."""
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        h = cfg.prior_hidden
+        self.shared = nn.Sequential(nn.Linear(cfg.n_attrs, h), nn.LeakyReLU())
+        self.mu = nn.Sequential(nn.Linear(h, h), nn.LeakyReLU(), nn.Linear(h, cfg.latent_dim))
+        self.logvar = nn.Sequential(nn.Linear(h, h), nn.LeakyReLU(), nn.Linear(h, cfg.latent_dim))
+
+    def forward(self, attrs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.shared(attrs)
+        return self.mu(h), self.logvar(h)
+
+
+@torch.no_grad()
+def init_weights(module: nn.Module, generator: torch.Generator) -> nn.Module:
+    """Re-initialise every conv / linear layer from `generator` (PyTorch's default scheme, no global RNG)."""
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d | nn.ConvTranspose2d | nn.Linear):
+            nn.init.kaiming_uniform_(m.weight, a=5**0.5, generator=generator)
+            if m.bias is not None:
+                fan_in, _ = nn.init._calculate_fan_in_and_fan_out(m.weight)
+                bound = 1.0 / fan_in**0.5
+                nn.init.uniform_(m.bias, -bound, bound, generator=generator)
+    return module
