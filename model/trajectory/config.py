@@ -1,0 +1,273 @@
+"""Typed experiment configs for the trajectory CVAE family and the named variants of the paper's Table I.
+
+A `ModelConfig` says everything needed to rebuild a model from a bundle: encoder/decoder widths, the latent space
+(Gaussian or GMM), how latents are sampled in training and at inference, the loss, the inference method that turns
+decoded samples into M weighted modes, the training schedule and the sample layout. Configs serialise to plain JSON
+dicts (`to_dict` / `from_dict`); `from_dict` refuses unknown keys with a message that names them.
+
+Paper vs authors' code (reference-implementation.md section 10): defaults follow the paper; the code's choice is an
+option where they differ (e.g. `sigma_lambda` 0 vs 1e-3, `cxp_cut` "max" vs "min", GMM component KL over all
+components vs the winner only).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any
+
+from model.data.batch import SampleConfig
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    d_model: int = 128  # width of every token (history, polyline, neighbour) and of the context
+    heads: int = 8  # attention heads of the interaction block
+    gat_heads: int = 8  # heads of the first star-graph attention layer over each polyline
+    cnn_widths: tuple[int, int, int] = (32, 64, 128)  # Res1d stage widths of the temporal CNN
+    use_neighbours: bool = True
+    use_map: bool = True
+    min_neighbour_frames: int = 2  # a neighbour present in fewer frames is dropped (as the authors)
+
+
+@dataclass(frozen=True)
+class LatentConfig:
+    kind: str = "gaussian"  # "gaussian" | "gmm"
+    dim: int = 32  # D
+    components: int = 1  # C for kind == "gmm"
+    hidden: tuple[int, ...] = (128, 128)  # BN MLP of the heads
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    method: str = "random"  # "random" (CVAE) | "sigma" (CUAE)
+    num_samples: int = 6  # K (per component for GMM)
+    train_heuristic: str = "all"  # sigma selection in training (model.sampling heuristics)
+    infer_heuristic: str = "all"  # sigma selection at inference: deterministic ("all" or top-variance pairs)
+    sigma_lambda: float = 0.0  # UT lambda: 0 in the paper, 1e-3 in the authors' code
+
+
+@dataclass(frozen=True)
+class DecoderConfig:
+    kind: str = "bicycle"  # "bicycle" (actions unrolled by model.kinematics) | "velocity" (integrated velocities)
+    hidden: tuple[int, int] = (512, 256)
+    gru_hidden: int = 256
+    gru_layers: int = 2
+    gru_loops: int = 3
+    max_speed_mps: float = 30.0  # velocity decoder bound per axis
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    rec: str = "samples"  # "samples" | "dist" | "clusters_mean" | "clusters_wta" | "gmm"
+    sigma_m: float = 1.0  # fixed sigma of REC-samples / REC-dist
+    std_clamp_m: tuple[float, float] = (0.1, 10.0)  # regressed (cluster) std clamp
+    beta: float = 0.001  # KL weight
+    rec_weight: float = 1.0
+    gmm_component_kl: str = "all"  # "all" (paper eq. mixture KL) | "winner" (authors' code)
+    gmm_min_var_m2: float = 0.01  # floor added to decoded component covariances
+    gmm_winner_clip_m: float = 20.0
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    method: str = "raw"  # "raw" | "clusters" | "cxp" | "gmm"
+    num_modes: int = 6  # M
+    cluster_min_var_m2: float = 0.01
+    raw_sigma_m: float = 1.0  # per-axis std given to raw sample modes (the training sigma)
+    cxp_components: int = 50
+    cxp_samples: int = 65
+    cxp_cut: str = "max"  # prior point to condition on: highest ("max", paper) or lowest ("min", code) density
+    cxp_max_pairs: int = 200_000  # cap on collected [posterior; prior] pairs for the EM fit
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 30
+    lr: float = 1e-4
+    milestones: tuple[int, ...] = (10, 15, 20, 25)  # the paper: halve at epochs 10, 15, 20, 25 (1-based)
+    gamma: float = 0.5
+    batch_size: int = 64
+    grad_clip: float = 1.0
+    weight_decay: float = 0.0
+    max_samples: int = 0  # 0 = whole training split
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    name: str
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    latent: LatentConfig = field(default_factory=LatentConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    sample: SampleConfig = field(default_factory=SampleConfig)
+    version: int = 1
+
+    @property
+    def inference_label(self) -> str:
+        """Human-readable inference path, e.g. "cxp+clusters" (service info)."""
+        return {"raw": "latent", "clusters": "clusters", "cxp": "cxp+clusters", "gmm": "gmm"}[self.inference.method]
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _to_plain(self)
+
+    @staticmethod
+    def from_dict(data: dict[str, Any]) -> ModelConfig:
+        return _from_plain(ModelConfig, data, "config")
+
+
+def _to_plain(obj: Any) -> Any:
+    if is_dataclass(obj):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in fields(obj)}
+    if isinstance(obj, tuple):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+def _from_plain(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected an object, got {type(data).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        default = getattr(cls(**_required(cls)), name) if name not in _required(cls) else None
+        if is_dataclass(default):
+            kwargs[name] = _from_plain(type(default), value, f"{where}.{name}")
+        elif isinstance(default, tuple):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+def _required(cls: type) -> dict[str, Any]:
+    """Placeholder values for fields without defaults (only ModelConfig.name)."""
+    return {
+        f.name: "" for f in fields(cls) if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    }
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Named variants (the rows of Table I, plus a tiny one for tests and the demo)
+# ----------------------------------------------------------------------------------------------------------------
+
+_SIGMA65 = SamplingConfig(method="sigma", num_samples=65, train_heuristic="all", infer_heuristic="all")
+_RANDOM65 = SamplingConfig(method="random", num_samples=65)
+_GMM_TRAIN = TrainConfig(epochs=40, milestones=(20, 25, 30, 35))
+_GMM_LATENT = LatentConfig(kind="gmm", dim=64, components=6)
+_GMM_LOSS = LossConfig(rec="gmm", beta=1.0, rec_weight=0.1)
+
+
+def _variants() -> dict[str, ModelConfig]:
+    clusters6 = InferenceConfig(method="clusters", num_modes=6)
+    cxp6 = InferenceConfig(method="cxp", num_modes=6)
+    v = {
+        "cvae_k6": ModelConfig(
+            "cvae_k6", sampling=SamplingConfig(method="random", num_samples=6), inference=InferenceConfig("raw", 6)
+        ),
+        "cvae_k65": ModelConfig("cvae_k65", sampling=_RANDOM65, inference=InferenceConfig("raw", 65)),
+        "cuae_k6": ModelConfig(
+            "cuae_k6",
+            sampling=SamplingConfig(
+                method="sigma", num_samples=6, train_heuristic="random_pairs", infer_heuristic="top_variance_pairs"
+            ),
+            loss=LossConfig(rec="dist"),
+            inference=InferenceConfig("raw", 6),
+        ),
+        "cuae_k65": ModelConfig(
+            "cuae_k65", sampling=_SIGMA65, loss=LossConfig(rec="dist"), inference=InferenceConfig("raw", 65)
+        ),
+        "cvae_clusters": ModelConfig(
+            "cvae_clusters", sampling=_RANDOM65, loss=LossConfig(rec="clusters_mean"), inference=clusters6
+        ),
+        "cuae_clusters": ModelConfig(
+            "cuae_clusters", sampling=_SIGMA65, loss=LossConfig(rec="clusters_wta"), inference=clusters6
+        ),
+        "cxp_cvae_clusters": ModelConfig(
+            "cxp_cvae_clusters", sampling=_RANDOM65, loss=LossConfig(rec="clusters_mean"), inference=cxp6
+        ),
+        "cxp_cuae_clusters": ModelConfig(
+            "cxp_cuae_clusters", sampling=_SIGMA65, loss=LossConfig(rec="clusters_wta"), inference=cxp6
+        ),
+        "gmm_cvae": ModelConfig(
+            "gmm_cvae",
+            latent=_GMM_LATENT,
+            sampling=_RANDOM65,
+            loss=_GMM_LOSS,
+            inference=InferenceConfig("gmm", 6),
+            train=_GMM_TRAIN,
+        ),
+        "gmm_cuae": ModelConfig(
+            "gmm_cuae",
+            latent=_GMM_LATENT,
+            sampling=SamplingConfig(
+                method="sigma",
+                num_samples=65,
+                train_heuristic="mean_random_pairs",
+                infer_heuristic="mean_top_variance_pairs",
+            ),
+            loss=_GMM_LOSS,
+            inference=InferenceConfig("gmm", 6),
+            train=_GMM_TRAIN,
+        ),
+        "tiny": ModelConfig(
+            "tiny",
+            encoder=EncoderConfig(d_model=32, heads=4, gat_heads=4, cnn_widths=(16, 32, 32)),
+            latent=LatentConfig(dim=8, hidden=(32, 32)),
+            sampling=SamplingConfig(method="sigma", num_samples=17, train_heuristic="all", infer_heuristic="all"),
+            decoder=DecoderConfig(hidden=(64, 64), gru_hidden=64, gru_layers=1, gru_loops=2),
+            loss=LossConfig(rec="clusters_wta"),
+            inference=clusters6,
+            train=TrainConfig(epochs=3, lr=1e-3, milestones=(2,), batch_size=32),
+        ),
+    }
+    v["tiny_cxp"] = v["tiny"].replace(
+        name="tiny_cxp", inference=InferenceConfig(method="cxp", num_modes=6, cxp_components=4, cxp_samples=17)
+    )
+    v["tiny_cvae"] = v["tiny"].replace(
+        name="tiny_cvae", sampling=SamplingConfig(method="random", num_samples=6), loss=LossConfig(rec="samples"),
+        inference=InferenceConfig("raw", 6),
+    )
+    v["tiny_gmm"] = v["tiny"].replace(
+        name="tiny_gmm", latent=LatentConfig(kind="gmm", dim=8, components=3, hidden=(32, 32)),
+        sampling=SamplingConfig(method="sigma", num_samples=17), loss=LossConfig(rec="gmm", beta=1.0, rec_weight=0.1),
+        inference=InferenceConfig("gmm", 3),
+    )
+    return v
+
+
+VARIANTS: dict[str, ModelConfig] = _variants()
+
+# Table I rows in the paper's order: (variant name, row label, paper figures)
+PAPER_TABLE1: tuple[tuple[str, str, dict[str, float | None]], ...] = (
+    ("cvae_k6", "CVAE K=M=6", dict(minADE=0.149, minFDE=0.478, nll_win_1s=1.846, nll_win_2s=1.877, nll_win_3s=2.167)),
+    ("cvae_k65", "CVAE K=M=65", dict(minADE=0.078, minFDE=0.209, nll_win_1s=1.845, nll_win_2s=1.854, nll_win_3s=1.955)),
+    ("cuae_k6", "CUAE K=M=6", dict(minADE=0.145, minFDE=0.452, nll_win_1s=1.846, nll_win_2s=1.872, nll_win_3s=2.131)),
+    ("cuae_k65", "CUAE K=M=65", dict(minADE=0.087, minFDE=0.170, nll_win_1s=1.845, nll_win_2s=1.846, nll_win_3s=1.899)),
+    ("cvae_clusters", "CVAE+clusters", dict(minADE=0.134, minFDE=0.454, nll_mix_1s=1.842, nll_mix_2s=1.928,
+                                            nll_mix_3s=2.607, nll_win_1s=-2.685, nll_win_2s=-0.382, nll_win_3s=1.980)),
+    ("cuae_clusters", "CUAE+clusters", dict(minADE=0.130, minFDE=0.400, nll_mix_1s=1.850, nll_mix_2s=2.010,
+                                            nll_mix_3s=2.780, nll_win_1s=-2.701, nll_win_2s=-1.358, nll_win_3s=1.011)),
+    ("cxp_cvae_clusters", "CXP-CVAE+clusters", dict(minADE=0.128, minFDE=0.427, nll_mix_1s=-2.556, nll_mix_2s=3.400,
+                                                    nll_mix_3s=6.608)),
+    ("cxp_cuae_clusters", "CXP-CUAE+clusters", dict(minADE=0.122, minFDE=0.379, nll_mix_1s=-2.431, nll_mix_2s=0.336,
+                                                    nll_mix_3s=2.792)),
+    ("gmm_cvae", "GMM-CVAE", dict(minADE=0.101, minFDE=0.301, nll_mix_1s=-0.437, nll_mix_2s=-0.016, nll_mix_3s=1.152)),
+    ("gmm_cuae", "GMM-CUAE", dict(minADE=0.097, minFDE=0.283, nll_mix_1s=-0.430, nll_mix_2s=0.053, nll_mix_3s=1.150)),
+)
+
+
+def get_variant(name: str) -> ModelConfig:
+    """The named config; raises KeyError listing the known names."""
+    if name not in VARIANTS:
+        raise KeyError(f"unknown trajectory config {name!r}; known: {sorted(VARIANTS)}")
+    return VARIANTS[name]

@@ -1,0 +1,89 @@
+"""Decoders from (conditioning, latent) to future trajectories; all K latents of a batch decode in one call.
+
+- `ActionDecoder` (reference-implementation.md section 6.4): an input MLP (Linear -> LayerNorm -> Tanh, twice, then
+  Linear), a GRU looped on its own output (hidden state carried), and a linear layer to T x (acceleration, steering)
+  bounded by tanh and scaled by the INTERACTION limits (18.455 m/s^2, pi/4 rad). The actions are unrolled by the
+  kinematic bicycle model (model.kinematics.rollout, dt = 0.1 s) from the target's current speed and length.
+- `VelocityDecoder`: the same trunk predicting T planar velocities (tanh-bounded by max_speed_mps per axis) that are
+  integrated directly (explicit Euler); for pedestrians and agents without a bicycle model. Yaw = velocity heading.
+Both return `Decoded(xy (R, T, 2), yaw (R, T))` for R = B*K rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from model.kinematics import MAX_ACCEL_MPS2, MAX_STEER_RAD, rollout
+from model.trajectory.config import DecoderConfig
+
+
+@dataclass
+class Decoded:
+    xy: torch.Tensor  # (R, T, 2) m
+    yaw: torch.Tensor  # (R, T) rad
+
+
+class _Trunk(nn.Module):
+    """Input MLP + looping GRU -> (R, T * 2) raw outputs in (-1, 1)."""
+
+    def __init__(self, in_dim: int, cfg: DecoderConfig, future_frames: int) -> None:
+        super().__init__()
+        h1, h2 = cfg.hidden
+        g = cfg.gru_hidden
+        self.input = nn.Sequential(
+            nn.Linear(in_dim, h1, bias=False), nn.LayerNorm(h1), nn.Tanh(),
+            nn.Linear(h1, h2, bias=False), nn.LayerNorm(h2), nn.Tanh(),
+            nn.Linear(h2, g),
+        )
+        self.gru = nn.GRU(g, g, num_layers=cfg.gru_layers, batch_first=True)
+        self.loop_lin = nn.Linear(g, g)
+        self.out = nn.Linear(g, future_frames * 2)
+        self.loops = cfg.gru_loops
+        self.future_frames = future_frames
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (R, in) -> (R, T, 2)
+        x = self.input(x)
+        hidden = None
+        for _ in range(self.loops):
+            out, hidden = self.gru(x[:, None], hidden)
+            x = self.loop_lin(out[:, 0])
+        return torch.tanh(self.out(x)).view(-1, self.future_frames, 2)
+
+
+class ActionDecoder(nn.Module):
+    def __init__(self, in_dim: int, cfg: DecoderConfig, future_frames: int, dt_s: float) -> None:
+        super().__init__()
+        self.trunk = _Trunk(in_dim, cfg, future_frames)
+        self.register_buffer("scale", torch.tensor([MAX_ACCEL_MPS2, MAX_STEER_RAD]), persistent=False)
+        self.dt_s = dt_s
+
+    def forward(self, x: torch.Tensor, speed_mps: torch.Tensor, length_m: torch.Tensor) -> Decoded:
+        """x (R, in), speed_mps (R,), length_m (R,) -> trajectories unrolled by the bicycle model."""
+        actions = self.trunk(x) * self.scale  # (R, T, 2)
+        xy, yaw, _ = rollout(actions, speed_mps, length_m, self.dt_s)
+        return Decoded(xy, yaw)
+
+
+class VelocityDecoder(nn.Module):
+    def __init__(self, in_dim: int, cfg: DecoderConfig, future_frames: int, dt_s: float) -> None:
+        super().__init__()
+        self.trunk = _Trunk(in_dim, cfg, future_frames)
+        self.max_speed_mps = cfg.max_speed_mps
+        self.dt_s = dt_s
+
+    def forward(self, x: torch.Tensor, speed_mps: torch.Tensor, length_m: torch.Tensor) -> Decoded:
+        vel = self.trunk(x) * self.max_speed_mps  # (R, T, 2) m/s in the t0 frame
+        xy = torch.cumsum(vel * self.dt_s, dim=1)
+        yaw = torch.atan2(vel[..., 1], vel[..., 0])
+        return Decoded(xy, yaw)
+
+
+def make_decoder(in_dim: int, cfg: DecoderConfig, future_frames: int, dt_s: float) -> nn.Module:
+    if cfg.kind == "bicycle":
+        return ActionDecoder(in_dim, cfg, future_frames, dt_s)
+    if cfg.kind == "velocity":
+        return VelocityDecoder(in_dim, cfg, future_frames, dt_s)
+    raise ValueError(f"decoder.kind must be 'bicycle' or 'velocity', got {cfg.kind!r}")

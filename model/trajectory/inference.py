@@ -1,0 +1,186 @@
+"""From a trained CVAE to M weighted modes with per-step covariances (`ModePrediction`), per inference method.
+
+Latents at inference are deterministic functions of each sample's own inputs, never of the batch:
+- sigma-point variants use a deterministic selection (`sampling.infer_heuristic`: all points or top-variance pairs);
+- random variants (and CXP draws) use a torch.Generator seeded per sample from a hash of that sample's target
+  arrays (`sample_seeds`), so a target alone or inside any batch gets the same draws.
+
+Methods (`inference.method`) and how weights and covariances are formed:
+- "raw": the K decoded samples are the modes; uniform weights 1/K (the paper has none); covariance raw_sigma_m^2 I
+  (the fixed sigma the model was trained with).
+- "clusters": k-means of the K decoded samples into M (deterministic farthest-point init); weight = member share
+  (count / K, the paper's "ratios of members"); covariance = member covariance per step, eigenvalues floored at
+  cluster_min_var_m2.
+- "cxp": the fitted joint mixture over [posterior; prior] latents is conditioned on the prior latent (sigma point or
+  sample) of highest marginal density (`cxp_cut` "max", paper; "min" = authors' code); cxp_samples latents are drawn
+  from the conditional mixture (per-sample generator), decoded and clustered as above.
+- "gmm": per latent component, K samples or sigma points are decoded; the mode is their centroid, its covariance the
+  population covariance + gmm_min_var_m2 I (as in training), its weight the prior component weight.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import torch
+
+from model.clustering import cluster_trajectories
+from model.data.batch import TrajectoryBatch
+from model.sampling import sample_sigma
+from model.trajectory.config import ModelConfig
+from model.trajectory.cvae import TrajectoryCVAE
+from model.trajectory.heads import LatentDist
+from model.trajectory.losses import component_moments
+from model.types import ModePrediction
+
+_SEED_FIELDS = ("hist_xy", "hist_yaw", "hist_speed", "hist_mask", "size", "speed", "agent_type")
+
+
+def sample_seeds(batch: TrajectoryBatch, salt: int = 0) -> list[int]:
+    """One 63-bit seed per sample from a hash of its target arrays (batch-independent)."""
+    arrays = [getattr(batch, name).detach().cpu().numpy() for name in _SEED_FIELDS]
+    seeds = []
+    for b in range(batch.batch_size):
+        h = hashlib.blake2b(digest_size=8, key=salt.to_bytes(8, "little"))
+        for a in arrays:
+            h.update(np.ascontiguousarray(a[b]).tobytes())
+        seeds.append(int.from_bytes(h.digest(), "little") >> 1)
+    return seeds
+
+
+def per_sample_normal(seeds: list[int], shape: tuple[int, ...], like: torch.Tensor) -> torch.Tensor:
+    """Standard normal noise (B, *shape), row b drawn from its own CPU generator seeded with seeds[b]."""
+    rows = [torch.randn(shape, generator=torch.Generator().manual_seed(s), dtype=torch.float32) for s in seeds]
+    return torch.stack(rows).to(device=like.device, dtype=like.dtype)
+
+
+def infer_latents(cfg: ModelConfig, dist: LatentDist, seeds: list[int]) -> torch.Tensor:
+    """Deterministic per-sample latents (B, C, K, D) for the inference path."""
+    s = cfg.sampling
+    if s.method == "sigma":
+        return sample_sigma(dist.mu, dist.std, s.num_samples, s.infer_heuristic, s.sigma_lambda)
+    B, C, D = dist.mu.shape
+    eps = per_sample_normal(seeds, (C, s.num_samples, D), dist.mu)  # (B, C, K, D)
+    return dist.mu[:, :, None] + eps * dist.std[:, :, None]
+
+
+def sample_conditional(mixture, seeds: list[int], n: int) -> torch.Tensor:
+    """n draws (B, n, D) from a batched GaussianMixture (B, C, D), sample b from its own generator."""
+    weights = mixture.weights.detach().cpu().double()  # (B, C)
+    means, tril = mixture.means, mixture.scale_tril  # (B, C, D), (B, C, D, D)
+    B, C, D = means.shape
+    comps, eps = [], []
+    for b, seed in enumerate(seeds):
+        g = torch.Generator().manual_seed(seed)
+        comps.append(torch.multinomial(weights[b], n, replacement=True, generator=g))
+        eps.append(torch.randn((n, D), generator=g, dtype=torch.float64))
+    comp = torch.stack(comps).to(means.device)  # (B, n)
+    noise = torch.stack(eps).to(device=means.device, dtype=means.dtype)  # (B, n, D)
+    mu = means.gather(1, comp[..., None].expand(B, n, D))
+    L = tril.expand(B, C, D, D).gather(1, comp[..., None, None].expand(B, n, D, D))
+    return mu + (L @ noise[..., None])[..., 0]
+
+
+def _raw_modes(cfg: ModelConfig, xy: torch.Tensor, yaw: torch.Tensor) -> ModePrediction:
+    B, K, T, _ = xy.shape
+    var = cfg.inference.raw_sigma_m**2
+    cov = torch.eye(2, dtype=xy.dtype, device=xy.device).expand(B, K, T, 2, 2) * var
+    prob = torch.full((B, K), 1.0 / K, dtype=xy.dtype, device=xy.device)
+    return ModePrediction(xy, yaw, cov.contiguous(), prob, method="raw")
+
+
+def _mode_yaw(xy: torch.Tensor) -> torch.Tensor:
+    """Heading of a mode trajectory (B, M, T, 2) from its displacements (first step from the origin)."""
+    prev = torch.cat([torch.zeros_like(xy[:, :, :1]), xy[:, :, :-1]], 2)
+    d = xy - prev
+    return torch.atan2(d[..., 1], d[..., 0])
+
+
+def _cluster_modes(cfg: ModelConfig, xy: torch.Tensor, method: str) -> ModePrediction:
+    res = cluster_trajectories(xy, cfg.inference.num_modes, None, min_var_m2=cfg.inference.cluster_min_var_m2)
+    return ModePrediction(res.centroids, _mode_yaw(res.centroids), res.cov, res.weights, method=method)
+
+
+def _gmm_modes(cfg: ModelConfig, xy: torch.Tensor, dist: LatentDist) -> ModePrediction:
+    centroid, cov = component_moments(xy, cfg.loss.gmm_min_var_m2)  # (B, C, T, 2), (B, C, T, 2, 2)
+    return ModePrediction(centroid, _mode_yaw(centroid), cov, dist.log_w.exp(), method="gmm")
+
+
+def _cxp_latents(cfg: ModelConfig, dist: LatentDist, mixture, seeds: list[int]) -> torch.Tensor:
+    from model.expost import condition_gmm, select_condition_point
+
+    prior_pts = infer_latents(cfg, dist, seeds)[:, 0]  # (B, K, D)
+    points = prior_pts.to(mixture.means.dtype)
+    cut = select_condition_point(mixture, points, mode=cfg.inference.cxp_cut)  # (B, D)
+    conditional = condition_gmm(mixture, cut, cond_dims="last")
+    z = sample_conditional(conditional, [s ^ 0x5A5A5A5A for s in seeds], cfg.inference.cxp_samples)
+    return z.to(dist.mu.dtype)
+
+
+@torch.no_grad()
+def predict_modes(
+    model: TrajectoryCVAE, batch: TrajectoryBatch, mixture=None, path: str = "prior"
+) -> ModePrediction:
+    """Modes for `batch` from the prior (serving) or the posterior ("posterior", needs fut_* filled)."""
+    cfg = model.cfg
+    model.check_batch(batch)
+    cond = model.condition(batch)
+    if path == "posterior":
+        if not bool(batch.fut_mask.any(-1).all()):
+            raise ValueError("reconstruct: every sample needs a ground-truth future (fut_mask all False for some)")
+        dist = model.posterior(cond, batch)
+    else:
+        dist = model.prior(cond)
+    seeds = sample_seeds(batch)
+    method = cfg.inference.method
+    if method == "cxp" and path == "prior":
+        if mixture is None:
+            raise ValueError(f"model {cfg.name} uses CXP inference but no fitted mixture was given (run fit-mixture)")
+        z = _cxp_latents(cfg, dist, mixture, seeds)  # (B, n, D)
+    else:
+        z4 = infer_latents(cfg, dist, seeds)  # (B, C, K, D)
+        z = z4.reshape(z4.shape[0], -1, z4.shape[-1])
+    xy, yaw = model.decode(cond, z, batch)  # (B, S, T, 2)
+    if method == "raw":
+        return _raw_modes(cfg, xy, yaw)
+    if method in ("clusters", "cxp"):
+        return _cluster_modes(cfg, xy, "cxp+clusters" if method == "cxp" and path == "prior" else "clusters")
+    if method == "gmm":
+        B, S, T, _ = xy.shape
+        C = dist.components
+        return _gmm_modes(cfg, xy.view(B, C, S // C, T, 2), dist)
+    raise ValueError(f"inference.method must be raw, clusters, cxp or gmm; got {method!r}")
+
+
+@torch.no_grad()
+def latent_pairs(model: TrajectoryCVAE, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
+    """[posterior; prior] latent pairs (B*K, 2D) for the CXP fit (reference section 3).
+
+    Both are sampled the way the model samples in training (sigma points or random draws). Pairing: each
+    posterior point k is paired with prior point k when both are sigma points (same axis and sign, so the
+    pairing is the natural one); random draws are paired greedily by nearest neighbour (a deterministic
+    stand-in for the authors' search over 1000 random permutations).
+    """
+    cond = model.condition(batch)
+    post = model.posterior(cond, batch)
+    prior = model.prior(cond)
+    zq = model.sample_train(post, generator)[:, 0]  # (B, K, D)
+    zp = model.sample_train(prior, generator)[:, 0]
+    if model.cfg.sampling.method == "random":
+        zp = _greedy_pair(zq, zp)
+    return torch.cat([zq, zp], -1).reshape(-1, 2 * zq.shape[-1])
+
+
+def _greedy_pair(zq: torch.Tensor, zp: torch.Tensor) -> torch.Tensor:
+    """Reorder zp (B, K, D) so that zp[:, k] is a close, unused partner of zq[:, k] (greedy on distance)."""
+    B, K, _ = zq.shape
+    dist = torch.cdist(zq, zp)  # (B, K, K)
+    out = torch.empty_like(zp)
+    used = torch.zeros(B, K, dtype=torch.bool, device=zp.device)
+    ar = torch.arange(B, device=zp.device)
+    for k in range(K):
+        j = dist[:, k].masked_fill(used, float("inf")).argmin(-1)  # (B,)
+        out[:, k] = zp[ar, j]
+        used[ar, j] = True
+    return out

@@ -1,0 +1,68 @@
+"""`TrajectoryPredictor`: a trained CVAE (+ optional CXP mixture) ready to serve, in eval mode, no gradients.
+
+The service codes against this class: `.predict(batch)` (prior path, the prediction), `.reconstruct(batch)`
+(posterior path, needs the ground-truth future), `.sample_config` (what `build_samples` must use), `.info`
+and `.device`. Outputs are deterministic: bit-identical on repeated calls, and independent of the batch a
+target is in (see model.trajectory.inference for how latents are chosen).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from model.data.batch import SampleConfig, TrajectoryBatch
+from model.trajectory.config import ModelConfig
+from model.trajectory.cvae import TrajectoryCVAE
+from model.trajectory.inference import predict_modes
+from model.types import ModePrediction
+
+
+class TrajectoryPredictor:
+    def __init__(
+        self,
+        model: TrajectoryCVAE,
+        mixture: Any = None,
+        *,
+        version: str = "",
+        bundle_hash: str = "",
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.mixture = mixture.to(self.device) if mixture is not None else None
+        self.cfg: ModelConfig = model.cfg
+        self._version = version
+        self._bundle_hash = bundle_hash
+
+    @property
+    def sample_config(self) -> SampleConfig:
+        return self.cfg.sample
+
+    @property
+    def info(self) -> dict[str, Any]:
+        cfg = self.cfg
+        return {
+            "name": cfg.name,
+            "variant": cfg.name,
+            "version": self._version,
+            "bundle_hash": self._bundle_hash,
+            "latent_method": cfg.sampling.method,
+            "inference": cfg.inference_label,
+            "num_modes": cfg.inference.num_modes if cfg.inference.method != "raw" else cfg.sampling.num_samples,
+            "latent_dim": cfg.latent.dim,
+            "device": str(self.device),
+        }
+
+    def _run(self, batch: TrajectoryBatch, path: str) -> ModePrediction:
+        self.model.eval()
+        return predict_modes(self.model, batch.to(self.device), self.mixture, path=path)
+
+    def predict(self, batch: TrajectoryBatch) -> ModePrediction:
+        """M weighted modes from the prior path (serving)."""
+        return self._run(batch, "prior")
+
+    def reconstruct(self, batch: TrajectoryBatch) -> ModePrediction:
+        """Modes from the posterior path (the ground-truth future fut_* must be filled)."""
+        return self._run(batch, "posterior")
