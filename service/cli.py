@@ -1,0 +1,137 @@
+"""`cuae serve`: run the gRPC server (with a Prometheus /metrics port), the REST demo, or both in one process.
+
+Flags override `CUAE_*` environment variables (service.settings). When the servers listen and every bucket is warmed
+up, one JSON line `{"event": "ready", "grpc_port": ..., "metrics_port": ..., "rest_port": ...}` goes to stdout
+(port 0 picks free ports; orchestration such as `cuae demo` reads that line). SIGTERM or SIGINT: NOT_SERVING,
+drain in-flight work for up to --grace-s, stop, exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from cuae_cli.common import UsageError
+
+# flag -> settings field (None defaults: only given flags override the environment)
+_FLAGS: list[tuple[str, str, dict[str, Any]]] = [
+    ("--trajectory-bundle", "trajectory_bundle", {"type": Path, "help": "trajectory bundle directory"}),
+    ("--image-bundle", "image_bundle", {"type": Path, "help": "image bundle directory"}),
+    ("--map", "maps", {"type": Path, "action": "append", "help": "lanelet2 .osm map to load (repeatable; id = stem)"}),
+    ("--demo-scenes", "demo_scenes", {"type": Path, "help": "JSON sample scenes for the REST page"}),
+    ("--device", "device", {"choices": ["cpu", "cuda", "auto"], "help": "compute device (no silent fallback)"}),
+    ("--torch-threads", "torch_threads", {"type": int}),
+    ("--host", "host", {}),
+    ("--grpc-port", "grpc_port", {"type": int, "help": "0 = a free port"}),
+    ("--metrics-port", "metrics_port", {"type": int, "help": "Prometheus port of the gRPC process (0 = free)"}),
+    ("--rest-port", "rest_port", {"type": int}),
+    ("--max-batch-size", "max_batch_size", {"type": int}),
+    ("--max-wait-ms", "max_wait_ms", {"type": float}),
+    ("--max-queue-size", "max_queue_size", {"type": int}),
+    ("--max-message-bytes", "max_message_bytes", {"type": int}),
+    ("--grace-s", "grace_s", {"type": float}),
+    ("--tls-cert", "tls_cert", {"type": Path}),
+    ("--tls-key", "tls_key", {"type": Path}),
+    ("--tls-client-ca", "tls_client_ca", {"type": Path, "help": "require client certificates (mutual TLS)"}),
+]
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    for flag, dest, kwargs in _FLAGS:
+        parser.add_argument(flag, dest=dest, default=None, **kwargs)
+    parser.add_argument("--rest", dest="enable_rest", action="store_const", const=True, default=None,
+                        help="also serve the REST demo (in the same process, sharing the batcher)")
+    parser.add_argument("--no-grpc", dest="enable_grpc", action="store_const", const=False, default=None,
+                        help="REST demo only")
+    parser.add_argument("--no-batching", dest="batching", action="store_const", const=False, default=None,
+                        help="every request runs alone (baseline)")
+    parser.add_argument("--log-level", default="INFO")
+
+
+def settings_from_args(args: argparse.Namespace):
+    from pydantic import ValidationError
+
+    from service.settings import Settings
+
+    names = [dest for _, dest, _ in _FLAGS] + ["enable_rest", "enable_grpc", "batching"]
+    overrides = {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
+    try:
+        return Settings(**overrides)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(x) for x in first["loc"]) or "settings"
+        raise UsageError(f"--{where.replace('_', '-')} (or CUAE_{where.upper()}): {first['msg']}") from exc
+
+
+def _ready_line(**ports: int) -> None:
+    sys.stdout.write(json.dumps({"event": "ready", **ports}) + "\n")
+    sys.stdout.flush()
+
+
+async def serve(settings) -> int:
+    """Load, warm up, serve until SIGTERM/SIGINT, drain, stop."""
+    import uvicorn
+    from prometheus_client import start_http_server
+
+    from model.checkpoint import BundleError
+    from service.grpc_server import GrpcServer
+    from service.predictor import Predictor
+    from service.rest_app import create_app, load_demo_scenes
+
+    try:
+        predictor = Predictor.load(settings)
+        scenes = load_demo_scenes(settings.demo_scenes) if settings.enable_rest else []
+    except (BundleError, ValueError, RuntimeError, OSError) as exc:
+        raise UsageError(str(exc)) from exc
+    grpc_server = GrpcServer(predictor, settings) if settings.enable_grpc else None
+    ports: dict[str, int] = {}
+    if grpc_server is not None:
+        metrics_server, _ = start_http_server(settings.metrics_port, addr=settings.host)
+        ports |= {"grpc_port": grpc_server.port, "metrics_port": metrics_server.server_port}
+
+    if settings.enable_rest:
+        app = create_app(predictor, grpc_server, scenes)
+        config = uvicorn.Config(app, host=settings.host, port=settings.rest_port, log_level="warning",
+                                timeout_graceful_shutdown=int(settings.grace_s) + 1, lifespan="on")
+        server = uvicorn.Server(config)
+        task = asyncio.create_task(server.serve())
+        while not server.started and not task.done():
+            await asyncio.sleep(0.05)
+        if task.done():
+            await task
+            return 1
+        ports["rest_port"] = server.servers[0].sockets[0].getsockname()[1]
+        _ready_line(**ports)
+        await task  # uvicorn handles SIGTERM/SIGINT and runs the lifespan shutdown (drain)
+        return 0
+
+    assert grpc_server is not None
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    await grpc_server.start()
+    _ready_line(**ports)
+    await stop.wait()
+    logging.getLogger(__name__).info("signal received: draining for up to %.1f s", settings.grace_s)
+    await grpc_server.stop()
+    metrics_server.shutdown()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    settings = settings_from_args(args)
+    import torch
+
+    if settings.torch_threads:
+        torch.set_num_threads(settings.torch_threads)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    return asyncio.run(serve(settings))

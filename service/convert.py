@@ -1,0 +1,372 @@
+"""Wire conversion: proto <-> domain requests/responses, with every validation that names the offending field.
+
+The REST adapter parses JSON into the same proto messages (google.protobuf.json_format) and then uses these
+functions, so both transports validate identically. Bad input raises InvalidRequest("scene.agents[2].x_m", ...).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Iterable
+
+import numpy as np
+from cuae_proto.v1 import predictor_pb2 as pb
+from google.protobuf import json_format
+from google.protobuf.message import Message
+from PIL import Image
+
+from model.data.batch import MAP_TYPES, SampleConfig
+from model.data.features import AGENT_TYPE_INDEX, VEHICLE_TYPES
+from model.data.scene import AgentHistory, MapPolylines
+from service.errors import InvalidRequest
+from service.requests import (
+    AgentFuture,
+    Header,
+    ImageReconstructRequest,
+    ImageResponse,
+    ImageSampleRequest,
+    TrajectoryRequest,
+    TrajectoryResponse,
+)
+from service.settings import Settings
+
+GRID_TOLERANCE = 0.25  # a state's t_s may be off the model's time grid by this fraction of dt_s
+IMAGE_SIZE = 64
+MAX_IMAGE_SIDE = 4096  # pixels; larger images are refused before decoding the pixels
+
+
+def _finite(value: float, field: str) -> float:
+    if not math.isfinite(value):
+        raise InvalidRequest(field, f"must be a finite number, got {value}")
+    return value
+
+
+def _grid_index(t_s: float, dt_s: float, field: str) -> int:
+    """Steps from the grid origin for a time stamp that must lie on the dt grid."""
+    k = round(t_s / dt_s)
+    if abs(t_s - k * dt_s) > GRID_TOLERANCE * dt_s:
+        raise InvalidRequest(field, f"{t_s} s is not on the model's {dt_s} s time grid")
+    return int(k)
+
+
+# ---------------------------------------------------------------- scenes
+
+
+def _agent_from_proto(agent: pb.Agent, where: str, cfg: SampleConfig, limits: Settings) -> AgentHistory:
+    H = cfg.history_frames
+    if not agent.agent_id:
+        raise InvalidRequest(f"{where}.agent_id", "missing")
+    if agent.agent_type not in AGENT_TYPE_INDEX:
+        raise InvalidRequest(f"{where}.agent_type", f"unknown type {agent.agent_type!r}; one of "
+                                                    f"{sorted(AGENT_TYPE_INDEX)}")
+    for name in ("length_m", "width_m"):
+        value = _finite(getattr(agent, name), f"{where}.{name}")
+        if value <= 0:
+            raise InvalidRequest(f"{where}.{name}", f"must be > 0, got {value}")
+    if not agent.states:
+        raise InvalidRequest(f"{where}.states", "no states")
+    if len(agent.states) > limits.max_states_per_agent:
+        raise InvalidRequest(f"{where}.states", f"{len(agent.states)} states exceed the limit "
+                                                f"{limits.max_states_per_agent}")
+    xy, yaw, vel = np.zeros((H, 2)), np.zeros(H), np.zeros((H, 2))
+    mask = np.zeros(H, bool)
+    for j, st in enumerate(agent.states):
+        sw = f"{where}.states[{j}]"
+        for name in ("t_s", "x_m", "y_m", "heading_rad", "speed_mps"):
+            _finite(getattr(st, name), f"{sw}.{name}")
+        k = _grid_index(st.t_s, cfg.dt_s, f"{sw}.t_s")  # <= 0 for history
+        if k > 0:
+            raise InvalidRequest(f"{sw}.t_s", f"{st.t_s} s lies in the future; history states have t_s <= 0")
+        slot = H - 1 + k
+        if slot < 0:
+            continue  # older than the model's history window: not needed
+        if mask[slot]:
+            raise InvalidRequest(f"{sw}.t_s", f"two states of agent {agent.agent_id!r} at t_s = {st.t_s} s")
+        xy[slot] = (st.x_m, st.y_m)
+        yaw[slot] = st.heading_rad
+        vel[slot] = (st.speed_mps * math.cos(st.heading_rad), st.speed_mps * math.sin(st.heading_rad))
+        mask[slot] = True
+    return AgentHistory(agent.agent_id, agent.agent_type, xy, yaw, vel, mask, agent.length_m, agent.width_m)
+
+
+def _map_from_proto(ctx: pb.MapContext, maps: dict[str, MapPolylines], limits: Settings) -> MapPolylines | None:
+    source = ctx.WhichOneof("source")
+    if source is None:
+        return None
+    if source == "map_id":
+        if ctx.map_id not in maps:
+            raise InvalidRequest("scene.map.map_id", f"unknown map {ctx.map_id!r}; loaded: {sorted(maps)}")
+        return maps[ctx.map_id]
+    lines = ctx.inline_map.polylines
+    if len(lines) > limits.max_polylines:
+        raise InvalidRequest("scene.map.inline_map.polylines", f"{len(lines)} polylines exceed the limit "
+                                                               f"{limits.max_polylines}")
+    polylines, types = [], []
+    for i, line in enumerate(lines):
+        where = f"scene.map.inline_map.polylines[{i}]"
+        if line.type not in MAP_TYPES:
+            raise InvalidRequest(f"{where}.type", f"unknown type {line.type!r}; one of {list(MAP_TYPES)}")
+        if not 2 <= len(line.points) <= limits.max_points_per_polyline:
+            raise InvalidRequest(f"{where}.points", f"{len(line.points)} points; need 2 to "
+                                                    f"{limits.max_points_per_polyline}")
+        pts = np.array([(p.x_m, p.y_m) for p in line.points], dtype=np.float64)
+        if not np.isfinite(pts).all():
+            bad = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
+            raise InvalidRequest(f"{where}.points[{bad}]", "must be finite numbers")
+        polylines.append(pts)
+        types.append(MAP_TYPES.index(line.type))
+    return MapPolylines(polylines, types)
+
+
+def _scene_agents(scene: pb.Scene, cfg: SampleConfig, limits: Settings) -> list[AgentHistory]:
+    if not scene.agents:
+        raise InvalidRequest("scene.agents", "no agents")
+    if len(scene.agents) > limits.max_agents:
+        raise InvalidRequest("scene.agents", f"{len(scene.agents)} agents exceed the limit {limits.max_agents}")
+    agents, seen = [], set()
+    for i, agent in enumerate(scene.agents):
+        history = _agent_from_proto(agent, f"scene.agents[{i}]", cfg, limits)
+        if history.track_id in seen:
+            raise InvalidRequest(f"scene.agents[{i}].agent_id", f"duplicate id {history.track_id!r}")
+        seen.add(history.track_id)
+        agents.append(history)
+    return agents
+
+
+def _targets(scene: pb.Scene, agents: list[AgentHistory], limits: Settings, default: Iterable[str]) -> list[str]:
+    by_id = {a.track_id: a for a in agents}
+    targets = list(scene.target_ids) or list(default)
+    if not targets:
+        raise InvalidRequest("scene.target_ids", "empty, and no vehicle is observed at t_s = 0 to predict")
+    if len(targets) > limits.max_targets:
+        raise InvalidRequest("scene.target_ids", f"{len(targets)} targets exceed the limit {limits.max_targets}")
+    if len(set(targets)) != len(targets):
+        raise InvalidRequest("scene.target_ids", "duplicate target ids")
+    for i, t in enumerate(targets):
+        if t not in by_id:
+            raise InvalidRequest(f"scene.target_ids[{i}]", f"{t!r} is not among the agents")
+        if not by_id[t].mask[-1]:
+            raise InvalidRequest(f"scene.target_ids[{i}]", f"{t!r} has no state at t_s = 0")
+    return targets
+
+
+def _header(h: pb.Header) -> Header:
+    return Header(int(h.stamp_ns), h.frame_id, int(h.seq))
+
+
+def trajectory_request_from_proto(request: pb.PredictTrajectoriesRequest, cfg: SampleConfig,
+                                  maps: dict[str, MapPolylines], limits: Settings) -> TrajectoryRequest:
+    """Validate a Predict request (see the proto) and build the domain request."""
+    if not request.HasField("scene"):
+        raise InvalidRequest("scene", "missing")
+    scene = request.scene
+    agents = _scene_agents(scene, cfg, limits)
+    vehicles = [a.track_id for a in agents if a.agent_type in VEHICLE_TYPES and a.mask[-1]][: limits.max_targets]
+    targets = _targets(scene, agents, limits, vehicles)
+    return TrajectoryRequest(_header(scene.header), scene.scene_id, agents, targets,
+                             _map_from_proto(scene.map, maps, limits))
+
+
+def _future_from_proto(future: pb.AgentFuture, where: str, cfg: SampleConfig) -> AgentFuture:
+    F = cfg.future_frames
+    xy, yaw, mask = np.zeros((F, 2)), np.zeros(F), np.zeros(F, bool)
+    for j, st in enumerate(future.states):
+        sw = f"{where}.states[{j}]"
+        for name in ("t_s", "x_m", "y_m", "heading_rad", "speed_mps"):
+            _finite(getattr(st, name), f"{sw}.{name}")
+        k = _grid_index(st.t_s, cfg.dt_s, f"{sw}.t_s")
+        if not 1 <= k <= F:
+            raise InvalidRequest(f"{sw}.t_s", f"{st.t_s} s is outside the model's future (dt_s to {F * cfg.dt_s} s)")
+        if mask[k - 1]:
+            raise InvalidRequest(f"{sw}.t_s", f"two future states at t_s = {st.t_s} s")
+        xy[k - 1], yaw[k - 1], mask[k - 1] = (st.x_m, st.y_m), st.heading_rad, True
+    if not mask.any():
+        raise InvalidRequest(f"{where}.states", "no future states")
+    return AgentFuture(xy, yaw, mask)
+
+
+def reconstruct_request_from_proto(request: pb.ReconstructTrajectoriesRequest, cfg: SampleConfig,
+                                   maps: dict[str, MapPolylines], limits: Settings) -> TrajectoryRequest:
+    """Validate a Reconstruct request: a scene plus one ground-truth future per target."""
+    if not request.HasField("scene"):
+        raise InvalidRequest("scene", "missing")
+    scene = request.scene
+    agents = _scene_agents(scene, cfg, limits)
+    futures: dict[str, AgentFuture] = {}
+    for i, fut in enumerate(request.futures):
+        if fut.agent_id in futures:
+            raise InvalidRequest(f"futures[{i}].agent_id", f"duplicate future for {fut.agent_id!r}")
+        futures[fut.agent_id] = _future_from_proto(fut, f"futures[{i}]", cfg)
+    targets = _targets(scene, agents, limits, list(futures))
+    for t in targets:
+        if t not in futures:
+            raise InvalidRequest("futures", f"no future for target {t!r}")
+    extra = [a for a in futures if a not in targets]
+    if extra:
+        raise InvalidRequest("futures", f"future for {extra[0]!r}, which is not a target")
+    return TrajectoryRequest(_header(scene.header), scene.scene_id, agents, targets,
+                             _map_from_proto(scene.map, maps, limits), futures)
+
+
+def _header_to_proto(h: Header) -> pb.Header:
+    return pb.Header(stamp_ns=h.stamp_ns, frame_id=h.frame_id, seq=h.seq)
+
+
+def _modes_to_proto(agent, dt_s: float) -> list[pb.Mode]:
+    modes = []
+    T = agent.xy_m.shape[1]
+    for m in range(agent.xy_m.shape[0]):
+        xy, yaw, cov = agent.xy_m[m], agent.yaw_rad[m], agent.cov_m2[m]
+        points = [
+            pb.TrajectoryPoint(t_s=(k + 1) * dt_s, x_m=float(xy[k, 0]), y_m=float(xy[k, 1]),
+                               heading_rad=float(yaw[k]), cov_xx_m2=float(cov[k, 0, 0]),
+                               cov_xy_m2=float(cov[k, 0, 1]), cov_yy_m2=float(cov[k, 1, 1]))
+            for k in range(T)
+        ]
+        modes.append(pb.Mode(probability=float(agent.prob[m]), points=points))
+    return modes
+
+
+def _model_to_proto(model: dict[str, str]) -> pb.ModelVersion:
+    return pb.ModelVersion(**{k: model.get(k, "") for k in ("name", "version", "bundle_hash", "variant")})
+
+
+def _timing_to_proto(t) -> pb.ServerTiming:
+    return pb.ServerTiming(queue_us=t.queue_us, compute_us=t.compute_us, total_us=t.total_us,
+                           batch_size=t.batch_size, bucket=t.bucket)
+
+
+def trajectory_response_to_proto(resp: TrajectoryResponse) -> pb.PredictTrajectoriesResponse:
+    agents = [pb.AgentPrediction(agent_id=a.agent_id, modes=_modes_to_proto(a, resp.dt_s)) for a in resp.agents]
+    return pb.PredictTrajectoriesResponse(
+        header=_header_to_proto(resp.header), scene_id=resp.scene_id, agents=agents, method=resp.method,
+        model=_model_to_proto(resp.model), timing=_timing_to_proto(resp.timing), time_step_s=resp.dt_s,
+    )
+
+
+def _metrics_to_proto(m: dict[str, float]) -> pb.ReconstructionMetrics:
+    return pb.ReconstructionMetrics(min_ade_m=m["min_ade_m"], min_fde_m=m["min_fde_m"], nll=m["nll"])
+
+
+def reconstruct_response_to_proto(resp: TrajectoryResponse) -> pb.ReconstructTrajectoriesResponse:
+    agents = [
+        pb.AgentReconstruction(agent_id=a.agent_id, modes=_modes_to_proto(a, resp.dt_s),
+                               metrics=_metrics_to_proto(a.metrics or {}))
+        for a in resp.agents
+    ]
+    return pb.ReconstructTrajectoriesResponse(
+        header=_header_to_proto(resp.header), scene_id=resp.scene_id, agents=agents,
+        mean_metrics=_metrics_to_proto(resp.mean_metrics or {}), method=resp.method,
+        model=_model_to_proto(resp.model), timing=_timing_to_proto(resp.timing),
+    )
+
+
+def model_info_to_proto(info: dict) -> pb.ModelInfo:
+    msg = pb.ModelInfo(
+        domain=info["domain"], loaded=info["loaded"], model=_model_to_proto(info["model"]), device=info["device"],
+        latent_method=info.get("latent_method", ""), inference=info.get("inference", ""),
+        num_modes=info.get("num_modes", 0), history_frames=info.get("history_frames", 0),
+        future_frames=info.get("future_frames", 0), dt_s=info.get("dt_s", 0.0),
+        map_ids=info.get("map_ids", []), agent_types=info.get("agent_types", []), map_types=info.get("map_types", []),
+        attribute_names=info.get("attribute_names", []), image_methods=info.get("image_methods", []),
+        limits=pb.InputLimits(**info["limits"]), buckets=info.get("buckets", []),
+        max_batch_size=info.get("max_batch_size", 0), determinism=info.get("determinism", ""),
+    )
+    msg.versions.update(info.get("versions", {}))
+    return msg
+
+
+# ---------------------------------------------------------------- images
+
+
+def _flags(msg: Message, names_field: str, flags_field: str, attribute_names: list[str], oneof: str) -> np.ndarray:
+    which = msg.WhichOneof(oneof)
+    if which is None:
+        raise InvalidRequest(oneof, f"set either {names_field} or {flags_field}")
+    out = np.zeros(len(attribute_names), np.float32)
+    if which == names_field:
+        index = {n: i for i, n in enumerate(attribute_names)}
+        for i, name in enumerate(getattr(msg, names_field).names):
+            if name not in index:
+                raise InvalidRequest(f"{names_field}.names[{i}]", f"unknown attribute {name!r}")
+            out[index[name]] = 1.0
+        return out
+    flags = list(getattr(msg, flags_field).flags)
+    if len(flags) != len(attribute_names):
+        raise InvalidRequest(f"{flags_field}.flags", f"{len(flags)} values, expected {len(attribute_names)}")
+    for i, v in enumerate(flags):
+        if v not in (0.0, 1.0):
+            raise InvalidRequest(f"{flags_field}.flags[{i}]", f"must be 0 or 1, got {v}")
+    return np.asarray(flags, np.float32)
+
+
+def image_sample_request_from_proto(request: pb.PredictImagesRequest, attribute_names: list[str],
+                                    methods: list[str], limits: Settings) -> ImageSampleRequest:
+    flags = _flags(request, "names", "flags", attribute_names, "attributes")
+    if not 1 <= request.num_samples <= limits.max_samples:
+        raise InvalidRequest("num_samples", f"{request.num_samples}; must be 1 to {limits.max_samples}")
+    method = request.method or None
+    if method is not None and method not in methods:
+        raise InvalidRequest("method", f"unknown method {method!r}; one of {methods}")
+    return ImageSampleRequest(flags, int(request.num_samples), method, int(request.seed))
+
+
+def decode_image(data: bytes, limits: Settings, field: str = "image") -> np.ndarray:
+    """PNG/JPEG bytes -> (3, 64, 64) float32 in [0, 1]; refuses empty, oversized and undecodable data."""
+    if not data:
+        raise InvalidRequest(field, "empty")
+    if len(data) > limits.max_image_bytes:
+        raise InvalidRequest(field, f"{len(data)} bytes exceed the limit {limits.max_image_bytes}")
+    try:
+        with Image.open(io.BytesIO(data)) as img:
+            if img.format not in ("PNG", "JPEG"):
+                raise InvalidRequest(field, f"format {img.format} is not PNG or JPEG")
+            if max(img.size) > MAX_IMAGE_SIDE:
+                raise InvalidRequest(field, f"{img.size[0]}x{img.size[1]} pixels exceed {MAX_IMAGE_SIDE}")
+            rgb = img.convert("RGB").resize((IMAGE_SIZE, IMAGE_SIZE), Image.Resampling.BILINEAR)
+    except InvalidRequest:
+        raise
+    except Exception as exc:  # PIL raises many types on corrupt data
+        raise InvalidRequest(field, f"undecodable image ({type(exc).__name__}: {exc})") from exc
+    return np.asarray(rgb, np.float32).transpose(2, 0, 1) / 255.0
+
+
+def image_reconstruct_request_from_proto(request: pb.ReconstructImagesRequest, attribute_names: list[str],
+                                         limits: Settings) -> ImageReconstructRequest:
+    flags = _flags(request, "names", "flags", attribute_names, "attributes")
+    return ImageReconstructRequest(decode_image(request.image, limits), flags)
+
+
+def encode_png(image_chw: np.ndarray) -> bytes:
+    """(3, H, W) uint8 -> PNG bytes (deterministic)."""
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image_chw.transpose(1, 2, 0))).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def image_response_to_proto(resp: ImageResponse) -> pb.PredictImagesResponse:
+    return pb.PredictImagesResponse(
+        images_png=[encode_png(im) for im in resp.images], method=resp.method, model=_model_to_proto(resp.model),
+        timing=_timing_to_proto(resp.timing), flags=[float(f) for f in resp.flags],
+    )
+
+
+def image_reconstruct_response_to_proto(resp: ImageResponse) -> pb.ReconstructImagesResponse:
+    return pb.ReconstructImagesResponse(image_png=encode_png(resp.images[0]), method=resp.method,
+                                        model=_model_to_proto(resp.model), timing=_timing_to_proto(resp.timing))
+
+
+# ---------------------------------------------------------------- JSON (REST)
+
+
+def proto_from_json(data: dict, message_type: type[Message]) -> Message:
+    """Parse a JSON dict (proto field names) into `message_type`; errors name the field."""
+    try:
+        return json_format.ParseDict(data, message_type(), ignore_unknown_fields=False)
+    except json_format.ParseError as exc:
+        raise InvalidRequest("body", str(exc)) from exc
+
+
+def proto_to_json(msg: Message) -> dict:
+    return json_format.MessageToDict(msg, preserving_proto_field_name=True, always_print_fields_with_no_presence=True)

@@ -1,0 +1,76 @@
+"""Domain errors of the service and the single table per transport that maps them to gRPC codes and HTTP statuses.
+
+Adapters never choose a status themselves: they raise one of these and `grpc_code` / `http_status` decide.
+"""
+
+from __future__ import annotations
+
+import grpc
+
+
+class ServiceError(Exception):
+    """Base of every error the service reports to a client."""
+
+
+class InvalidRequest(ServiceError, ValueError):
+    """Bad input; the message starts with the offending field, e.g. `scene.agents[2].states[0].x_m: not finite`."""
+
+    def __init__(self, field: str, problem: str):
+        super().__init__(f"{field}: {problem}")
+        self.field = field
+        self.problem = problem
+
+
+class ModelNotReady(ServiceError, RuntimeError):
+    """Warming up or draining: retry elsewhere or later."""
+
+
+class ModelNotLoaded(ServiceError, LookupError):
+    """The server was started without a bundle for this domain."""
+
+
+class Overloaded(ServiceError):
+    """The bounded queue is full."""
+
+
+class DeadlineExpired(ServiceError):
+    """The request's deadline passed before its batch was computed (dropped before compute)."""
+
+
+class RequestCancelled(ServiceError):
+    """The client cancelled before compute."""
+
+
+_GRPC_CODES: list[tuple[type[ServiceError], grpc.StatusCode]] = [
+    (InvalidRequest, grpc.StatusCode.INVALID_ARGUMENT),
+    (ModelNotReady, grpc.StatusCode.UNAVAILABLE),
+    (ModelNotLoaded, grpc.StatusCode.UNIMPLEMENTED),
+    (Overloaded, grpc.StatusCode.RESOURCE_EXHAUSTED),
+    (DeadlineExpired, grpc.StatusCode.DEADLINE_EXCEEDED),
+    (RequestCancelled, grpc.StatusCode.CANCELLED),
+]
+
+_HTTP_STATUS: list[tuple[type[ServiceError], int]] = [
+    (InvalidRequest, 422),
+    (ModelNotReady, 503),
+    (ModelNotLoaded, 404),
+    (Overloaded, 429),
+    (DeadlineExpired, 504),
+    (RequestCancelled, 499),
+]
+
+
+def grpc_code(exc: BaseException) -> grpc.StatusCode:
+    """The gRPC status for `exc` (INTERNAL for anything that is not a ServiceError)."""
+    for cls, code in _GRPC_CODES:
+        if isinstance(exc, cls):
+            return code
+    return grpc.StatusCode.INTERNAL
+
+
+def http_status(exc: BaseException) -> int:
+    """The HTTP status for `exc` (500 for anything that is not a ServiceError)."""
+    for cls, status in _HTTP_STATUS:
+        if isinstance(exc, cls):
+            return status
+    return 500

@@ -1,0 +1,417 @@
+"""The transport-agnostic predictor: loaded bundles + maps + batchers, domain requests in, domain responses out.
+
+This is the only part of the service that touches torch. gRPC (grpc_server.py) and REST (rest_app.py) are thin
+adapters over it. One single-thread executor owns the models, so forwards never run concurrently; batchers gather
+requests in front of it. `start()` warms every shape bucket up (and the image model) before `ready` turns True.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from model.data.batch import AGENT_TYPES, MAP_TYPES, SampleConfig, empty_arrays
+from model.data.features import future_features
+from model.data.scene import MapPolylines, build_samples
+from model.types import ModePrediction
+from service import metrics
+from service.batching import (
+    BatcherConfig,
+    BatchStats,
+    Bucket,
+    MicroBatcher,
+    choose_bucket,
+    make_buckets,
+    padding_fractions,
+    split_outputs,
+    stack_requests,
+)
+from service.errors import InvalidRequest, ModelNotLoaded, ModelNotReady
+from service.requests import (
+    AgentModes,
+    ImageReconstructRequest,
+    ImageResponse,
+    ImageSampleRequest,
+    Timing,
+    TrajectoryRequest,
+    TrajectoryResponse,
+)
+from service.scoring import reconstruction_metrics
+from service.settings import Settings
+
+log = logging.getLogger(__name__)
+
+DETERMINISM = (
+    "bit-identical responses for identical requests; a target alone or inside any batch or bucket agrees within 1e-5 m"
+)
+
+
+class TrajectoryModel(Protocol):
+    """What model.trajectory.predictor.TrajectoryPredictor offers the service."""
+
+    sample_config: SampleConfig
+    info: dict[str, Any]
+
+    def predict(self, batch: Any) -> ModePrediction: ...
+    def reconstruct(self, batch: Any) -> ModePrediction: ...
+
+
+class ImageModel(Protocol):
+    """What model.image.bundle.ImagePredictor offers the service."""
+
+    attribute_names: list[str]
+    info: dict[str, Any]
+
+    def sample(self, attrs: torch.Tensor, num_samples: int, method: str | None = None, seed: int = 0
+               ) -> torch.Tensor: ...
+    def reconstruct(self, images: torch.Tensor, attrs: torch.Tensor) -> torch.Tensor: ...
+
+
+def resolve_device(device: str) -> str:
+    """'cpu' | 'cuda' | 'auto' -> a torch device string; 'cuda' without a GPU is an error, never a silent fallback."""
+    if device == "cpu":
+        return "cpu"
+    if device == "cuda":
+        if not torch.cuda.is_available():
+            raise RuntimeError("--device cuda was requested but torch sees no CUDA device")
+        return "cuda:0"
+    if device == "auto":
+        chosen = "cuda:0" if torch.cuda.is_available() else "cpu"
+        log.warning("--device auto resolved to %s", chosen)
+        return chosen
+    raise ValueError(f"device must be cpu, cuda or auto, got {device!r}")
+
+
+def load_maps(paths: list[Path]) -> dict[str, MapPolylines]:
+    """Lanelet2 maps loaded once at start; the map id is the file stem."""
+    from model.data.lanelet2 import read_map
+
+    maps: dict[str, MapPolylines] = {}
+    for path in paths:
+        maps[Path(path).stem] = read_map(path).polylines
+    return maps
+
+
+def _to_world(xy: np.ndarray, yaw: np.ndarray, cov: np.ndarray, origin_xy: np.ndarray, origin_yaw: float):
+    """Agent-frame modes -> world frame: p = R^T p' + p0 with R the world->agent rotation of model.data.features."""
+    c, s = math.cos(origin_yaw), math.sin(origin_yaw)
+    rot = np.array([[c, -s], [s, c]])  # agent -> world
+    xy_w = xy @ rot.T + origin_xy  # (M, T, 2)
+    yaw_w = (yaw + origin_yaw + np.pi) % (2 * np.pi) - np.pi
+    cov_w = rot @ cov @ rot.T  # (M, T, 2, 2)
+    return xy_w, yaw_w, cov_w
+
+
+def _timing(stats: BatchStats, received_s: float, bucket: str) -> Timing:
+    return Timing(
+        queue_us=int(stats.queue_s * 1e6), compute_us=int(stats.compute_s * 1e6),
+        total_us=int((time.monotonic() - received_s) * 1e6), batch_size=stats.batch_size, bucket=bucket,
+    )
+
+
+class Predictor:
+    """Loaded models behind micro-batchers (see the module docstring)."""
+
+    def __init__(self, settings: Settings, trajectory_model: TrajectoryModel | None = None,
+                 image_model: ImageModel | None = None, maps: dict[str, MapPolylines] | None = None,
+                 device: str = "cpu"):
+        self.settings = settings
+        self.trajectory_model = trajectory_model
+        self.image_model = image_model
+        self.maps = dict(maps or {})
+        self.device = device
+        self.ready = False
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cuae-compute")
+        cfg = BatcherConfig(settings.max_batch_size, settings.max_wait_ms, settings.max_queue_size, settings.batching)
+        self.buckets: list[Bucket] = []
+        if trajectory_model is not None:
+            sc = trajectory_model.sample_config
+            self.buckets = make_buckets(settings.neighbour_buckets, settings.polyline_buckets, sc.max_neighbours,
+                                        sc.max_segments)
+        self._bucket_by_name = {b.name: b for b in self.buckets}
+        self.trajectory_batcher = MicroBatcher("trajectory", self._run_trajectory_group, cfg, self._executor)
+        image_cfg = BatcherConfig(1, 0.0, settings.max_queue_size, enabled=False)
+        self.image_batcher = MicroBatcher("image", self._run_image_group, image_cfg, self._executor)
+
+    # ------------------------------------------------------------ lifecycle
+
+    @classmethod
+    def load(cls, settings: Settings) -> Predictor:
+        """Load the bundles and maps named by `settings` on the explicit device."""
+        device = resolve_device(settings.device)
+        traj = image = None
+        if settings.trajectory_bundle is not None:
+            from model.trajectory.bundle import load_bundle
+
+            traj = load_bundle(settings.trajectory_bundle, device=device)
+        if settings.image_bundle is not None:
+            from model.image.bundle import load_image_bundle
+
+            image = load_image_bundle(settings.image_bundle, device=device)
+        return cls(settings, traj, image, load_maps(settings.maps), device=device)
+
+    async def start(self) -> None:
+        """Warm every bucket (and the image model) up, then start the batchers and turn ready."""
+        loop = asyncio.get_running_loop()
+        started = time.monotonic()
+        await loop.run_in_executor(self._executor, self._warm_up)
+        self.trajectory_batcher.start()
+        self.image_batcher.start()
+        for domain, info in (("trajectory", self.trajectory_info()), ("image", self.image_info())):
+            if info["loaded"]:
+                m = info["model"]
+                metrics.MODEL_INFO.labels(domain).info(
+                    {"name": m["name"], "version": m["version"], "bundle_hash": m["bundle_hash"],
+                     "device": self.device}
+                )
+        self.ready = True
+        log.info("warm-up of %d buckets done in %.2f s; ready", len(self.buckets), time.monotonic() - started)
+
+    async def drain(self, timeout_s: float) -> bool:
+        """Stop accepting work and finish what is queued or running."""
+        self.ready = False
+        done = await asyncio.gather(self.trajectory_batcher.drain(timeout_s), self.image_batcher.drain(timeout_s))
+        return all(done)
+
+    async def stop(self) -> None:
+        self.ready = False
+        await self.trajectory_batcher.stop()
+        await self.image_batcher.stop()
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+    def _warm_up(self) -> None:
+        if self.trajectory_model is not None:
+            sc = self.trajectory_model.sample_config
+            for bucket in self.buckets:
+                for size in sorted({1, self.settings.max_batch_size if self.settings.batching else 1}):
+                    arrays = _synthetic_arrays(sc, size, bucket)
+                    try:
+                        self._run_trajectory_group(f"predict:{bucket.name}", [arrays], record=False)
+                    except Exception as exc:
+                        raise RuntimeError(f"warm-up of bucket {bucket.name} (batch {size}) failed: {exc}") from exc
+            arrays = _synthetic_arrays(sc, 1, self.buckets[0], with_future=True)
+            self._run_trajectory_group(f"reconstruct:{self.buckets[0].name}", [arrays], record=False)
+        if self.image_model is not None:
+            flags = np.zeros(len(self.image_model.attribute_names), np.float32)
+            self._run_image_group("sample", [ImageSampleRequest(flags, 1, None, 0)])
+            img = np.full((3, 64, 64), 0.5, np.float32)
+            self._run_image_group("reconstruct", [ImageReconstructRequest(img, flags)])
+
+    def _require_ready(self) -> None:
+        if not self.ready:
+            raise ModelNotReady("server is warming up or draining")
+
+    # ------------------------------------------------------------ info
+
+    def _model_version(self, info: dict[str, Any]) -> dict[str, str]:
+        return {k: str(info.get(k, "")) for k in ("name", "version", "bundle_hash", "variant")}
+
+    def trajectory_info(self) -> dict[str, Any]:
+        s = self.settings
+        base: dict[str, Any] = {
+            "domain": "trajectory", "loaded": self.trajectory_model is not None, "device": self.device,
+            "map_ids": sorted(self.maps), "agent_types": sorted(_agent_type_names()), "map_types": list(MAP_TYPES),
+            "limits": self._limits(), "max_batch_size": s.max_batch_size if s.batching else 1,
+            "buckets": [b.name for b in self.buckets], "determinism": DETERMINISM,
+            "versions": {"torch": torch.__version__},
+        }
+        if self.trajectory_model is None:
+            return base | {"model": self._model_version({})}
+        info, sc = self.trajectory_model.info, self.trajectory_model.sample_config
+        return base | {
+            "model": self._model_version(info), "latent_method": str(info.get("latent_method", "")),
+            "inference": str(info.get("inference", "")), "num_modes": int(info.get("num_modes", 0)),
+            "history_frames": sc.history_frames, "future_frames": sc.future_frames, "dt_s": sc.dt_s,
+        }
+
+    def image_info(self) -> dict[str, Any]:
+        base: dict[str, Any] = {
+            "domain": "image", "loaded": self.image_model is not None, "device": self.device,
+            "limits": self._limits(), "max_batch_size": 1, "determinism": "same request and seed, same PNG bytes",
+            "versions": {"torch": torch.__version__},
+        }
+        if self.image_model is None:
+            return base | {"model": self._model_version({})}
+        info = self.image_model.info
+        return base | {
+            "model": self._model_version(info), "latent_method": str(info.get("latent_method", "")),
+            "attribute_names": list(self.image_model.attribute_names),
+            "image_methods": [str(m) for m in info.get("methods", [])],
+        }
+
+    def _limits(self) -> dict[str, int]:
+        s = self.settings
+        return {
+            "max_agents": s.max_agents, "max_targets": s.max_targets, "max_states_per_agent": s.max_states_per_agent,
+            "max_polylines": s.max_polylines, "max_points_per_polyline": s.max_points_per_polyline,
+            "max_samples": s.max_samples, "max_image_bytes": s.max_image_bytes,
+            "max_message_bytes": s.max_message_bytes,
+        }
+
+    # ------------------------------------------------------------ trajectories
+
+    def _trajectory(self) -> TrajectoryModel:
+        if self.trajectory_model is None:
+            raise ModelNotLoaded("no trajectory bundle is loaded (start with --trajectory-bundle)")
+        return self.trajectory_model
+
+    def build_arrays(self, req: TrajectoryRequest) -> dict[str, np.ndarray]:
+        """Samples for the request's targets (plus the ground-truth future for Reconstruct)."""
+        model = self._trajectory()
+        sc = model.sample_config
+        try:
+            arrays = build_samples(req.agents, req.target_ids, req.map_polylines, sc)
+        except ValueError as exc:
+            raise InvalidRequest("scene", str(exc)) from exc
+        if req.futures is not None:
+            fut = [req.futures[t] for t in req.target_ids]
+            lengths = arrays["size"][:, 0].astype(np.float64)
+            ff = future_features(
+                np.stack([f.xy_m for f in fut]), np.stack([f.yaw_rad for f in fut]), np.stack([f.mask for f in fut]),
+                arrays["origin_xy"], arrays["origin_yaw"], arrays["speed"].astype(np.float64), lengths, sc.dt_s,
+            )
+            arrays.update(ff)
+        return arrays
+
+    async def predict_trajectories(self, req: TrajectoryRequest, received_s: float, deadline_s: float | None = None,
+                                   is_cancelled: Callable[[], bool] | None = None) -> TrajectoryResponse:
+        return await self._trajectories("predict", req, received_s, deadline_s, is_cancelled)
+
+    async def reconstruct_trajectories(self, req: TrajectoryRequest, received_s: float,
+                                       deadline_s: float | None = None,
+                                       is_cancelled: Callable[[], bool] | None = None) -> TrajectoryResponse:
+        if req.futures is None:
+            raise InvalidRequest("futures", "Reconstruct needs the ground-truth future of every target")
+        return await self._trajectories("reconstruct", req, received_s, deadline_s, is_cancelled)
+
+    async def _trajectories(self, op: str, req: TrajectoryRequest, received_s: float, deadline_s: float | None,
+                            is_cancelled: Callable[[], bool] | None) -> TrajectoryResponse:
+        model = self._trajectory()
+        self._require_ready()
+        arrays = self.build_arrays(req)
+        bucket = choose_bucket(arrays, self.buckets)
+        key = f"{op}:{bucket.name}"
+        pred, stats = await self.trajectory_batcher.submit(key, arrays, len(req.target_ids), deadline_s,
+                                                           is_cancelled)
+        agents = []
+        for b, agent_id in enumerate(req.target_ids):
+            order = np.argsort(-pred["prob"][b], kind="stable")
+            xy, yaw, cov = pred["xy"][b][order], pred["yaw"][b][order], pred["cov"][b][order]
+            scores = None
+            if op == "reconstruct":
+                scores = reconstruction_metrics(xy, cov, pred["prob"][b][order], arrays["fut_xy"][b].astype(np.float64),
+                                                arrays["fut_mask"][b])
+            xy_w, yaw_w, cov_w = _to_world(xy, yaw, cov, arrays["origin_xy"][b], float(arrays["origin_yaw"][b]))
+            agents.append(AgentModes(agent_id, pred["prob"][b][order], xy_w, yaw_w, cov_w, scores))
+        mean = None
+        if op == "reconstruct":
+            mean = {k: float(np.nanmean([a.metrics[k] for a in agents])) for k in ("min_ade_m", "min_fde_m", "nll")}
+        info = model.info
+        method = f"{info.get('latent_method', '')}:{pred['method'] or info.get('inference', '')}"
+        return TrajectoryResponse(req.header, req.scene_id, agents, method, self._model_version(info),
+                                  _timing(stats, received_s, bucket.name), model.sample_config.dt_s, mean)
+
+    def _run_trajectory_group(self, key: str, payloads: list[dict[str, np.ndarray]], record: bool = True
+                              ) -> list[dict[str, Any]]:
+        """Executor side: stack, forward once, split (float64 numpy per request)."""
+        model = self._trajectory()
+        op, bucket_name = key.split(":")
+        bucket = self._bucket_by_name[bucket_name]
+        batch, sizes = stack_requests(payloads, bucket)
+        if record:
+            pad_n, pad_p = padding_fractions(payloads, bucket)
+            metrics.PADDING_FRACTION.labels("trajectory", "neighbours").observe(pad_n)
+            metrics.PADDING_FRACTION.labels("trajectory", "segments").observe(pad_p)
+        batch = batch.to(self.device)
+        with torch.no_grad():
+            pred = model.predict(batch) if op == "predict" else model.reconstruct(batch)
+        out = []
+        for part in split_outputs(pred, sizes):
+            out.append({
+                "xy": part.xy.detach().cpu().double().numpy(), "yaw": part.yaw.detach().cpu().double().numpy(),
+                "cov": part.cov.detach().cpu().double().numpy(), "prob": part.prob.detach().cpu().double().numpy(),
+                "method": part.method,
+            })
+        return out
+
+    # ------------------------------------------------------------ images
+
+    def _image(self) -> ImageModel:
+        if self.image_model is None:
+            raise ModelNotLoaded("no image bundle is loaded (start with --image-bundle)")
+        return self.image_model
+
+    async def sample_images(self, req: ImageSampleRequest, received_s: float, deadline_s: float | None = None,
+                            is_cancelled: Callable[[], bool] | None = None) -> ImageResponse:
+        model = self._image()
+        self._require_ready()
+        images, stats = await self.image_batcher.submit("sample", req, req.num_samples, deadline_s, is_cancelled)
+        method = req.method or str(model.info.get("default_method", (model.info.get("methods") or [""])[0]))
+        return ImageResponse(images, method, self._model_version(model.info), _timing(stats, received_s, "image"),
+                             req.flags)
+
+    async def reconstruct_image(self, req: ImageReconstructRequest, received_s: float,
+                                deadline_s: float | None = None,
+                                is_cancelled: Callable[[], bool] | None = None) -> ImageResponse:
+        model = self._image()
+        self._require_ready()
+        images, stats = await self.image_batcher.submit("reconstruct", req, 1, deadline_s, is_cancelled)
+        method = f"{model.info.get('latent_method', '')}:posterior"
+        return ImageResponse(images, method, self._model_version(model.info), _timing(stats, received_s, "image"),
+                             req.flags)
+
+    def _run_image_group(self, key: str, payloads: list[Any]) -> list[np.ndarray]:
+        model = self._image()
+        out = []
+        for req in payloads:  # images are not batched across requests (per-request seeds)
+            flags = torch.from_numpy(np.asarray(req.flags, np.float32)[None]).to(self.device)
+            try:
+                with torch.no_grad():
+                    if key == "sample":
+                        imgs = model.sample(flags, req.num_samples, req.method, seed=req.seed)[0]  # (n, 3, 64, 64)
+                    else:
+                        img = torch.from_numpy(np.asarray(req.image, np.float32)[None]).to(self.device)
+                        imgs = model.reconstruct(img, flags)  # (1, 3, 64, 64)
+            except ValueError as exc:  # the model's own input checks (e.g. num_samples above 2D+1 sigma points)
+                out.append(InvalidRequest("request", str(exc)))
+                continue
+            out.append((imgs.detach().cpu().clamp(0, 1) * 255).round().to(torch.uint8).numpy())
+        return out
+
+
+def _agent_type_names() -> set[str]:
+    from model.data.features import AGENT_TYPE_INDEX
+
+    return set(AGENT_TYPE_INDEX) | set(AGENT_TYPES)
+
+
+def _synthetic_arrays(cfg: SampleConfig, batch: int, bucket: Bucket, with_future: bool = False
+                      ) -> dict[str, np.ndarray]:
+    """A plausible straight-driving sample that fills every slot of `bucket`, for warm-up."""
+    a = empty_arrays(cfg, batch)
+    H = cfg.history_frames
+    t = np.arange(-(H - 1), 1) * cfg.dt_s
+    a["hist_xy"][:, :, 0] = 10.0 * t
+    a["hist_speed"][:] = 10.0
+    a["hist_mask"][:] = True
+    a["size"][:] = (4.5, 1.8)
+    a["speed"][:] = 10.0
+    n, p = bucket.neighbours, bucket.segments
+    a["neigh_xy"][:, :n, :, 0] = 10.0 * t + 20.0
+    a["neigh_mask"][:, :n] = True
+    a["neigh_size"][:, :n] = (4.5, 1.8)
+    a["map_xy"][:, :p, :, 0] = np.linspace(-20, 20, cfg.segment_points)
+    a["map_mask"][:, :p] = True
+    if with_future:
+        a["fut_xy"][:, :, 0] = 10.0 * cfg.dt_s * np.arange(1, cfg.future_frames + 1)
+        a["fut_mask"][:] = True
+    return a
