@@ -268,9 +268,10 @@ def futures(rec: Recording, tracks: np.ndarray, t0: int, cfg: SampleConfig):
     return rec.xy[rows], rec.yaw[rows], mask
 
 
-def sample_times(rec: Recording, cfg: SampleConfig) -> Iterator[tuple[int, int, np.ndarray]]:
-    """(case_id, t0, target tracks) for t0 on the grid t0 % stride == 0 where some vehicle is observed in every
-    frame t0-H+1 .. t0+F (those vehicles are the targets)."""
+def sample_times(rec: Recording, cfg: SampleConfig,
+                 only_frame: int | None = None) -> Iterator[tuple[int, int, np.ndarray]]:
+    """(case_id, t0, target tracks) for t0 on the grid t0 % stride == 0 (or just `only_frame`) where some vehicle
+    is observed in every frame t0-H+1 .. t0+F (those vehicles are the targets)."""
     H, F = cfg.history_frames, cfg.future_frames
     cum = np.concatenate([[0], np.cumsum(rec.present)])
     vehicles = rec.is_vehicle
@@ -280,7 +281,8 @@ def sample_times(rec: Recording, cfg: SampleConfig) -> Iterator[tuple[int, int, 
             continue
         lo = int(rec.first_frame[in_case].min()) + H - 1
         hi = int(rec.last_frame[in_case].max()) - F
-        for t0 in range(lo + (-lo) % cfg.stride, hi + 1, cfg.stride):
+        grid = range(lo + (-lo) % cfg.stride, hi + 1, cfg.stride) if only_frame is None else [only_frame]
+        for t0 in grid:
             ok = in_case[(rec.first_frame[in_case] <= t0 - H + 1) & (rec.last_frame[in_case] >= t0 + F)]
             if len(ok) == 0:
                 continue
