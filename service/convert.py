@@ -192,6 +192,8 @@ def reconstruct_request_from_proto(request: pb.ReconstructTrajectoriesRequest, c
     if not request.HasField("scene"):
         raise InvalidRequest("scene", "missing")
     scene = request.scene
+    if not request.futures:
+        raise InvalidRequest("futures", "Reconstruct needs the ground-truth future of every target")
     agents = _scene_agents(scene, cfg, limits)
     futures: dict[str, AgentFuture] = {}
     for i, fut in enumerate(request.futures):

@@ -1,0 +1,242 @@
+"""The real gRPC server (in a thread and as a subprocess) on a free port, with the real tiny predictors.
+
+Covers every RPC, health, reflection, metrics, determinism (repeat + batch invariance), deadlines, cancellation,
+overload, graceful drain and bad input.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import grpc
+import numpy as np
+import pytest
+from cuae_proto.v1 import predictor_pb2 as pb
+from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
+from PIL import Image
+
+from clients.grpc_client import ClientConfig, CuaeClient
+from service import metrics
+from tests.integration.service_helpers import future_for, make_bundles, make_scene, start_server
+
+pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def bundles(tmp_path_factory):
+    return make_bundles(tmp_path_factory.mktemp("bundles"))
+
+
+@pytest.fixture(scope="module")
+def server(bundles):
+    srv = start_server(*bundles, with_metrics=True, max_batch_size=16, max_wait_ms=20.0)
+    yield srv
+    srv.close()
+
+
+@pytest.fixture()
+def client(server):
+    with CuaeClient(ClientConfig(server.target, timeout_s=30)) as c:
+        yield c
+
+
+def _modes(resp) -> np.ndarray:
+    return np.array([[[(p.x_m, p.y_m, p.heading_rad, p.cov_xx_m2, p.cov_xy_m2, p.cov_yy_m2) for p in m.points]
+                      for m in a.modes] for a in resp.agents])  # (A, M, T, 6)
+
+
+def test_every_rpc_health_reflection_and_metrics(server, client):
+    info = client.model_info("trajectory")
+    assert info.loaded and info.domain == "trajectory" and info.num_modes == 6 and info.future_frames == 30
+    assert info.model.bundle_hash and len(info.buckets) >= 2 and info.determinism
+    scene = make_scene(1)
+    resp = client.predict(scene)
+    assert resp.header.seq == scene.header.seq and resp.scene_id == scene.scene_id
+    assert [a.agent_id for a in resp.agents] == [a.agent_id for a in scene.agents]  # default: all vehicles
+    assert resp.model.bundle_hash == info.model.bundle_hash and resp.method.startswith("sigma:")
+    assert resp.timing.compute_us > 0 and resp.timing.batch_size >= len(scene.agents) and resp.timing.bucket
+    for agent in resp.agents:
+        assert len(agent.modes) == 6
+        assert sum(m.probability for m in agent.modes) == pytest.approx(1.0, abs=1e-6)
+        assert [m.probability for m in agent.modes] == sorted((m.probability for m in agent.modes), reverse=True)
+        pts = agent.modes[0].points
+        assert len(pts) == 30 and pts[0].t_s == pytest.approx(0.1) and pts[-1].t_s == pytest.approx(3.0)
+        for p in pts:
+            assert p.cov_xx_m2 > 0 and p.cov_yy_m2 > 0 and p.cov_xx_m2 * p.cov_yy_m2 >= p.cov_xy_m2**2
+
+    streamed = list(client.predict_stream([make_scene(s) for s in (1, 2, 3)], timeout_s=30))
+    assert [r.header.seq for r in streamed] == [1, 2, 3]
+    assert np.array_equal(_modes(streamed[0]), _modes(resp))
+
+    rec = client.reconstruct(scene, [future_for(a) for a in scene.agents])
+    assert len(rec.agents) == len(scene.agents) and rec.method.startswith("sigma:")
+    assert all(np.isfinite([a.metrics.min_ade_m, a.metrics.min_fde_m, a.metrics.nll]).all() for a in rec.agents)
+    assert rec.mean_metrics.min_ade_m <= max(a.metrics.min_ade_m for a in rec.agents)
+
+    iinfo = client.model_info("image")
+    assert iinfo.loaded and len(iinfo.attribute_names) == 40 and "cxp" in iinfo.image_methods
+    images = client.sample_images(names=["Smiling", "Male"], num_samples=3, method="xp", seed=5)
+    assert len(images.images_png) == 3 and images.method == "xp" and sum(images.flags) == 2
+    assert Image.open(io.BytesIO(images.images_png[0])).size == (64, 64)
+    again = client.sample_images(names=["Smiling", "Male"], num_samples=3, method="xp", seed=5)
+    assert list(again.images_png) == list(images.images_png)  # same seed, same bytes
+    recon = client.reconstruct_image(images.images_png[0], flags=list(images.flags))
+    assert Image.open(io.BytesIO(recon.image_png)).size == (64, 64)
+
+    for name in ("", "cuae_proto.v1.TrajectoryPredictor", "cuae_proto.v1.ImagePredictor"):
+        assert client.health(name) == "SERVING"
+
+    refl = reflection_pb2_grpc.ServerReflectionStub(client.channel)
+    answer = next(refl.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")])))
+    names = {s.name for s in answer.list_services_response.service}
+    assert {"cuae_proto.v1.TrajectoryPredictor", "cuae_proto.v1.ImagePredictor", "grpc.health.v1.Health"} <= names
+
+    text = urllib.request.urlopen(f"http://127.0.0.1:{server.metrics_port}/metrics", timeout=5).read().decode()
+    for metric in ("cuae_request_duration_seconds_bucket", "cuae_batch_size_bucket", "cuae_padding_fraction_bucket",
+                   "cuae_queue_depth", "cuae_model_info", 'method="trajectory.Predict"'):
+        assert metric in text, metric
+
+
+def test_same_request_gives_bit_identical_responses(client):
+    scene = make_scene(7, n_agents=5)
+    first, second = client.predict(scene), client.predict(scene)
+    assert [a.SerializeToString(deterministic=True) for a in first.agents] == \
+           [a.SerializeToString(deterministic=True) for a in second.agents]
+
+
+def test_target_alone_or_in_any_batch_agrees(client):
+    scene = make_scene(11, n_agents=6)
+    alone = {}
+    for agent in scene.agents:
+        single = pb.Scene()
+        single.CopyFrom(scene)
+        single.target_ids[:] = [agent.agent_id]
+        alone[agent.agent_id] = _modes(client.predict(single))[0]
+    together = client.predict(scene)
+    for i, agent in enumerate(together.agents):
+        np.testing.assert_allclose(_modes(together)[i][..., :2], alone[agent.agent_id][..., :2], atol=1e-5, rtol=0)
+    # concurrently with other scenes (other buckets too): batches form across requests
+    others = [make_scene(100 + s, n_agents=1 + s % 5, n_lines=2 + 20 * (s % 2)) for s in range(12)]
+    with ThreadPoolExecutor(8) as pool:
+        futures = [pool.submit(client.predict, s) for s in [scene, *others, scene]]
+        results = [f.result() for f in futures]
+    assert max(r.timing.batch_size for r in results) > len(scene.agents)  # batching happened
+    for r in (results[0], results[-1]):
+        np.testing.assert_allclose(_modes(r)[..., :2], _modes(together)[..., :2], atol=1e-5, rtol=0)
+
+
+def test_bad_input_is_invalid_argument_naming_the_field(client):
+    def expect(call, field):
+        with pytest.raises(grpc.RpcError) as err:
+            call()
+        assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT, err.value.details()
+        assert field in err.value.details()
+
+    nan = make_scene(3)
+    nan.agents[1].states[2].x_m = float("nan")
+    expect(lambda: client.predict(nan), "scene.agents[1].states[2].x_m")
+    expect(lambda: client.trajectory.Predict(pb.PredictTrajectoriesRequest(), timeout=5), "scene")
+    unknown_map = make_scene(3)
+    unknown_map.map.map_id = "DR_Nowhere"
+    expect(lambda: client.predict(unknown_map), "scene.map.map_id")
+    crowd = make_scene(3, n_agents=300, n_lines=0)
+    expect(lambda: client.predict(crowd), "scene.agents")
+    off_grid = make_scene(3)
+    off_grid.agents[0].states[0].t_s = -0.137
+    expect(lambda: client.predict(off_grid), "scene.agents[0].states[0].t_s")
+    bad_target = make_scene(3)
+    bad_target.target_ids.append("ghost")
+    expect(lambda: client.predict(bad_target), "scene.target_ids[0]")
+    expect(lambda: client.sample_images(names=["Smiling", "Wings"]), "names.names[1]")
+    expect(lambda: client.sample_images(flags=[0.0] * 39), "flags.flags")
+    expect(lambda: client.sample_images(names=[], num_samples=0), "num_samples")
+    expect(lambda: client.reconstruct_image(b"\x89PNG not really", names=[]), "image")
+    expect(lambda: client.reconstruct_image(b"x" * (5 * 1024 * 1024), names=[]), "image")
+    expect(lambda: client.reconstruct(make_scene(3), []), "futures")
+
+    # one bad request among good ones fails alone
+    good = [make_scene(200 + s) for s in range(6)]
+    with ThreadPoolExecutor(7) as pool:
+        bad = pool.submit(client.predict, nan)
+        oks = [pool.submit(client.predict, s) for s in good]
+        assert all(len(f.result().agents) == 4 for f in oks)
+        with pytest.raises(grpc.RpcError):
+            bad.result()
+
+
+def _dropped() -> float:
+    return sum(metrics.DROPPED_TOTAL.labels("trajectory", r)._value.get() for r in ("expired", "cancelled"))
+
+
+def test_deadline_cancellation_overload_and_drain(bundles):
+    srv = start_server(bundles[0], None, slow_s=0.4, max_batch_size=4, max_queue_size=6, grace_s=5.0)
+    model = srv.predictor.trajectory_model
+    try:
+        with CuaeClient(ClientConfig(srv.target, timeout_s=30, retries=0)) as c, ThreadPoolExecutor(12) as pool:
+            busy = pool.submit(c.predict, make_scene(1, n_agents=1))
+            time.sleep(0.1)  # the first forward is running
+            dropped0, forwards0 = _dropped(), len(model.batch_sizes)
+            with pytest.raises(grpc.RpcError) as err:
+                c.predict(make_scene(2, n_agents=1), timeout_s=0.15)
+            assert err.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+            cancelled = c.trajectory.Predict.future(pb.PredictTrajectoriesRequest(scene=make_scene(3, n_agents=1)))
+            time.sleep(0.05)
+            cancelled.cancel()
+            busy.result()
+            time.sleep(0.6)
+            assert _dropped() >= dropped0 + 2  # both dropped before compute ...
+            assert len(model.batch_sizes) == forwards0  # ... and no forward ran for them
+
+            # overload: 6 queued targets at most
+            futures = [pool.submit(c.predict, make_scene(10 + i, n_agents=2)) for i in range(8)]
+            codes = []
+            for f in futures:
+                try:
+                    f.result()
+                    codes.append("OK")
+                except grpc.RpcError as exc:
+                    codes.append(exc.code().name)
+            assert "RESOURCE_EXHAUSTED" in codes and "OK" in codes, codes
+
+            # drain: in-flight work finishes, health turns NOT_SERVING, new work is refused
+            inflight = pool.submit(c.predict, make_scene(30, n_agents=1))
+            time.sleep(0.1)
+            stopping = srv.stop_async(grace_s=5.0)
+            time.sleep(0.05)
+            assert len(inflight.result().agents) == 1
+            stopping.result(10)
+            with pytest.raises(grpc.RpcError) as err:
+                c.predict(make_scene(31), timeout_s=2)
+            assert err.value.code() == grpc.StatusCode.UNAVAILABLE
+    finally:
+        srv.close()
+
+
+@pytest.mark.slow
+def test_subprocess_server_sigterm_drains_and_exits(bundles, tmp_path):
+    cmd = [sys.executable, "-m", "service", "--trajectory-bundle", str(bundles[0]), "--image-bundle",
+           str(bundles[1]), "--grpc-port", "0", "--metrics-port", "0", "--grace-s", "5", "--torch-threads", "1"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ready = json.loads(proc.stdout.readline())
+        assert ready["event"] == "ready"
+        with CuaeClient(ClientConfig(f"127.0.0.1:{ready['grpc_port']}", timeout_s=30)) as c:
+            assert c.health() == "SERVING"
+            assert len(c.predict(make_scene(4)).agents) == 4
+            text = urllib.request.urlopen(f"http://127.0.0.1:{ready['metrics_port']}/metrics", timeout=5).read()
+            assert b'cuae_requests_total{code="OK",method="trajectory.Predict",transport="grpc"}' in text
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
