@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from cuae_proto.v1 import predictor_pb2 as pb
 from fastapi import FastAPI, Header, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
@@ -46,9 +47,10 @@ def load_demo_scenes(path: Path | None) -> list[dict[str, Any]]:
         raise ValueError(f"{path}: cannot read demo scenes ({exc})") from exc
     for i, item in enumerate(items):
         try:
-            convert.proto_from_json(item["request"], pb.PredictTrajectoriesRequest)
-        except (KeyError, InvalidRequest) as exc:
+            msg = convert.proto_from_json(item["request"], pb.PredictTrajectoriesRequest)
+        except (KeyError, TypeError, InvalidRequest) as exc:
             raise ValueError(f"{path}: scene {i} is not a PredictTrajectoriesRequest ({exc})") from exc
+        item["request"] = convert.proto_to_json(msg)  # every field spelled out (proto3 JSON omits zeros)
     return items
 
 
@@ -98,6 +100,14 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
         if isinstance(exc, InvalidRequest):
             body["field"] = exc.field
         return JSONResponse(body, status_code=http_status(exc))
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, exc: RequestValidationError):
+        # without the offending input: it may hold NaN, which JSON cannot carry
+        errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
+                  for e in exc.errors()]
+        field = ".".join(str(x) for x in errors[0]["loc"][1:]) if errors else "body"
+        return JSONResponse({"detail": errors, "field": field}, status_code=422)
 
     @app.middleware("http")
     async def _observe(request: Request, call_next):

@@ -2,7 +2,8 @@
 
 Bodies use the proto field names, so a validated body goes through `google.protobuf.json_format` into the very
 message the gRPC path receives and is converted by the same code (service.convert). Bytes fields are base64.
-NaN and infinity are refused here already (`allow_inf_nan=False`), naming the field in the 422 detail.
+Numbers default to 0 as in proto3 (whose JSON omits zeros); the shared conversion then rejects what is not
+meaningful (e.g. length_m 0). NaN and infinity are refused here already (`allow_inf_nan=False`), naming the field in the 422 detail.
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ class HeaderIn(_Strict):
 
 
 class AgentStateIn(_Strict):
-    t_s: float
-    x_m: float
-    y_m: float
+    t_s: float = 0.0
+    x_m: float = 0.0
+    y_m: float = 0.0
     heading_rad: float = 0.0
     speed_mps: float = 0.0
 
@@ -31,14 +32,14 @@ class AgentStateIn(_Strict):
 class AgentIn(_Strict):
     agent_id: str = Field(min_length=1)
     agent_type: str = "car"
-    length_m: float
-    width_m: float
+    length_m: float = 0.0
+    width_m: float = 0.0
     states: list[AgentStateIn]
 
 
 class Point2In(_Strict):
-    x_m: float
-    y_m: float
+    x_m: float = 0.0
+    y_m: float = 0.0
 
 
 class PolylineIn(_Strict):
