@@ -3,7 +3,8 @@
 Bodies use the proto field names, so a validated body goes through `google.protobuf.json_format` into the very
 message the gRPC path receives and is converted by the same code (service.convert). Bytes fields are base64.
 Numbers default to 0 as in proto3 (whose JSON omits zeros); the shared conversion then rejects what is not
-meaningful (e.g. length_m 0). NaN and infinity are refused here already (`allow_inf_nan=False`), naming the field in the 422 detail.
+meaningful (e.g. length_m 0). NaN and infinity are refused here already (`allow_inf_nan=False`), naming the
+field in the 422 detail.
 """
 
 from __future__ import annotations
