@@ -85,12 +85,12 @@ def _cached_map(path: str):
     return read_map(path).polylines
 
 
-def recording_samples(rec, polylines, cfg: SampleConfig,
-                      only_frame: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+def recording_samples(rec, polylines, cfg: SampleConfig, only_frame: int | None = None,
+                      targets: np.ndarray | None = None) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """All samples of one recording (or of one t0 frame): (arrays per field, meta arrays), stacked over targets."""
     chunks: list[dict[str, np.ndarray]] = []
     meta: dict[str, list] = {k: [] for k in META_FIELDS}
-    for case, t0, tgt in sample_times(rec, cfg, only_frame):
+    for case, t0, tgt in sample_times(rec, cfg, only_frame, targets):
         agents = histories(rec, active_tracks(rec, t0, cfg, case), t0, cfg)
         arrays = build_samples(agents, [str(rec.track_ids[k]) for k in tgt], polylines, cfg)
         fxy, fyaw, fmask = futures(rec, tgt, t0, cfg)

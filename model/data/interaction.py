@@ -268,13 +268,13 @@ def futures(rec: Recording, tracks: np.ndarray, t0: int, cfg: SampleConfig):
     return rec.xy[rows], rec.yaw[rows], mask
 
 
-def sample_times(rec: Recording, cfg: SampleConfig,
-                 only_frame: int | None = None) -> Iterator[tuple[int, int, np.ndarray]]:
+def sample_times(rec: Recording, cfg: SampleConfig, only_frame: int | None = None,
+                 targets: np.ndarray | None = None) -> Iterator[tuple[int, int, np.ndarray]]:
     """(case_id, t0, target tracks) for t0 on the grid t0 % stride == 0 (or just `only_frame`) where some vehicle
-    is observed in every frame t0-H+1 .. t0+F (those vehicles are the targets)."""
+    (or, given `targets` (T,) bool, some selected track) is observed in every frame t0-H+1 .. t0+F."""
     H, F = cfg.history_frames, cfg.future_frames
     cum = np.concatenate([[0], np.cumsum(rec.present)])
-    vehicles = rec.is_vehicle
+    vehicles = rec.is_vehicle if targets is None else np.asarray(targets, dtype=bool)
     for case in rec.cases:
         in_case = np.flatnonzero((rec.case_ids == case) & vehicles & (rec.last_frame - rec.first_frame + 1 >= H + F))
         if len(in_case) == 0:
