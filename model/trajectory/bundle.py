@@ -95,8 +95,11 @@ def _load_mixture(root: Path, files: dict[str, Path]) -> Any:
     return gmm
 
 
-def load_model(path: str | Path) -> tuple[TrajectoryCVAE, Any, dict[str, Any], str]:
-    """(model in eval mode on CPU, mixture or None, manifest, bundle hash); raises BundleError."""
+def load_model(path: str | Path, require_mixture: bool = True) -> tuple[TrajectoryCVAE, Any, dict[str, Any], str]:
+    """(model in eval mode on CPU, mixture or None, manifest, bundle hash); raises BundleError.
+
+    A CXP model needs its fitted mixture unless `require_mixture=False` (training resume, fit-mixture).
+    """
     files = load_bundle_files(path, domain=DOMAIN)
     root = files.path
     try:
@@ -112,7 +115,8 @@ def load_model(path: str | Path) -> tuple[TrajectoryCVAE, Any, dict[str, Any], s
     check_state_dict(model, files.state_dict, str(root / "weights.safetensors"))
     model.eval()
     mixture = None
-    if cfg.inference.method == "cxp":
+    has_mixture = any(name.startswith(MIXTURE_STEM) for name in files.extra_files)
+    if cfg.inference.method == "cxp" and (require_mixture or has_mixture):
         mixture = _load_mixture(root, files.extra_files)
     return model, mixture, files.manifest, files.bundle_hash
 

@@ -84,7 +84,7 @@ class TrajectoryCVAE(nn.Module):
         T = out.xy.shape[1]
         return out.xy.view(B, S, T, 2), out.yaw.view(B, S, T)
 
-    def forward_train(self, batch: TrajectoryBatch, generator: torch.Generator) -> TrainOutputs:
+    def forward(self, batch: TrajectoryBatch, generator: torch.Generator) -> TrainOutputs:
         """Posterior path with the training sampling; the prior is only needed for the KL term."""
         self.check_batch(batch)
         cond = self.condition(batch)

@@ -115,14 +115,17 @@ def _cxp_latents(cfg: ModelConfig, dist: LatentDist, mixture, seeds: list[int]) 
     cut = select_condition_point(mixture, points, mode=cfg.inference.cxp_cut)  # (B, D)
     conditional = condition_gmm(mixture, cut, cond_dims="last")
     z = sample_conditional(conditional, [s ^ 0x5A5A5A5A for s in seeds], cfg.inference.cxp_samples)
-    return z.to(dist.mu.dtype)
+    return z.to(device=dist.mu.device, dtype=dist.mu.dtype)
 
 
 @torch.no_grad()
 def predict_modes(
-    model: TrajectoryCVAE, batch: TrajectoryBatch, mixture=None, path: str = "prior"
+    model: TrajectoryCVAE, batch: TrajectoryBatch, mixture=None, path: str = "prior", method: str | None = None
 ) -> ModePrediction:
-    """Modes for `batch` from the prior (serving) or the posterior ("posterior", needs fut_* filled)."""
+    """Modes for `batch` from the prior (serving) or the posterior ("posterior", needs fut_* filled).
+
+    `method` overrides the config's inference method (e.g. "clusters" for a CXP model before its mixture is fitted).
+    """
     cfg = model.cfg
     model.check_batch(batch)
     cond = model.condition(batch)
@@ -133,7 +136,7 @@ def predict_modes(
     else:
         dist = model.prior(cond)
     seeds = sample_seeds(batch)
-    method = cfg.inference.method
+    method = method or cfg.inference.method
     if method == "cxp" and path == "prior":
         if mixture is None:
             raise ValueError(f"model {cfg.name} uses CXP inference but no fitted mixture was given (run fit-mixture)")
@@ -157,30 +160,16 @@ def predict_modes(
 def latent_pairs(model: TrajectoryCVAE, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
     """[posterior; prior] latent pairs (B*K, 2D) for the CXP fit (reference section 3).
 
-    Both are sampled the way the model samples in training (sigma points or random draws). Pairing: each
-    posterior point k is paired with prior point k when both are sigma points (same axis and sign, so the
-    pairing is the natural one); random draws are paired greedily by nearest neighbour (a deterministic
-    stand-in for the authors' search over 1000 random permutations).
+    Both are sampled the way the model samples in training (sigma points or random draws). Pairing: sigma points
+    by index (posterior point k with prior point k: same axis and sign); random draws by the authors' search over
+    1000 random permutations (model.expost.cxp_pairs).
     """
+    from model.expost import cxp_pairs
+
     cond = model.condition(batch)
     post = model.posterior(cond, batch)
     prior = model.prior(cond)
     zq = model.sample_train(post, generator)[:, 0]  # (B, K, D)
     zp = model.sample_train(prior, generator)[:, 0]
-    if model.cfg.sampling.method == "random":
-        zp = _greedy_pair(zq, zp)
-    return torch.cat([zq, zp], -1).reshape(-1, 2 * zq.shape[-1])
-
-
-def _greedy_pair(zq: torch.Tensor, zp: torch.Tensor) -> torch.Tensor:
-    """Reorder zp (B, K, D) so that zp[:, k] is a close, unused partner of zq[:, k] (greedy on distance)."""
-    B, K, _ = zq.shape
-    dist = torch.cdist(zq, zp)  # (B, K, K)
-    out = torch.empty_like(zp)
-    used = torch.zeros(B, K, dtype=torch.bool, device=zp.device)
-    ar = torch.arange(B, device=zp.device)
-    for k in range(K):
-        j = dist[:, k].masked_fill(used, float("inf")).argmin(-1)  # (B,)
-        out[:, k] = zp[ar, j]
-        used[ar, j] = True
-    return out
+    pairing = "index" if model.cfg.sampling.method == "sigma" else "permutations"
+    return cxp_pairs(zq, zp, generator, pairing=pairing)

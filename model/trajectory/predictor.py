@@ -31,7 +31,7 @@ class TrajectoryPredictor:
     ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
-        self.mixture = mixture.to(self.device) if mixture is not None else None
+        self.mixture = mixture  # FittedGMM (float64, CPU) or None; conditioning runs on its device
         self.cfg: ModelConfig = model.cfg
         self._version = version
         self._bundle_hash = bundle_hash

@@ -1,0 +1,1 @@
+"""`cuae train|fit-mixture|evaluate` subcommand modules (configure(parser) / run(args) -> int)."""

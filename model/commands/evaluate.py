@@ -1,0 +1,80 @@
+"""`cuae evaluate --bundle B --data D`: minADE6, minFDE6, miss rate, mixture- and winner-NLL at 1/2/3 s, weight
+calibration, overall and per scenario, on the validation split. `--baseline constant_velocity` evaluates the
+constant-velocity baseline with the same code. Prints a table, writes the JSON (--out, default
+<bundle>/eval_<split>.json) and prints it as the last stdout line. Image bundles go to model.image.commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from cuae_cli.common import UsageError, emit_json
+from model.commands.common import add_data_flags, add_image_flags, cache_path, delegate_image, open_split, set_threads
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--bundle", help="bundle directory")
+    parser.add_argument("--baseline", choices=["constant_velocity"], help="evaluate a baseline instead of a bundle")
+    add_data_flags(parser)
+    parser.add_argument("--split", default="val", choices=["val", "train"])
+    parser.add_argument("--max-samples", type=int, help="evaluate a fixed seeded subset")
+    parser.add_argument("--batch-size", type=int, default=128)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", help="results JSON path")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--quick", action="store_true", help="evaluate 256 samples")
+    parser.add_argument("--no-progress", action="store_true")
+    add_image_flags(parser, "evaluate")
+
+
+def _predictor(args: argparse.Namespace):
+    from model.checkpoint import BundleError
+    from model.trajectory.bundle import load_bundle
+
+    if args.baseline:
+        from model.trajectory.baselines import ConstantVelocityPredictor
+
+        return ConstantVelocityPredictor(), "constant_velocity"
+    try:
+        return load_bundle(args.bundle, device=args.device), args.bundle
+    except BundleError as exc:
+        raise UsageError(f"--bundle: {exc}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.bundle and not args.baseline:
+        raise UsageError("give --bundle DIR or --baseline constant_velocity")
+    if args.bundle:
+        from model.checkpoint import BundleError
+        from model.trajectory.bundle import bundle_domain
+
+        try:
+            if bundle_domain(args.bundle) == "image":
+                return delegate_image("evaluate", args)
+        except BundleError as exc:
+            raise UsageError(f"--bundle: {exc}") from None
+    from model.trajectory.evaluate import evaluate_predictor, format_report
+
+    set_threads(args.threads)
+    predictor, label = _predictor(args)
+    default_cache = Path(args.bundle).parent / "cache" if args.bundle else Path("runs/eval_cache")
+    ds = open_split(cache_path(args, default_cache), args.split)
+    max_samples = args.max_samples or (256 if args.quick else None)
+    try:
+        result = evaluate_predictor(predictor, ds, max_samples=max_samples, batch_size=args.batch_size,
+                                    seed=args.seed, progress=not args.no_progress, scenarios=ds.scenarios)
+    except ValueError as exc:
+        raise UsageError(f"evaluation of {label}: {exc}") from None
+    result["model"] = predictor.info
+    result["split"] = args.split
+    print(format_report(result, f"{label} on {args.split} ({result['count']} samples)"), flush=True)
+    out = Path(args.out) if args.out else (Path(args.bundle) / f"eval_{args.split}.json" if args.bundle else None)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2, sort_keys=True, default=float))
+        result["written"] = str(out)
+    emit_json(result)
+    return 0
