@@ -34,11 +34,17 @@ from service.settings import Settings
 GRID_TOLERANCE = 0.25  # a state's t_s may be off the model's time grid by this fraction of dt_s
 IMAGE_SIZE = 64
 MAX_IMAGE_SIDE = 4096  # pixels; larger images are refused before decoding the pixels
+# physical ranges (beyond them a number is a unit or encoding error, and would overflow the features)
+RANGES = {"t_s": 1e4, "x_m": 1e7, "y_m": 1e7, "heading_rad": 1e3, "speed_mps": 150.0, "length_m": 50.0,
+          "width_m": 50.0}
 
 
 def _finite(value: float, field: str) -> float:
     if not math.isfinite(value):
         raise InvalidRequest(field, f"must be a finite number, got {value}")
+    bound = RANGES.get(field.rsplit(".", 1)[-1])
+    if bound is not None and abs(value) > bound:
+        raise InvalidRequest(field, f"{value} is outside [-{bound:g}, {bound:g}]")
     return value
 
 
@@ -111,9 +117,10 @@ def _map_from_proto(ctx: pb.MapContext, maps: dict[str, MapPolylines], limits: S
             raise InvalidRequest(f"{where}.points", f"{len(line.points)} points; need 2 to "
                                                     f"{limits.max_points_per_polyline}")
         pts = np.array([(p.x_m, p.y_m) for p in line.points], dtype=np.float64)
-        if not np.isfinite(pts).all():
-            bad = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
-            raise InvalidRequest(f"{where}.points[{bad}]", "must be finite numbers")
+        ok = np.isfinite(pts).all(axis=1) & (np.abs(pts) <= RANGES["x_m"]).all(axis=1)
+        if not ok.all():
+            bad = int(np.flatnonzero(~ok)[0])
+            raise InvalidRequest(f"{where}.points[{bad}]", f"must be finite numbers within +-{RANGES['x_m']:g} m")
         polylines.append(pts)
         types.append(MAP_TYPES.index(line.type))
     return MapPolylines(polylines, types)
