@@ -95,19 +95,22 @@ def _leaving(vehicle, spec: ScenarioSpec) -> bool:
     return (vehicle.lane_index[1] in spec.destinations and s >= lane.length - 5.0) or vehicle.crashed
 
 
-def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int) -> list[tuple]:
+def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int, warmup_s: float = WARMUP_S) -> list[tuple]:
     """Run the traffic; return rows (track_id, t_index, x, y, vx, vy, psi, length, width) after the warm-up."""
     rng = np.random.default_rng(seed)
     env, road = _make_road(spec, seed)
-    ids: dict[int, int] = {}
+    ids: dict = {}  # vehicle object -> track id
     rows = []
-    n_frames = int(round((WARMUP_S + seconds) / DT_S))
-    warm = int(round(WARMUP_S / DT_S))
+    n_frames = int(round((warmup_s + seconds) / DT_S))
+    warm = int(round(warmup_s / DT_S))
     next_id = 1
     for frame in range(n_frames):
         for entry in spec.entries:
             if rng.uniform() < spec.arrivals_per_s * DT_S:
-                _spawn(road, spec, rng, entry)
+                vehicle = _spawn(road, spec, rng, entry)
+                if vehicle is not None:
+                    ids[vehicle] = next_id  # keyed by the object itself: id() values are reused after removal
+                    next_id += 1
         for _ in range(SUBSTEPS):
             road.act()
             road.step(DT_S / SUBSTEPS)
@@ -115,14 +118,10 @@ def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int) -> list[tuple]
         if frame < warm:
             continue
         for v in road.vehicles:
-            key = id(v)
-            if key not in ids:
-                ids[key] = next_id
-                next_id += 1
             x, y = v.position * MIRROR + OFFSET_M
             vx, vy = v.velocity * MIRROR
             psi = (-v.heading + math.pi) % (2 * math.pi) - math.pi
-            rows.append((ids[key], frame - warm, x, y, vx, vy, psi, v.LENGTH, v.WIDTH))
+            rows.append((ids[v], frame - warm, x, y, vx, vy, psi, v.LENGTH, v.WIDTH))
     env.close()
     return rows
 
@@ -203,10 +202,11 @@ def write_map(road, path: Path, step_m: float = 2.0) -> Path:
 
 
 def simulate(out_dir, minutes: float, seed: int, scenarios=("intersection", "roundabout", "merge"),
-             recording_s: float = RECORDING_S) -> dict:
+             recording_s: float = RECORDING_S, warmup_s: float = WARMUP_S) -> dict:
     """Simulate `minutes` of traffic per scenario and write maps and recordings under out_dir.
 
-    Returns a summary: per scenario the files, tracks and rows written.
+    Each scenario runs `warmup_s` unrecorded seconds first (the roads start empty), then is cut into files of
+    `recording_s`. Returns a summary: per scenario the files, tracks and rows written.
     """
     out_dir = Path(out_dir)
     summary: dict = {"out": str(out_dir), "seed": seed, "minutes": minutes, "scenarios": {}}
@@ -215,7 +215,7 @@ def simulate(out_dir, minutes: float, seed: int, scenarios=("intersection", "rou
             raise ValueError(f"unknown scenario {name!r} (choose from {list(SCENARIOS)})")
         spec = SCENARIOS[name]
         sub_seed = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
-        rows = _simulate_rows(spec, 60.0 * minutes, sub_seed)
+        rows = _simulate_rows(spec, 60.0 * minutes, sub_seed, warmup_s)
         env, road = _make_road(spec, sub_seed)
         write_map(road, out_dir / "maps" / f"{spec.name}.osm")
         env.close()
