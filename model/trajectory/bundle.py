@@ -77,7 +77,7 @@ def save_bundle(
             domain=DOMAIN,
             name=cfg.name,
             config=cfg.to_dict(),
-            state_dict=model.state_dict(),
+            state_dict={k: v.float() if v.is_floating_point() else v for k, v in model.state_dict().items()},
             extra_files=extra_files,
             extra=extra,
         )

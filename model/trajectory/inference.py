@@ -20,6 +20,7 @@ Methods (`inference.method`) and how weights and covariances are formed:
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -34,6 +35,8 @@ from model.trajectory.heads import LatentDist
 from model.trajectory.losses import component_moments
 from model.types import ModePrediction
 
+QUANTUM_M = 1e-6  # float64 decodes are rounded to this grid before any discrete choice (clustering)
+LATENT_QUANTUM = 1e-9  # prior latents are rounded to this grid before the CXP cut is chosen
 _SEED_FIELDS = ("hist_xy", "hist_yaw", "hist_speed", "hist_mask", "size", "speed", "agent_type")
 
 
@@ -82,6 +85,23 @@ def sample_conditional(mixture, seeds: list[int], n: int) -> torch.Tensor:
     return mu + (L @ noise[..., None])[..., 0]
 
 
+def cast_batch(batch: TrajectoryBatch, dtype: torch.dtype) -> TrajectoryBatch:
+    """The batch with every float32 field in `dtype` (float64 origins, ints and masks unchanged)."""
+    if dtype == torch.float32:
+        return batch
+    changed = {
+        f.name: getattr(batch, f.name).to(dtype)
+        for f in dataclasses.fields(batch)
+        if f.name != "meta" and getattr(batch, f.name).dtype == torch.float32
+    }
+    return dataclasses.replace(batch, **changed)
+
+
+def quantize(x: torch.Tensor, quantum: float) -> torch.Tensor:
+    """Round float64 values to a grid so that last-bit differences (batch-dependent kernels) vanish."""
+    return torch.round(x / quantum) * quantum if x.dtype == torch.float64 else x
+
+
 def _raw_modes(cfg: ModelConfig, xy: torch.Tensor, yaw: torch.Tensor) -> ModePrediction:
     B, K, T, _ = xy.shape
     var = cfg.inference.raw_sigma_m**2
@@ -110,7 +130,7 @@ def _gmm_modes(cfg: ModelConfig, xy: torch.Tensor, dist: LatentDist) -> ModePred
 def _cxp_latents(cfg: ModelConfig, dist: LatentDist, mixture, seeds: list[int]) -> torch.Tensor:
     from model.expost import condition_gmm, select_condition_point
 
-    prior_pts = infer_latents(cfg, dist, seeds)[:, 0]  # (B, K, D)
+    prior_pts = quantize(infer_latents(cfg, dist, seeds)[:, 0], LATENT_QUANTUM)  # (B, K, D)
     points = prior_pts.to(mixture.means.dtype)
     cut = select_condition_point(mixture, points, mode=cfg.inference.cxp_cut)  # (B, D)
     conditional = condition_gmm(mixture, cut, cond_dims="last")
@@ -128,6 +148,7 @@ def predict_modes(
     """
     cfg = model.cfg
     model.check_batch(batch)
+    batch = cast_batch(batch, next(model.parameters()).dtype)
     cond = model.condition(batch)
     if path == "posterior":
         if not bool(batch.fut_mask.any(-1).all()):
@@ -145,6 +166,7 @@ def predict_modes(
         z4 = infer_latents(cfg, dist, seeds)  # (B, C, K, D)
         z = z4.reshape(z4.shape[0], -1, z4.shape[-1])
     xy, yaw = model.decode(cond, z, batch)  # (B, S, T, 2)
+    xy, yaw = quantize(xy, QUANTUM_M), quantize(yaw, QUANTUM_M)
     if method == "raw":
         return _raw_modes(cfg, xy, yaw)
     if method in ("clusters", "cxp"):

@@ -3,7 +3,10 @@
 The service codes against this class: `.predict(batch)` (prior path, the prediction), `.reconstruct(batch)`
 (posterior path, needs the ground-truth future), `.sample_config` (what `build_samples` must use), `.info`
 and `.device`. Outputs are deterministic: bit-identical on repeated calls, and independent of the batch a
-target is in (see model.trajectory.inference for how latents are chosen).
+target is in (see model.trajectory.inference for how latents are chosen). For the batch independence, the network
+runs in float64 (`precision`, default) and decodes are rounded to 1 um before clustering: float32 kernels give
+last-bit differences between batch sizes, and near-ties of symmetric sigma points in k-means would amplify them into
+different clusters. Outputs are float32.
 """
 
 from __future__ import annotations
@@ -28,9 +31,12 @@ class TrajectoryPredictor:
         version: str = "",
         bundle_hash: str = "",
         device: str | torch.device = "cpu",
+        precision: str = "float64",
     ) -> None:
+        if precision not in ("float64", "float32"):
+            raise ValueError(f"precision must be 'float64' or 'float32', got {precision!r}")
         self.device = torch.device(device)
-        self.model = model.to(self.device).eval()
+        self.model = model.to(self.device, getattr(torch, precision)).eval()
         self.mixture = mixture  # FittedGMM (float64, CPU) or None; conditioning runs on its device
         self.cfg: ModelConfig = model.cfg
         self._version = version
@@ -57,7 +63,8 @@ class TrajectoryPredictor:
 
     def _run(self, batch: TrajectoryBatch, path: str) -> ModePrediction:
         self.model.eval()
-        return predict_modes(self.model, batch.to(self.device), self.mixture, path=path)
+        out = predict_modes(self.model, batch.to(self.device), self.mixture, path=path)
+        return ModePrediction(out.xy.float(), out.yaw.float(), out.cov.float(), out.prob.float(), method=out.method)
 
     def predict(self, batch: TrajectoryBatch) -> ModePrediction:
         """M weighted modes from the prior path (serving)."""

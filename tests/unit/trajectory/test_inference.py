@@ -1,0 +1,99 @@
+import dataclasses
+
+import pytest
+import torch
+
+from model.trajectory.bundle import init_model
+from model.trajectory.config import get_variant
+from model.trajectory.inference import per_sample_normal, predict_modes, sample_seeds
+from model.trajectory.predictor import TrajectoryPredictor
+from model.trajectory.synthetic import synthetic_batch
+
+from .conftest import SMALL
+
+
+def _predictor(name: str, mixture=None) -> TrajectoryPredictor:
+    return TrajectoryPredictor(init_model(get_variant(name), 0), mixture)
+
+
+@pytest.mark.parametrize("name", ["tiny", "tiny_cvae", "tiny_gmm"])
+def test_modes_are_valid_and_deterministic(name, batch):
+    pred = _predictor(name)
+    a, b = pred.predict(batch), pred.predict(batch)
+    M = pred.info["num_modes"]
+    assert a.xy.shape == (6, M, 30, 2) and a.cov.shape == (6, M, 30, 2, 2) and a.yaw.shape == (6, M, 30)
+    assert torch.allclose(a.prob.sum(-1), torch.ones(6), atol=1e-6) and bool((a.prob >= 0).all())
+    assert bool((torch.linalg.eigvalsh(a.cov) > 0).all())
+    for field in ("xy", "yaw", "cov", "prob"):
+        assert torch.equal(getattr(a, field), getattr(b, field))
+
+
+@pytest.mark.parametrize("name", ["tiny", "tiny_cvae", "tiny_gmm"])
+def test_a_target_alone_or_in_a_batch_agrees(name, batch):
+    pred = _predictor(name)
+    full = pred.predict(batch)
+    for i in (0, 4):
+        alone = pred.predict(batch.index([i]))
+        assert (full.xy[i] - alone.xy[0]).abs().max() < 1e-5
+        assert torch.allclose(full.prob[i], alone.prob[0], atol=1e-6)
+    reordered = pred.predict(batch.index([5, 2]))
+    assert (full.xy[[5, 2]] - reordered.xy).abs().max() < 1e-5
+
+
+def test_padding_does_not_change_predictions():
+    from model.data.batch import SampleConfig
+
+    small = synthetic_batch(3, torch.Generator().manual_seed(4), SMALL)
+    big = synthetic_batch(3, torch.Generator().manual_seed(4), SampleConfig(max_neighbours=20, max_segments=30))
+    pred = _predictor("tiny")
+    assert (pred.predict(small).xy - pred.predict(big).xy).abs().max() < 1e-5
+
+
+def test_per_sample_seeds_depend_on_the_sample_only(batch):
+    seeds = sample_seeds(batch)
+    assert len(set(seeds)) == 6
+    assert sample_seeds(batch.index([3]))[0] == seeds[3]
+    noise = per_sample_normal(seeds, (2, 3), torch.zeros(1))
+    assert torch.equal(noise[3], per_sample_normal([seeds[3]], (2, 3), torch.zeros(1))[0])
+
+
+def test_reconstruct_uses_the_posterior_and_needs_the_future(batch):
+    pred = _predictor("tiny")
+    rec = pred.reconstruct(batch)
+    assert rec.xy.shape == (6, 6, 30, 2)
+    assert not torch.allclose(rec.xy, pred.predict(batch).xy)
+    no_future = dataclasses.replace(batch, fut_mask=torch.zeros_like(batch.fut_mask))
+    with pytest.raises(ValueError, match="ground-truth future"):
+        pred.reconstruct(no_future)
+
+
+def test_cxp_inference_with_a_fitted_mixture(batch):
+    from model.expost import EMConfig, fit_gmm
+    from model.trajectory.inference import latent_pairs
+
+    model = init_model(get_variant("tiny_cxp"), 0).eval()
+    pairs = latent_pairs(model, batch, torch.Generator().manual_seed(0))
+    assert pairs.shape == (6 * 17, 16)
+    gmm = fit_gmm(pairs.double(), EMConfig(n_components=3, max_iter=5), torch.Generator().manual_seed(0))
+    pred = TrajectoryPredictor(model, gmm)
+    out = pred.predict(batch)
+    assert out.method == "cxp+clusters" and out.xy.shape == (6, 6, 30, 2)
+    assert torch.equal(out.xy, pred.predict(batch).xy)
+    assert (out.xy[2] - pred.predict(batch.index([2])).xy[0]).abs().max() < 1e-5
+    with pytest.raises(ValueError, match="mixture"):
+        predict_modes(model, batch, None)
+
+
+def test_info_fields():
+    info = _predictor("tiny").info
+    assert info["latent_method"] == "sigma" and info["inference"] == "clusters" and info["num_modes"] == 6
+    assert set(info) >= {"name", "variant", "version", "bundle_hash", "latent_dim", "device"}
+
+
+def test_history_length_mismatch_is_refused():
+    from model.data.batch import SampleConfig
+
+    b = synthetic_batch(2, torch.Generator().manual_seed(0), SampleConfig(history_frames=8, max_neighbours=4,
+                                                                           max_segments=4))
+    with pytest.raises(ValueError, match="history_frames=10"):
+        _predictor("tiny").predict(b)

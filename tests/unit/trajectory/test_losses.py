@@ -1,0 +1,113 @@
+import math
+
+import numpy as np
+import torch
+
+from model.trajectory.config import get_variant
+from model.trajectory.cvae import TrainOutputs
+from model.trajectory.heads import LatentDist
+from model.trajectory.losses import cluster_moments, component_moments, compute_loss, trajectory_nll
+
+
+def _outputs(xy: torch.Tensor, C: int = 1, D: int = 2) -> TrainOutputs:
+    B = xy.shape[0]
+    zeros = torch.zeros(B, C, D)
+    dist = LatentDist(zeros, zeros, torch.full((B, C), -math.log(C)))
+    return TrainOutputs(dist, dist, torch.zeros(B, C, xy.shape[2], D), xy)
+
+
+def test_trajectory_nll_by_hand():
+    pred = torch.tensor([[[[1.0, 0.0], [0.0, 2.0]]]])  # (B=1, K=1, T=2, 2)
+    gt = torch.zeros(1, 2, 2)
+    mask = torch.tensor([[True, True]])
+    # per axis 0.5 d^2 + 0.5 log 2 pi, four axes
+    expected = 0.5 * (1 + 4) + 4 * 0.5 * math.log(2 * math.pi)
+    assert math.isclose(float(trajectory_nll(pred, gt, 1.0, mask)), expected, rel_tol=1e-6)
+    masked = trajectory_nll(pred, gt, 1.0, torch.tensor([[True, False]]))
+    assert math.isclose(float(masked), 0.5 + 2 * 0.5 * math.log(2 * math.pi), rel_tol=1e-6)
+    # std 2: d^2 / 8 + log 2 + 0.5 log 2 pi per axis
+    s2 = trajectory_nll(pred, gt, 2.0, mask)
+    assert math.isclose(float(s2), 5 / 8 + 4 * (math.log(2) + 0.5 * math.log(2 * math.pi)), rel_tol=1e-6)
+
+
+def test_rec_samples_vs_rec_dist_by_hand():
+    T = 30
+    xy = torch.zeros(1, 1, 2, T, 2)
+    xy[0, 0, 0, :, 0] = 1.0  # two samples at +1 and -1 m: the mean is exact, each sample is 1 m off
+    xy[0, 0, 1, :, 0] = -1.0
+    gt, mask = torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool)
+    const = 2 * T * 0.5 * math.log(2 * math.pi)
+    _, samples = compute_loss(get_variant("cvae_k6"), _outputs(xy), gt, mask)
+    _, dist = compute_loss(get_variant("cuae_k6"), _outputs(xy), gt, mask)
+    assert math.isclose(samples["rec"], 0.5 * T + const, rel_tol=1e-5)
+    assert math.isclose(dist["rec"], const, rel_tol=1e-5)
+    assert samples["kl"] == 0.0
+
+
+def test_cluster_moments_match_numpy(gen):
+    xy = torch.randn(2, 9, 4, 2, generator=gen)
+    labels = torch.tensor([[0, 0, 1, 1, 1, 2, 0, 1, 2], [0, 1, 1, 1, 1, 1, 1, 1, 1]])
+    mean, std, counts = cluster_moments(xy, labels, 3)
+    a = xy.numpy()
+    for b in range(2):
+        for m in range(3):
+            sel = labels[b].numpy() == m
+            assert counts[b, m] == sel.sum()
+            if sel.sum() == 0:
+                continue
+            assert np.allclose(mean[b, m].numpy(), a[b, sel].mean(0), atol=1e-6)
+            if sel.sum() > 1:
+                assert np.allclose(std[b, m].numpy(), a[b, sel].std(0, ddof=1), atol=1e-5)
+
+
+def test_cluster_wta_loss_is_the_best_cluster_and_mean_is_the_average():
+    T = 30
+    xy = torch.zeros(1, 1, 12, T, 2)
+    xy[0, 0, :6, :, 0] = 0.05 * torch.arange(6.0)[:, None]  # a cluster near the ground truth
+    xy[0, 0, 6:, :, 0] = 10.0 + 0.05 * torch.arange(6.0)[:, None]  # a far cluster
+    gt, mask = torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool)
+    cfg = get_variant("cuae_clusters")
+    cfg = cfg.replace(inference=cfg.inference.__class__(method="clusters", num_modes=2))
+    _, wta = compute_loss(cfg, _outputs(xy), gt, mask)
+    _, mean = compute_loss(cfg.replace(loss=cfg.loss.__class__(rec="clusters_mean")), _outputs(xy), gt, mask)
+    near = trajectory_nll(xy[0, 0, :6].mean(0)[None], gt, 0.1, mask)  # std clamps at 0.1
+    assert math.isclose(wta["rec"], float(near), rel_tol=1e-4)
+    assert mean["rec"] > 100 * wta["rec"]
+
+
+def test_gmm_loss_terms_by_hand():
+    T, C, K = 30, 2, 4
+    xy = torch.zeros(1, C, K, T, 2)
+    xy[0, 1] += 5.0  # component 1 is 5 m off in x and y; component 0 is exact with zero spread
+    gt, mask = torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool)
+    cfg = get_variant("gmm_cuae")
+    out = _outputs(xy, C=C)
+    _, logs = compute_loss(cfg, out, gt, mask)
+    var = cfg.loss.gmm_min_var_m2  # the winner (component 0) has covariance var * I and zero error
+    nll = math.log(2 * math.pi) + math.log(var)
+    assert math.isclose(logs["nll_winner"], nll, rel_tol=1e-5)
+    w = np.array([0.5, 0.5])
+    target = np.array([1 - 1e-6 + 1e-6 / 2, 1e-6 / 2])
+    kl_onehot = float((w * np.log(w / target)).sum())
+    assert math.isclose(logs["kl_onehot"], kl_onehot, rel_tol=1e-4)
+    assert math.isclose(logs["rec"], cfg.loss.rec_weight * nll + kl_onehot, rel_tol=1e-4)
+    assert logs["kl"] == 0.0  # identical posterior and prior
+
+
+def test_component_moments_population_covariance():
+    xy = torch.tensor([[[[[1.0, 0.0]], [[-1.0, 0.0]]]]])  # (1, 1, 2, 1, 2)
+    c, cov = component_moments(xy, 0.0)
+    assert torch.allclose(c, torch.zeros(1, 1, 1, 2))
+    assert torch.allclose(cov[0, 0, 0], torch.tensor([[1.0, 0.0], [0.0, 0.0]]))
+
+
+def test_kl_term_matches_torch_distributions(gen):
+    mu_q, lv_q, mu_p, lv_p = (torch.randn(3, 1, 4, generator=gen) for _ in range(4))
+    xy = torch.zeros(3, 1, 6, 30, 2)
+    out = TrainOutputs(LatentDist(mu_q, lv_q, torch.zeros(3, 1)), LatentDist(mu_p, lv_p, torch.zeros(3, 1)),
+                       torch.zeros(3, 1, 6, 4), xy)
+    _, logs = compute_loss(get_variant("cvae_k6"), out, torch.zeros(3, 30, 2), torch.ones(3, 30, dtype=torch.bool))
+    q = torch.distributions.Normal(mu_q, torch.exp(0.5 * lv_q))
+    p = torch.distributions.Normal(mu_p, torch.exp(0.5 * lv_p))
+    ref = torch.distributions.kl_divergence(q, p).sum(-1).mean()
+    assert math.isclose(logs["kl_raw"], float(ref), rel_tol=1e-5)
