@@ -41,9 +41,14 @@ class ClusterResult:
     labels: torch.Tensor  # (B, K) long
 
 
-def _sqdist(x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-    """(B, K, M) squared Euclidean distances between x (B, K, F) and c (B, M, F), clamped at 0."""
-    d = (x * x).sum(-1, keepdim=True) - 2.0 * x @ c.transpose(1, 2) + (c * c).sum(-1).unsqueeze(1)
+def _sqdist(x: torch.Tensor, c: torch.Tensor, x_sq: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, K, M) squared Euclidean distances between x (B, K, F) and c (B, M, F), clamped at 0.
+
+    x_sq: (B, K, 1) precomputed squared norms of x (computed here when None).
+    """
+    if x_sq is None:
+        x_sq = (x * x).sum(-1, keepdim=True)
+    d = torch.baddbmm(x_sq + (c * c).sum(-1).unsqueeze(1), x, c.transpose(1, 2), alpha=-2.0)
     return d.clamp_min(0.0)
 
 
@@ -60,15 +65,15 @@ def _draw(weights: torch.Tensor, n: int, generator: torch.Generator) -> torch.Te
     return torch.multinomial(w.to(generator.device), n, replacement=True, generator=generator).to(weights.device)
 
 
-def _init_kmeanspp(x: torch.Tensor, M: int, generator: torch.Generator) -> torch.Tensor:
+def _init_kmeanspp(x: torch.Tensor, x_sq: torch.Tensor, M: int, generator: torch.Generator) -> torch.Tensor:
     B, K, _ = x.shape
     n_trials = 2 + int(math.log(M))
     first = _draw(torch.ones(B, K, device=x.device), 1, generator)
     centres = [_gather_points(x, first)]
-    closest = _sqdist(x, centres[0]).squeeze(-1)  # (B, K)
+    closest = _sqdist(x, centres[0], x_sq).squeeze(-1)  # (B, K)
     for _ in range(1, M):
         cand = _draw(closest, n_trials, generator)  # (B, L)
-        d_cand = _sqdist(x, _gather_points(x, cand))  # (B, K, L)
+        d_cand = _sqdist(x, _gather_points(x, cand), x_sq)  # (B, K, L)
         pot = torch.minimum(closest.unsqueeze(-1), d_cand).sum(1)  # (B, L)
         best = pot.argmin(-1, keepdim=True)  # (B, 1)
         chosen = cand.gather(1, best)
@@ -77,15 +82,15 @@ def _init_kmeanspp(x: torch.Tensor, M: int, generator: torch.Generator) -> torch
     return torch.cat(centres, dim=1)
 
 
-def _init_farthest(x: torch.Tensor, M: int) -> torch.Tensor:
-    first = _sqdist(x, x.mean(1, keepdim=True)).squeeze(-1).argmin(-1, keepdim=True)  # (B, 1)
+def _init_farthest(x: torch.Tensor, x_sq: torch.Tensor, M: int) -> torch.Tensor:
+    first = _sqdist(x, x.mean(1, keepdim=True), x_sq).squeeze(-1).argmin(-1, keepdim=True)  # (B, 1)
     centres = [_gather_points(x, first)]
-    closest = _sqdist(x, centres[0]).squeeze(-1)
+    closest = _sqdist(x, centres[0], x_sq).squeeze(-1)
     for _ in range(1, M):
         nxt = closest.argmax(-1, keepdim=True)
         c = _gather_points(x, nxt)
         centres.append(c)
-        closest = torch.minimum(closest, _sqdist(x, c).squeeze(-1))
+        closest = torch.minimum(closest, _sqdist(x, c, x_sq).squeeze(-1))
     return torch.cat(centres, dim=1)
 
 
@@ -97,12 +102,14 @@ def _update_centres(x: torch.Tensor, labels: torch.Tensor, old: torch.Tensor, M:
     return centres, counts
 
 
-def _reseed_empty(x: torch.Tensor, labels: torch.Tensor, centres: torch.Tensor, counts: torch.Tensor) -> tuple:
+def _reseed_empty(
+    x: torch.Tensor, x_sq: torch.Tensor, labels: torch.Tensor, centres: torch.Tensor, counts: torch.Tensor
+) -> tuple:
     """Move each empty cluster to the point farthest from its assigned centre (distinct points per cluster)."""
     empty = counts == 0  # (B, M)
     if not bool(empty.any()):
         return centres, labels
-    d_own = _sqdist(x, centres).gather(2, labels.unsqueeze(-1)).squeeze(-1)  # (B, K)
+    d_own = _sqdist(x, centres, x_sq).gather(2, labels.unsqueeze(-1)).squeeze(-1)  # (B, K)
     n_empty = int(empty.sum(-1).max())
     far = d_own.topk(min(n_empty, x.shape[1]), dim=-1)  # (B, E)
     rank = empty.long().cumsum(-1) - 1  # (B, M) position among the empty clusters
@@ -111,7 +118,7 @@ def _reseed_empty(x: torch.Tensor, labels: torch.Tensor, centres: torch.Tensor, 
     usable = empty & (far.values.gather(1, rank) > 0)
     new_c = _gather_points(x, pick)
     centres = torch.where(usable.unsqueeze(-1), new_c, centres)
-    labels = _sqdist(x, centres).argmin(-1)
+    labels = _sqdist(x, centres, x_sq).argmin(-1)
     return centres, labels
 
 
@@ -140,28 +147,29 @@ def kmeans(
         raise ValueError(f"M must be in [1, K={K}]; got M={M}")
     if not bool(torch.isfinite(x).all()):
         raise ValueError("kmeans: x contains non-finite values")
+    x_sq = (x * x).sum(-1, keepdim=True)  # (B, K, 1)
     if init == "kmeans++":
         if generator is None:
             raise ValueError("kmeans init 'kmeans++' needs an explicit torch.Generator (or use init='farthest')")
-        centres = _init_kmeanspp(x, M, generator)
+        centres = _init_kmeanspp(x, x_sq, M, generator)
     elif init == "farthest":
-        centres = _init_farthest(x, M)
+        centres = _init_farthest(x, x_sq, M)
     else:
         raise ValueError(f"init must be 'kmeans++' or 'farthest'; got {init!r}")
-    labels = _sqdist(x, centres).argmin(-1)  # (B, K)
+    labels = _sqdist(x, centres, x_sq).argmin(-1)  # (B, K)
     n_iter = 0
     for n_iter in range(1, max_iter + 1):  # noqa: B007 - n_iter is reported
         centres, counts = _update_centres(x, labels, centres, M)
-        centres, labels_fixed = _reseed_empty(x, labels, centres, counts)
+        centres, labels_fixed = _reseed_empty(x, x_sq, labels, centres, counts)
         if labels_fixed is not labels:
             centres, counts = _update_centres(x, labels_fixed, centres, M)
-        new_labels = _sqdist(x, centres).argmin(-1)
+        new_labels = _sqdist(x, centres, x_sq).argmin(-1)
         changed = bool((new_labels != labels_fixed).any())
         labels = new_labels
         if not changed:
             break
     centres, _ = _update_centres(x, labels, centres, M)
-    inertia = _sqdist(x, centres).gather(2, labels.unsqueeze(-1)).squeeze(-1).sum(-1)
+    inertia = _sqdist(x, centres, x_sq).gather(2, labels.unsqueeze(-1)).squeeze(-1).sum(-1)
     return KMeansResult(labels=labels, centres=centres, inertia=inertia, n_iter=n_iter)
 
 
