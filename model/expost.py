@@ -1,0 +1,507 @@
+"""Ex-post mixtures (paper Sec. III-B.2): EM fit of a Gaussian mixture to latent encodings, and its conditioning.
+
+XP fits the mixture to posterior encodings z_post; CXP fits it to concatenated pairs [z_post; z_prior] and, at
+inference, conditions the joint mixture on a prior latent (the *last* Dc dims by default):
+    mu_1|2   = mu_1 + S_12 S_22^-1 (z_2 - mu_2)
+    S_1|2    = S_11 - S_12 S_22^-1 S_21
+    w_c|z_2  = w_c N(z_2; mu_2, S_22) / sum_c' w_c' N(z_2; mu_2', S_22')
+computed with Cholesky solves and log-space weights. The prior sigma point to condition on is the one of highest
+marginal density p(z_2) (paper, `mode="max"`); the authors' code takes the lowest (`mode="min"`).
+
+EM (`fit_gmm`): full covariances, k-means++ init (seeded greedy k-means++ and optional Lloyd steps, then one hard
+M-step), covariance regularisation `reg_covar * I`, stopping when the mean log-likelihood changes by less than `tol`
+(sklearn's and pycave's rule), at most `max_iter` iterations. One pass over the data per iteration does the E-step
+and accumulates the M-step statistics, chunk by chunk, without a Python loop over components:
+    log N(x; mu_c, S_c) = q(x) . a_c + x . b_c + c_c,  q(x) = upper-triangular products x_i x_j (D(D+1)/2 values),
+so the E-step is one matmul (n, D(D+1)/2) x (D(D+1)/2, C) and the M-step statistics sum_n r_nc q(x_n) another.
+Data are centred on their mean first. The heavy matmuls run in `EMConfig.dtype` (float32 by default: about twice
+as fast as float64 on CPU, with mean log-likelihoods equal to ~1e-5 relative on well-scaled data); statistics are
+accumulated and parameters kept in float64. Use dtype="float64" for badly scaled data (components whose variance
+is tiny relative to their distance from the data mean). Runs on any device the data live on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from model.clustering import kmeans
+from model.distributions import LOG_2PI, GaussianMixture
+
+FORMAT = "cuae-expost-gmm"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class EMConfig:
+    n_components: int = 50
+    max_iter: int = 100
+    tol: float = 1e-3  # on the change of the mean log-likelihood per sample
+    reg_covar: float = 1e-6  # added to every covariance diagonal
+    init: str = "kmeans++"  # "kmeans++" seeds (+ kmeans_iter Lloyd steps) or "random" (random data points)
+    kmeans_iter: int = 0  # Lloyd iterations after k-means++ seeding (0: the seeds as they are)
+    dtype: str = "float32"  # compute dtype of the big matmuls: "float32" or "float64"
+    chunk_size: int = 16384  # rows per chunk (memory ~ chunk_size * D^2 / 2 values)
+
+    def validate(self) -> None:
+        if self.n_components < 1:
+            raise ValueError(f"EMConfig.n_components must be >= 1; got {self.n_components}")
+        if self.max_iter < 1:
+            raise ValueError(f"EMConfig.max_iter must be >= 1; got {self.max_iter}")
+        if self.tol < 0 or self.reg_covar < 0:
+            raise ValueError("EMConfig.tol and EMConfig.reg_covar must be >= 0")
+        if self.init not in ("kmeans++", "random"):
+            raise ValueError(f"EMConfig.init must be 'kmeans++' or 'random'; got {self.init!r}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"EMConfig.dtype must be 'float32' or 'float64'; got {self.dtype!r}")
+        if self.chunk_size < 1:
+            raise ValueError(f"EMConfig.chunk_size must be >= 1; got {self.chunk_size}")
+
+
+@dataclass
+class FittedGMM:
+    weights: torch.Tensor  # (C,) float64, sums to 1
+    means: torch.Tensor  # (C, D) float64
+    covs: torch.Tensor  # (C, D, D) float64, symmetric positive definite
+    loglik_history: list[float] = field(default_factory=list)  # mean log-likelihood per sample, per iteration
+    converged: bool = False
+    n_iter: int = 0
+
+    @property
+    def n_components(self) -> int:
+        return self.means.shape[0]
+
+    @property
+    def dim(self) -> int:
+        return self.means.shape[1]
+
+    def to_mixture(self) -> GaussianMixture:
+        return GaussianMixture(self.weights.log(), self.means, _safe_cholesky(self.covs))
+
+    def mean_log_likelihood(self, x: torch.Tensor, chunk_size: int = 16384) -> float:
+        """Mean log-likelihood per sample of x (N, D) in float64 (triangular solves, chunked)."""
+        mix = self.to_mixture()
+        total = 0.0
+        for start in range(0, x.shape[0], chunk_size):
+            total += float(mix.log_prob(x[start : start + chunk_size].to(torch.float64)).sum())
+        return total / x.shape[0]
+
+
+def _safe_cholesky(cov: torch.Tensor, max_tries: int = 8) -> torch.Tensor:
+    """Cholesky factor of (..., D, D); adds growing jitter to the diagonal of the matrices that fail."""
+    cov = 0.5 * (cov + cov.transpose(-1, -2))
+    L, info = torch.linalg.cholesky_ex(cov)
+    if not bool((info > 0).any()):
+        return L
+    eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
+    scale = torch.diagonal(cov, dim1=-2, dim2=-1).abs().mean(-1).clamp_min(1e-12)[..., None, None]
+    jitter = 1e-10
+    for _ in range(max_tries):
+        bad = (info > 0)[..., None, None]
+        L_try, info_try = torch.linalg.cholesky_ex(cov + jitter * scale * eye)
+        L = torch.where(bad, L_try, L)
+        info = torch.where(info > 0, info_try, info)
+        if not bool((info > 0).any()):
+            return L
+        jitter *= 100.0
+    raise ValueError("covariance is not positive definite even with jitter (check the data / reg_covar)")
+
+
+class _QuadFeatures:
+    """Upper-triangular quadratic features q(x) = (x_i x_j)_{i<=j} and the packing of symmetric matrices."""
+
+    def __init__(self, D: int, device: torch.device) -> None:
+        self.D = D
+        iu = torch.triu_indices(D, D, device=device)
+        self.i, self.j = iu[0], iu[1]
+        self.offdiag_factor = torch.where(self.i == self.j, 1.0, 2.0).to(torch.float64)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return x[:, self.i] * x[:, self.j]  # (n, P)
+
+    def pack_quadratic_form(self, A: torch.Tensor) -> torch.Tensor:
+        """(C, P) coefficients so that q(x) . a_c = x^T A_c x for symmetric A (C, D, D)."""
+        return A[:, self.i, self.j] * self.offdiag_factor
+
+    def unpack(self, s: torch.Tensor) -> torch.Tensor:
+        """(C, D, D) symmetric matrices from packed upper triangles (C, P)."""
+        out = torch.zeros(s.shape[0], self.D, self.D, dtype=s.dtype, device=s.device)
+        out[:, self.i, self.j] = s
+        out[:, self.j, self.i] = s
+        return out
+
+
+@dataclass
+class _Stats:
+    nk: torch.Tensor  # (C,)
+    s1: torch.Tensor  # (C, D)
+    s2: torch.Tensor  # (C, P)
+    loglik_sum: float = 0.0
+
+
+def _m_step(stats: _Stats, feats: _QuadFeatures, n: int, reg_covar: float) -> tuple:
+    nk = stats.nk + 10 * torch.finfo(torch.float64).eps
+    means = stats.s1 / nk[:, None]
+    covs = feats.unpack(stats.s2) / nk[:, None, None] - means[:, :, None] * means[:, None, :]
+    covs = covs + reg_covar * torch.eye(feats.D, dtype=covs.dtype, device=covs.device)
+    return nk / n, means, covs
+
+
+def _e_step_coefficients(weights: torch.Tensor, means: torch.Tensor, covs: torch.Tensor, feats: _QuadFeatures):
+    """Per-component (a (P, C), b (D, C), c (C,)) with log w_c + log N(x; mu_c, S_c) = q(x).a_c + x.b_c + c_c."""
+    L = _safe_cholesky(covs)
+    prec = torch.cholesky_inverse(L)  # (C, D, D)
+    prec = 0.5 * (prec + prec.transpose(-1, -2))
+    pm = (prec @ means.unsqueeze(-1)).squeeze(-1)  # (C, D)
+    log_det = 2.0 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+    a = -0.5 * feats.pack_quadratic_form(prec)  # (C, P)
+    c = torch.log(weights) - 0.5 * (pm * means).sum(-1) - 0.5 * log_det - 0.5 * feats.D * LOG_2PI
+    return a.T.contiguous(), pm.T.contiguous(), c
+
+
+def _pass(x: torch.Tensor, coef: tuple | None, resp_fn, feats: _QuadFeatures, C: int, chunk: int) -> _Stats:
+    """One pass over x: responsibilities per chunk (E-step) and the float64 M-step statistics."""
+    D = x.shape[1]
+    dev = x.device
+    stats = _Stats(
+        nk=torch.zeros(C, dtype=torch.float64, device=dev),
+        s1=torch.zeros(C, D, dtype=torch.float64, device=dev),
+        s2=torch.zeros(C, feats.i.numel(), dtype=torch.float64, device=dev),
+    )
+    loglik = torch.zeros((), dtype=torch.float64, device=dev)
+    for start in range(0, x.shape[0], chunk):
+        xc = x[start : start + chunk]
+        q = feats(xc)  # (n, P)
+        r, ll = resp_fn(xc, q, coef)  # (n, C), scalar
+        loglik = loglik + ll
+        stats.nk += r.sum(0, dtype=torch.float64)
+        stats.s1 += (r.T @ xc).to(torch.float64)
+        stats.s2 += (r.T @ q).to(torch.float64)
+    stats.loglik_sum = float(loglik)
+    return stats
+
+
+def _soft_resp(xc: torch.Tensor, q: torch.Tensor, coef: tuple) -> tuple:
+    a, b, c = coef
+    logp = q @ a + xc @ b + c  # (n, C)
+    lse = torch.logsumexp(logp, dim=1, keepdim=True)
+    return torch.exp(logp - lse), lse.sum(dtype=torch.float64)
+
+
+def _initial_labels(x: torch.Tensor, cfg: EMConfig, generator: torch.Generator) -> torch.Tensor:
+    N = x.shape[0]
+    if cfg.init == "random":
+        idx = torch.randperm(N, generator=generator, device=generator.device)[: cfg.n_components].to(x.device)
+        centres = x[idx]
+        d = (x * x).sum(1, keepdim=True) - 2 * x @ centres.T + (centres * centres).sum(1)
+        return d.argmin(1)
+    return kmeans(x.unsqueeze(0), cfg.n_components, generator, max_iter=cfg.kmeans_iter).labels[0]
+
+
+def initial_gmm(x: torch.Tensor, cfg: EMConfig, generator: torch.Generator) -> FittedGMM:
+    """The EM starting point: k-means++ (or random) labels, then one hard M-step. x (N, D)."""
+    cfg.validate()
+    x64 = x.to(torch.float64)
+    centre = x64.mean(0)
+    xc = (x64 - centre).to(getattr(torch, cfg.dtype))
+    labels = _initial_labels(xc, cfg, generator)
+    feats = _QuadFeatures(x.shape[1], x.device)
+    C = cfg.n_components
+
+    onehot = torch.nn.functional.one_hot(labels, C).to(xc.dtype)  # (N, C) hard responsibilities
+    stats = _Stats(
+        nk=onehot.sum(0, dtype=torch.float64),
+        s1=(onehot.T @ xc).to(torch.float64),
+        s2=torch.zeros(C, feats.i.numel(), dtype=torch.float64, device=x.device),
+    )
+    for start in range(0, xc.shape[0], cfg.chunk_size):
+        rows = slice(start, start + cfg.chunk_size)
+        stats.s2 += (onehot[rows].T @ feats(xc[rows])).to(torch.float64)
+    w, mu, cov = _m_step(stats, feats, x.shape[0], cfg.reg_covar)
+    return FittedGMM(weights=w, means=mu + centre, covs=cov)
+
+
+def fit_gmm(
+    x: torch.Tensor,
+    cfg: EMConfig,
+    generator: torch.Generator | None,
+    progress: Callable[[int, float], None] | None = None,
+    init: FittedGMM | None = None,
+) -> FittedGMM:
+    """Fit a full-covariance Gaussian mixture to x (N, D) by EM (module docstring).
+
+    Args:
+        x: (N, D) data on any device; N >= n_components.
+        cfg: EMConfig.
+        generator: explicit torch.Generator for the init (not needed when `init` is given).
+        progress: called as progress(iteration, mean_loglik) after each iteration.
+        init: start from these parameters instead of the k-means++ init (used by the benchmark).
+    Returns:
+        FittedGMM with float64 parameters on x's device.
+    """
+    cfg.validate()
+    if x.dim() != 2:
+        raise ValueError(f"x must be (N, D); got {tuple(x.shape)}")
+    N, D = x.shape
+    if N < cfg.n_components:
+        raise ValueError(f"need at least n_components={cfg.n_components} points; got N={N}")
+    if not bool(torch.isfinite(x).all()):
+        raise ValueError("fit_gmm: x contains non-finite values")
+    if init is None:
+        if generator is None:
+            raise ValueError("fit_gmm needs an explicit torch.Generator for its init (or pass init=)")
+        init = initial_gmm(x, cfg, generator)
+    if init.means.shape != (cfg.n_components, D):
+        raise ValueError(f"init means must be {(cfg.n_components, D)}; got {tuple(init.means.shape)}")
+    x64 = x.to(torch.float64)
+    centre = x64.mean(0)
+    xc = (x64 - centre).to(getattr(torch, cfg.dtype))
+    del x64
+    feats = _QuadFeatures(D, x.device)
+    weights = init.weights.to(x.device, torch.float64)
+    means = init.means.to(x.device, torch.float64) - centre
+    covs = init.covs.to(x.device, torch.float64)
+    history: list[float] = []
+    converged = False
+    n_iter = 0
+    for n_iter in range(1, cfg.max_iter + 1):  # noqa: B007 - reported
+        a, b, c = _e_step_coefficients(weights, means, covs, feats)
+        coef = (a.to(xc.dtype), b.to(xc.dtype), c.to(xc.dtype))
+        stats = _pass(xc, coef, _soft_resp, feats, cfg.n_components, cfg.chunk_size)
+        weights, means, covs = _m_step(stats, feats, N, cfg.reg_covar)
+        history.append(stats.loglik_sum / N)
+        if progress is not None:
+            progress(n_iter, history[-1])
+        if len(history) >= 2 and abs(history[-1] - history[-2]) < cfg.tol:
+            converged = True
+            break
+    return FittedGMM(
+        weights=weights, means=means + centre, covs=covs, loglik_history=history, converged=converged, n_iter=n_iter
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# datasets for XP / CXP
+
+
+def xp_dataset(z_post: torch.Tensor) -> torch.Tensor:
+    """XP data (N*K, D) from posterior encodings (N, K, D) or (N, D)."""
+    return z_post.reshape(-1, z_post.shape[-1]).detach()
+
+
+def cxp_pairs(
+    z_post: torch.Tensor,
+    z_prior: torch.Tensor,
+    generator: torch.Generator | None = None,
+    pairing: str = "permutations",
+    n_permutations: int = 1000,
+) -> torch.Tensor:
+    """CXP data (B*K, 2D): rows [z_post ; matched z_prior] from (B, K, D) posterior and prior latents.
+
+    pairing: "permutations" (authors: the best of `n_permutations` random permutations of the prior points,
+    shared across the batch, chosen per element by the summed L2 distance), "index" (point k with point k:
+    for sigma points, the same axis and sign) or "hungarian" (the optimal assignment, scipy).
+    """
+    if z_post.shape != z_prior.shape or z_post.dim() != 3:
+        shapes = f"{tuple(z_post.shape)}, {tuple(z_prior.shape)}"
+        raise ValueError(f"z_post and z_prior must both be (B, K, D); got {shapes}")
+    z_post, z_prior = z_post.detach(), z_prior.detach()
+    B, K, D = z_post.shape
+    if pairing == "index":
+        matched = z_prior
+    elif pairing == "permutations":
+        if generator is None:
+            raise ValueError("pairing 'permutations' needs an explicit torch.Generator")
+        keys = torch.rand(n_permutations, K, generator=generator, device=generator.device)
+        perms = keys.argsort(-1).to(z_post.device)  # (P, K)
+        dist = torch.cdist(z_post, z_prior)  # (B, K, K) post k vs prior j
+        cost = dist[:, torch.arange(K, device=z_post.device).expand(n_permutations, K), perms].sum(-1)  # (B, P)
+        best = perms[cost.argmin(-1)]  # (B, K)
+        matched = z_prior.gather(1, best.unsqueeze(-1).expand(B, K, D))
+    elif pairing == "hungarian":
+        from scipy.optimize import linear_sum_assignment
+
+        dist = torch.cdist(z_post, z_prior).cpu().numpy()
+        cols = torch.stack([torch.as_tensor(linear_sum_assignment(d)[1]) for d in dist]).to(z_post.device)
+        matched = z_prior.gather(1, cols.unsqueeze(-1).expand(B, K, D))
+    else:
+        raise ValueError(f"pairing must be 'permutations', 'index' or 'hungarian'; got {pairing!r}")
+    return torch.cat([z_post, matched], dim=-1).reshape(B * K, 2 * D)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# conditioning
+
+
+def _cond_index(D: int, Dc: int, cond_dims: str | Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    if isinstance(cond_dims, str):
+        if cond_dims == "last":
+            cond = torch.arange(D - Dc, D)
+        elif cond_dims == "first":
+            cond = torch.arange(Dc)
+        else:
+            raise ValueError(f"cond_dims must be 'last', 'first' or a list of dims; got {cond_dims!r}")
+    else:
+        cond = torch.as_tensor(list(cond_dims), dtype=torch.long)
+        if cond.numel() != Dc or len(set(cond.tolist())) != Dc or not bool(((cond >= 0) & (cond < D)).all()):
+            raise ValueError(f"cond_dims must list {Dc} distinct dims in [0, {D}); got {list(cond_dims)}")
+    mask = torch.ones(D, dtype=torch.bool)
+    mask[cond] = False
+    return torch.arange(D)[mask], cond
+
+
+def marginal_mixture(gmm: FittedGMM, dims: torch.Tensor) -> GaussianMixture:
+    """The mixture of the marginal over `dims` (same weights, sub-blocks of means and covariances)."""
+    dims = dims.to(gmm.means.device)
+    cov = gmm.covs[:, dims][:, :, dims]
+    return GaussianMixture(gmm.weights.log(), gmm.means[:, dims], _safe_cholesky(cov))
+
+
+def condition_gmm(gmm: FittedGMM, cond: torch.Tensor, cond_dims: str | Sequence[int] = "last") -> GaussianMixture:
+    """Condition the joint mixture on values of the `cond_dims` block (module docstring for the formulas).
+
+    Args:
+        gmm: joint mixture over D dims.
+        cond: (B, Dc) values of the conditioning block (the prior latent).
+        cond_dims: "last" (authors: [z_post ; z_prior]), "first", or explicit dims.
+    Returns:
+        GaussianMixture over the other D - Dc dims, batch (B,): log_weights (B, C), means (B, C, D1),
+        scale_tril (B, C, D1, D1), float64.
+    """
+    if cond.dim() != 2:
+        raise ValueError(f"cond must be (B, Dc); got {tuple(cond.shape)}")
+    D, Dc = gmm.dim, cond.shape[1]
+    if not 0 < Dc < D:
+        raise ValueError(f"cond has {Dc} dims; the mixture has {D} (need 0 < Dc < D)")
+    keep, cdims = _cond_index(D, Dc, cond_dims)
+    dev = gmm.means.device
+    keep, cdims = keep.to(dev), cdims.to(dev)
+    S = gmm.covs
+    S11 = S[:, keep][:, :, keep]
+    S12 = S[:, keep][:, :, cdims]
+    S22 = S[:, cdims][:, :, cdims]
+    mu1, mu2 = gmm.means[:, keep], gmm.means[:, cdims]
+    L22 = _safe_cholesky(S22)  # (C, Dc, Dc)
+    gain_t = torch.cholesky_solve(S12.transpose(-1, -2), L22)  # (C, Dc, D1) = S22^-1 S21
+    diff = cond.to(dev, torch.float64).unsqueeze(1) - mu2  # (B, C, Dc)
+    means = mu1 + torch.einsum("cij,bci->bcj", gain_t, diff)  # (B, C, D1)
+    cov = S11 - S12 @ gain_t  # (C, D1, D1)
+    L1 = _safe_cholesky(cov)
+    y = torch.linalg.solve_triangular(L22.expand(diff.shape[0], -1, -1, -1), diff.unsqueeze(-1), upper=False)
+    log_det22 = torch.log(torch.diagonal(L22, dim1=-2, dim2=-1)).sum(-1)  # (C,)
+    log_marg = -0.5 * y.squeeze(-1).pow(2).sum(-1) - log_det22 - 0.5 * Dc * LOG_2PI  # (B, C)
+    log_w = gmm.weights.log() + log_marg
+    B = cond.shape[0]
+    return GaussianMixture(log_w, means, L1.expand(B, *L1.shape))
+
+
+def select_condition_point(
+    gmm: FittedGMM, points: torch.Tensor, mode: str = "max", cond_dims: str | Sequence[int] = "last"
+) -> torch.Tensor:
+    """The candidate (B, Dc) of points (B, K, Dc) with the highest ("max", paper) or lowest ("min", authors')
+    marginal density p(z_2) under the joint mixture's conditioning block."""
+    if points.dim() != 3:
+        raise ValueError(f"points must be (B, K, Dc); got {tuple(points.shape)}")
+    if mode not in ("max", "min"):
+        raise ValueError(f"mode must be 'max' or 'min'; got {mode!r}")
+    _, cdims = _cond_index(gmm.dim, points.shape[-1], cond_dims)
+    marg = marginal_mixture(gmm, cdims)
+    logp = marg.log_prob(points.to(gmm.means.device, torch.float64))  # (B, K)
+    idx = logp.argmax(-1) if mode == "max" else logp.argmin(-1)
+    return points.gather(1, idx.to(points.device).view(-1, 1, 1).expand(-1, 1, points.shape[-1])).squeeze(1)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# persistence (safetensors + JSON)
+
+
+def _paths(path: str | Path) -> tuple[Path, Path]:
+    p = Path(path)
+    if p.is_dir() or str(path).endswith("/"):
+        return p / "mixture.safetensors", p / "mixture.json"
+    if p.suffix in (".safetensors", ".json"):
+        p = p.with_suffix("")
+    return p.with_name(p.name + ".safetensors"), p.with_name(p.name + ".json")
+
+
+def save_mixture(path: str | Path, gmm: FittedGMM, meta: dict[str, Any] | None = None) -> tuple[Path, Path]:
+    """Write PATH.safetensors (weights, means, covs float64) and PATH.json (format, shapes, fit, meta, versions).
+
+    `path` is a path without extension, or a directory (then DIR/mixture.*). Returns the two paths written.
+    """
+    st_path, js_path = _paths(path)
+    st_path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {
+        "weights": gmm.weights.detach().to("cpu", torch.float64).contiguous(),
+        "means": gmm.means.detach().to("cpu", torch.float64).contiguous(),
+        "covs": gmm.covs.detach().to("cpu", torch.float64).contiguous(),
+    }
+    save_file(tensors, str(st_path))
+    info = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "n_components": gmm.n_components,
+        "dim": gmm.dim,
+        "loglik_history": [float(v) for v in gmm.loglik_history],
+        "converged": bool(gmm.converged),
+        "n_iter": int(gmm.n_iter),
+        "meta": meta or {},
+        "versions": {"torch": torch.__version__},
+    }
+    js_path.write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+    return st_path, js_path
+
+
+def load_mixture(path: str | Path) -> tuple[FittedGMM, dict[str, Any]]:
+    """Read a mixture written by `save_mixture`; refuses (ValueError naming the file) on any mismatch."""
+    st_path, js_path = _paths(path)
+    for p in (st_path, js_path):
+        if not p.is_file():
+            raise ValueError(f"{p}: mixture file not found")
+    try:
+        info = json.loads(js_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{js_path}: not valid JSON (line {exc.lineno}): {exc.msg}") from exc
+    if info.get("format") != FORMAT or info.get("format_version") != FORMAT_VERSION:
+        raise ValueError(
+            f"{js_path}: format {info.get('format')!r} v{info.get('format_version')!r}, expected {FORMAT!r} "
+            f"v{FORMAT_VERSION}"
+        )
+    tensors = load_file(str(st_path))
+    missing = {"weights", "means", "covs"} - set(tensors)
+    if missing:
+        raise ValueError(f"{st_path}: missing tensors {sorted(missing)}")
+    C, D = info.get("n_components"), info.get("dim")
+    w, mu, cov = tensors["weights"], tensors["means"], tensors["covs"]
+    if w.shape != (C,) or mu.shape != (C, D) or cov.shape != (C, D, D):
+        raise ValueError(
+            f"{st_path}: shapes weights {tuple(w.shape)}, means {tuple(mu.shape)}, covs {tuple(cov.shape)} do not "
+            f"match n_components={C}, dim={D} in {js_path}"
+        )
+    if not all(bool(torch.isfinite(t).all()) for t in (w, mu, cov)):
+        raise ValueError(f"{st_path}: non-finite parameters")
+    if bool((w < 0).any()) or not math.isclose(float(w.sum()), 1.0, rel_tol=0, abs_tol=1e-6):
+        raise ValueError(f"{st_path}: weights must be non-negative and sum to 1 (sum {float(w.sum()):.6g})")
+    if bool((torch.linalg.cholesky_ex(cov).info > 0).any()):
+        raise ValueError(f"{st_path}: covariances are not positive definite")
+    gmm = FittedGMM(
+        weights=w.to(torch.float64),
+        means=mu.to(torch.float64),
+        covs=cov.to(torch.float64),
+        loglik_history=list(info.get("loglik_history", [])),
+        converged=bool(info.get("converged", False)),
+        n_iter=int(info.get("n_iter", 0)),
+    )
+    return gmm, info.get("meta", {})
+
+
+def config_dict(cfg: EMConfig) -> dict[str, Any]:
+    """EMConfig as a JSON-ready dict (to store in the mixture's meta)."""
+    return asdict(cfg)
