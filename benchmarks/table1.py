@@ -39,11 +39,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cache", default=DEFAULT_CACHE)
     p.add_argument("--runs", default=DEFAULT_RUNS, help="run directories (outside the repo)")
-    p.add_argument("--train-samples", type=int, default=1000)
+    p.add_argument("--train-samples", type=int, default=500)
     p.add_argument("--epochs", type=int, default=2)
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3, help="constant learning rate of the short budget")
-    p.add_argument("--eval-samples", type=int, default=600)
+    p.add_argument("--eval-samples", type=int, default=400)
     p.add_argument("--cxp-iter", type=int, default=30, help="EM iterations at most for the CXP mixtures")
     p.add_argument("--rows", nargs="*", help="only these variants (default: all rows)")
     p.add_argument("--seed", type=int, default=0)
@@ -148,7 +148,10 @@ def markdown(results: dict[str, Any]) -> str:
         "winNLL 3s | P(winner) | ECE |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for row in [*results["rows"].values(), *([results["baseline"]] if "baseline" in results else [])]:
+    from model.trajectory.config import PAPER_TABLE1
+
+    ordered = [results["rows"][v] for v, _, _ in PAPER_TABLE1 if v in results["rows"]]
+    for row in [*ordered, *([results["baseline"]] if "baseline" in results else [])]:
         m, p = row["metrics"], row.get("paper", {})
         cells = [row["label"], str(row["K"]), str(row["M"])]
         cells += [_pair(m.get(k), p.get(k)) for k in ("minADE", "minFDE")]
@@ -166,6 +169,26 @@ def markdown(results: dict[str, Any]) -> str:
         "weight of the min-ADE mode, ECE = expected calibration error of the mode weights (10 bins).",
     ]
     return "\n".join(lines) + "\n"
+
+
+def store_row(path: Path, results: dict[str, Any], variant: str, row: dict[str, Any]) -> dict[str, Any]:
+    """Merge one finished row into the JSON on disk under a file lock (several processes may fill the table)."""
+    import fcntl
+
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            stored = json.loads(path.read_text())
+            if stored.get("budget") == results["budget"]:
+                results["rows"] = {**stored.get("rows", {}), **results["rows"]}
+                if "baseline" in stored:
+                    results.setdefault("baseline", stored["baseline"])
+        if variant == "baseline":
+            results["baseline"] = row
+        else:
+            results["rows"][variant] = row
+        path.write_text(json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
+    return results
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -196,14 +219,14 @@ def main(argv: list[str] | None = None) -> int:
             continue
         t0 = time.perf_counter()
         row = run_row(variant, label, paper, args, train_ds, val_ds)
-        results["rows"][variant] = row
-        results["wall_s"] = results.get("wall_s", 0.0) + time.perf_counter() - t0
-        path.write_text(json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
+        row["row_wall_s"] = time.perf_counter() - t0
+        results = store_row(path, results, variant, row)
         m = row["metrics"]
         print(f"[table1] {label}: minADE {m['minADE']:.3f} minFDE {m['minFDE']:.3f} "
               f"({row['train_s']:.0f} s train, {row['train_samples_per_s']:.1f} samples/s)", flush=True)
     if "baseline" not in results:
-        results["baseline"] = baseline_row(args, val_ds)
+        results = store_row(path, results, "baseline", baseline_row(args, val_ds))
+    results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
     (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
     write_result(name, results)
     return 0

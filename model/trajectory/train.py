@@ -64,6 +64,7 @@ class TrainResult:
     history: list[dict[str, float]]
     samples_per_s: float
     train_samples: int
+    model: TrajectoryCVAE | None = None  # this process's trained model (identical on every DDP rank)
 
 
 def resolve_device(device: str) -> torch.device:
@@ -308,4 +309,4 @@ def train(
         shutil.copytree(last_dir, bundle_dir, ignore=shutil.ignore_patterns(f"{TRAIN_STATE}.*"))
     ddp.cleanup(dist)
     sps = n_seen * dist.world_size / t_train if t_train > 0 else math.nan
-    return TrainResult(bundle_dir, best_dir, history, sps, int(len(indices)))
+    return TrainResult(bundle_dir, best_dir, history, sps, int(len(indices)), core)

@@ -1,0 +1,62 @@
+import math
+
+import numpy as np
+import torch
+
+from model.trajectory.baselines import ConstantVelocityPredictor
+from model.trajectory.evaluate import calibration_terms, evaluate_predictor, expected_calibration_error
+from model.trajectory.synthetic import synthetic_batch
+from model.types import ModePrediction
+
+from .conftest import SMALL
+
+
+class _DS:
+    def __init__(self, b):
+        self.b = b
+
+    def __len__(self):
+        return self.b.batch_size
+
+    def get_batch(self, idx):
+        return self.b.index(torch.as_tensor(np.asarray(idx)))
+
+
+def test_constant_velocity_is_exact_on_straight_constant_speed_tracks():
+    b = synthetic_batch(4, torch.Generator().manual_seed(0), SMALL)
+    v = 8.0
+    t = 0.1 * torch.arange(-9, 31, dtype=torch.float32)
+    b.hist_xy = torch.stack([v * t[:10], torch.zeros(10)], -1).expand(4, 10, 2).clone()
+    b.fut_xy = torch.stack([v * t[10:], torch.zeros(30)], -1).expand(4, 30, 2).clone()
+    b.fut_yaw = torch.zeros(4, 30)
+    res = evaluate_predictor(ConstantVelocityPredictor(), _DS(b))
+    assert res["overall"]["minADE"] < 1e-4 and res["overall"]["miss"] == 0.0
+    # NLL of a zero error under sigma(1 s) = 0.2 + 0.8 = 1 m: log(2 pi)
+    assert math.isclose(res["overall"]["nll_mix_1s"], math.log(2 * math.pi), rel_tol=1e-5)
+    assert res["overall"]["winner_prob"] == 1.0 and res["count"] == 4
+
+
+def test_calibration_terms_by_hand():
+    b = synthetic_batch(1, torch.Generator().manual_seed(0), SMALL)
+    gt = b.fut_xy
+    xy = torch.stack([gt[0] + 5.0, gt[0], gt[0] + 1.0])[None]  # mode 1 is the winner
+    pred = ModePrediction(xy, torch.zeros(1, 3, 30), torch.eye(2).expand(1, 3, 30, 2, 2),
+                          torch.tensor([[0.2, 0.5, 0.3]]))
+    c = calibration_terms(pred, b)
+    assert math.isclose(float(c["winner_prob"]), 0.5, rel_tol=1e-6)
+    assert float(c["top1_is_winner"]) == 1.0
+    assert math.isclose(float(c["brier"]), 0.04 + 0.25 + 0.09, rel_tol=1e-5)
+
+
+def test_expected_calibration_error_by_hand():
+    p = np.array([0.9, 0.9, 0.1, 0.1])
+    hit = np.array([1.0, 0.0, 0.0, 0.0])
+    # bin 0.9: mean p 0.9, hit rate 0.5 -> 0.4 * 0.5; bin 0.1: 0.1 vs 0 -> 0.1 * 0.5
+    assert math.isclose(expected_calibration_error(p, hit), 0.25, rel_tol=1e-9)
+
+
+def test_per_scenario_breakdown_counts():
+    b = synthetic_batch(12, torch.Generator().manual_seed(5), SMALL)
+    res = evaluate_predictor(ConstantVelocityPredictor(), _DS(b), max_samples=8)
+    assert res["count"] == 8
+    assert sum(v["count"] for v in res["per_scenario"].values()) == 8

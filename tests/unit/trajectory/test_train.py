@@ -1,0 +1,88 @@
+import csv
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from model.trajectory.bundle import load_bundle
+from model.trajectory.config import get_variant
+from model.trajectory.synthetic import synthetic_batch
+from model.trajectory.train import TrainOptions, effective_config, make_optimizer, train, training_indices
+
+from .conftest import SMALL
+
+
+class _DS:
+    def __init__(self, n: int, seed: int) -> None:
+        self.b = synthetic_batch(n, torch.Generator().manual_seed(seed), SMALL)
+
+    def __len__(self) -> int:
+        return self.b.batch_size
+
+    def get_batch(self, idx):
+        return self.b.index(torch.as_tensor(np.asarray(idx)))
+
+
+def _opts(**kw) -> TrainOptions:
+    return TrainOptions(progress=False, val_samples=16, device="cpu", **kw)
+
+
+def test_schedule_halves_the_rate_at_the_paper_epochs():
+    cfg = get_variant("cvae_k6")
+    model = torch.nn.Linear(2, 2)
+    opt, sched = make_optimizer(model, cfg)
+    rates = []
+    for _ in range(30):
+        rates.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert rates[8] == 1e-4 and rates[9] == 5e-5  # epoch 10 (1-based) runs at half the rate
+    assert rates[14] == 2.5e-5 and rates[24] == pytest.approx(6.25e-6)
+
+
+def test_training_reduces_the_loss_and_writes_checkpoints_logs_and_bundle(tmp_path):
+    cfg = get_variant("tiny")
+    res = train(cfg, _DS(64, 0), _DS(16, 1), tmp_path, _opts(epochs=3))
+    losses = [h["loss"] for h in res.history]
+    assert losses[-1] < losses[0]
+    assert (tmp_path / "checkpoints" / "last" / "train_state.json").is_file()
+    assert (tmp_path / "checkpoints" / "best" / "manifest.json").is_file()
+    with open(tmp_path / "log.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3] and {"rec", "kl", "grad_norm", "val_minADE"} <= set(rows[0])
+    pred = load_bundle(res.bundle)
+    assert pred.info["variant"] == "tiny" and res.samples_per_s > 0 and math.isfinite(float(rows[-1]["val_minADE"]))
+
+
+def test_resume_continues_exactly_where_it_stopped(tmp_path):
+    cfg = get_variant("tiny")  # sigma points "all": no random draws in training, so resuming is exact
+    ds = _DS(48, 2)
+    full = train(cfg, ds, None, tmp_path / "a", _opts(epochs=2))
+    train(cfg, ds, None, tmp_path / "b", _opts(epochs=1))
+    resumed = train(cfg, ds, None, tmp_path / "b", _opts(epochs=2, resume=True))
+    assert [h["epoch"] for h in resumed.history] == [1, 2]
+    a, b = load_bundle(full.bundle).model.state_dict(), load_bundle(resumed.bundle).model.state_dict()
+    for k in a:
+        assert torch.allclose(a[k], b[k], atol=1e-6), k
+
+
+def test_resume_refuses_another_config(tmp_path):
+    ds = _DS(16, 3)
+    train(get_variant("tiny"), ds, None, tmp_path, _opts(epochs=1))
+    with pytest.raises(ValueError, match="different config"):
+        train(get_variant("tiny_cvae"), ds, None, tmp_path, _opts(epochs=1, resume=True))
+
+
+def test_overrides_and_subsets_are_deterministic():
+    cfg = effective_config(get_variant("tiny"), TrainOptions(epochs=7, max_samples=5, batch_size=3))
+    assert (cfg.train.epochs, cfg.train.max_samples, cfg.train.batch_size) == (7, 5, 3)
+    a, b = training_indices(100, 10, 0), training_indices(100, 10, 0)
+    assert np.array_equal(a, b) and len(np.unique(a)) == 10
+    assert np.array_equal(training_indices(5, 0, 0), np.arange(5))
+
+
+@pytest.mark.parametrize("name", ["tiny_cvae", "tiny_gmm"])
+def test_other_losses_train(tmp_path, name):
+    res = train(get_variant(name), _DS(32, 4), None, tmp_path, _opts(epochs=1))
+    assert math.isfinite(res.history[-1]["loss"])
