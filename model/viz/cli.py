@@ -22,17 +22,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--frame", type=int, help="t0 frame id")
     src.add_argument("--track", help="target track id (default: every target at --frame)")
     parser.add_argument("--predictions", help=".npz or .safetensors with xy (B, M, T, 2), prob (B, M), cov optional")
+    parser.add_argument("--bundle", help="trajectory bundle directory: predict the samples and draw its modes")
     parser.add_argument("--view-m", type=float, default=None, help="half-width of the view in m")
     parser.add_argument("--out", required=True, help="PNG path (one sample) or directory (several)")
 
 
-def _from_cache(args) -> list[tuple[dict, str]]:
+def _from_cache(args, cfg=None) -> list[tuple[dict, str]]:
+    from dataclasses import replace
+
     from model.data.cache import open_split
 
     try:
         ds = open_split(args.cache, args.split)
     except ValueError as exc:
         raise UsageError(f"--cache {args.cache}: {exc}") from None
+    if cfg is not None and replace(cfg, stride=1) != replace(ds.cfg, stride=1):
+        raise UsageError(f"--bundle {args.bundle}: its sample config {cfg} differs from the cache's {ds.cfg}")
     idx = list(args.index)
     if args.count:
         rng = np.random.default_rng(args.seed)
@@ -48,7 +53,7 @@ def _from_cache(args) -> list[tuple[dict, str]]:
             for j in range(len(idx))]
 
 
-def _from_recording(args) -> list[tuple[dict, str]]:
+def _from_recording(args, cfg=None) -> list[tuple[dict, str]]:
     from model.data.batch import SampleConfig
     from model.data.cache import map_path, recording_samples
     from model.data.interaction import TrackError, read_recording
@@ -63,7 +68,7 @@ def _from_recording(args) -> list[tuple[dict, str]]:
         polylines = read_map(mp).polylines if mp is not None else None
     except (TrackError, MapError) as exc:
         raise UsageError(str(exc)) from None
-    cfg = SampleConfig(stride=1)
+    cfg = SampleConfig(stride=1) if cfg is None else cfg
     # cut only the requested frame: restrict the recording's sample grid to it
     arrays, meta = recording_samples(rec, polylines, cfg, only_frame=args.frame)
     rows = [j for j in range(len(meta["frame_id"])) if args.track is None or meta["track_id"][j] == args.track]
@@ -95,13 +100,38 @@ def _predictions(path: str, n: int):
                                                                          else cov[None])
 
 
+def _load_bundle(path: str):
+    from model.checkpoint import BundleError
+    from model.trajectory.bundle import load_bundle
+
+    try:
+        return load_bundle(path)
+    except (BundleError, OSError, ValueError) as exc:
+        raise UsageError(f"--bundle {path}: {exc}") from None
+
+
+def _predict(predictor, samples: list[tuple[dict, str]]):
+    """Run the bundle on the samples (prior path); returns xy (B, M, T, 2), prob (B, M), cov (B, M, T, 2, 2)."""
+    from model.data.batch import TrajectoryBatch
+
+    stacked = {k: np.stack([s[k] for s, _ in samples]) for k in samples[0][0]}
+    pred = predictor.predict(TrajectoryBatch.from_numpy(stacked))
+    return pred.xy.numpy(), pred.prob.numpy(), pred.cov.numpy()
+
+
 def run(args: argparse.Namespace) -> int:
     from model.viz.plot import render_sample
 
     if (args.cache is None) == (args.root is None):
         raise UsageError("give exactly one of --cache or --root")
-    samples = _from_cache(args) if args.cache else _from_recording(args)
+    if args.predictions and args.bundle:
+        raise UsageError("give at most one of --predictions or --bundle")
+    predictor = _load_bundle(args.bundle) if args.bundle else None
+    cfg = predictor.sample_config if predictor is not None else None
+    samples = _from_cache(args, cfg) if args.cache else _from_recording(args, cfg)
     preds = _predictions(args.predictions, len(samples)) if args.predictions else None
+    if predictor is not None:
+        preds = _predict(predictor, samples)
     out = Path(args.out)
     paths = []
     for j, (sample, title) in enumerate(samples):

@@ -33,3 +33,14 @@ def test_viz_bad_input(mini_root, tmp_path, capsys):
     assert "no fully observed target" in capsys.readouterr().err
     assert main(["viz", "--root", str(mini_root), "--file", "nope.csv", "--frame", "5", "--out", "x.png"]) == 2
     assert main(["viz", "--cache", str(tmp_path), "--out", "x.png"]) == 2
+
+
+def test_viz_with_a_bundle_draws_its_modes(mini_root, tmp_path, capsys):
+    from model.trajectory.bundle import make_random_bundle
+
+    bundle = make_random_bundle(tmp_path / "bundle", "tiny", seed=0)
+    assert main(["viz", "--root", str(mini_root), "--file", "train/DR_Test/vehicle_tracks_000.csv", "--frame", "40",
+                 "--track", "2", "--bundle", str(bundle), "--out", str(tmp_path / "b.png")]) == 0
+    assert _last_json(capsys)["figures"] == [str(tmp_path / "b.png")]
+    assert main(["viz", "--root", str(mini_root), "--file", "train/DR_Test/vehicle_tracks_000.csv", "--frame", "40",
+                 "--bundle", str(tmp_path / "missing"), "--out", str(tmp_path / "c.png")]) == 2
