@@ -52,6 +52,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--full", action="store_true", help="the paper's full-scale settings (for a GPU)")
     p.add_argument("--device", default="auto")
     p.add_argument("--fresh", action="store_true", help="discard stored rows of another budget")
+    p.add_argument("--report-only", action="store_true", help="only rewrite the markdown from the stored JSON")
     return p.parse_args(argv)
 
 
@@ -171,6 +172,23 @@ def markdown(results: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def claim(runs: Path, variant: str) -> bool:
+    """Mark `variant` as taken by this process (False when a live process holds it)."""
+    import os
+
+    runs.mkdir(parents=True, exist_ok=True)
+    path = runs / f"{variant}.claim"
+    if path.exists():
+        try:
+            os.kill(int(path.read_text()), 0)
+            if int(path.read_text()) != os.getpid():
+                return False
+        except (ProcessLookupError, ValueError):
+            pass
+    path.write_text(str(os.getpid()))
+    return True
+
+
 def store_row(path: Path, results: dict[str, Any], variant: str, row: dict[str, Any]) -> dict[str, Any]:
     """Merge one finished row into the JSON on disk under a file lock (several processes may fill the table)."""
     import fcntl
@@ -207,6 +225,11 @@ def main(argv: list[str] | None = None) -> int:
             results = stored
         elif not args.fresh:
             raise SystemExit(f"{path} holds rows of another budget {stored.get('budget')}; pass --fresh to discard")
+    if args.report_only:
+        results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
+        (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
+        print(json.dumps({"rows": sorted(results["rows"]), "baseline": "baseline" in results}), flush=True)
+        return 0
     results["environment"] = environment()
     results["cache"] = {"path": args.cache, "manifest_counts": json.loads(
         (Path(args.cache) / "manifest.json").read_text()).get("counts", {})}
@@ -216,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     for variant, label, paper in rows:
         if variant in results["rows"]:
             print(f"[table1] {label}: done, skipped", flush=True)
+            continue
+        if not claim(Path(args.runs), variant):
+            print(f"[table1] {label}: being trained by another process, skipped", flush=True)
             continue
         t0 = time.perf_counter()
         row = run_row(variant, label, paper, args, train_ds, val_ds)
