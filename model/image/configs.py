@@ -1,0 +1,94 @@
+"""Named experiment configs of the image domain (`cuae train --config NAME`), as typed dataclasses.
+
+    celeba_cvae / celeba_cuae              the paper's setup: UAE channels (width 1.0), D = 64, 100 epochs, Adam 5e-3,
+                                           batch 64, LR halved on a 5-epoch plateau of the training loss.
+    celeba_cvae_cpu / celeba_cuae_cpu      the same models at width 1/16 for the CPU table (benchmarks.celeba_table).
+    celeba_cuae_demo                       a quick CUAE for the demo when CelebA is present (never committed).
+    image_digits_cvae / image_digits_cuae  tiny models on the packaged digits set (model.image.digits), D = 16.
+Every config names its data source; `--data` overrides the CelebA root.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+from model.image.cvae import CVAEConfig
+from model.image.networks import NetConfig
+from model.image.xp import ExPostConfig
+
+DEFAULT_CELEBA_ROOT = "../shared/data/celeba"
+
+
+@dataclass
+class DataConfig:
+    source: str = "celeba"  # "celeba" | "digits"
+    root: str = DEFAULT_CELEBA_ROOT
+    crop: str = "square"  # see model.image.celeba.parse_crop
+    max_samples: int | None = None  # cap on training images (first N of the split)
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.source not in ("celeba", "digits"):
+            raise ValueError(f"data.source must be 'celeba' or 'digits'; got {self.source!r}")
+
+
+@dataclass
+class TrainConfig:
+    name: str
+    model: CVAEConfig = field(default_factory=CVAEConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    expost: ExPostConfig = field(default_factory=ExPostConfig)
+    epochs: int = 100
+    batch_size: int = 64
+    lr: float = 5e-3
+    plateau_patience: int = 5
+    plateau_factor: float = 0.5
+    seed: int = 1265
+    seconds_budget: float | None = None  # stop training after this many seconds (checked per batch)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        d = dict(d)
+        d["model"] = CVAEConfig.from_dict(d.get("model", {})) if isinstance(d.get("model"), dict) else d["model"]
+        d["data"] = DataConfig(**d["data"]) if isinstance(d.get("data"), dict) else d.get("data", DataConfig())
+        d["expost"] = (
+            ExPostConfig(**d["expost"]) if isinstance(d.get("expost"), dict) else d.get("expost", ExPostConfig())
+        )
+        return cls(**d)
+
+
+def _celeba(name: str, sampling: str, width: float, **kw: Any) -> TrainConfig:
+    model = CVAEConfig(net=NetConfig(latent_dim=64, width=width), sampling=sampling)
+    return TrainConfig(name=name, model=model, **kw)
+
+
+def _digits(name: str, sampling: str) -> TrainConfig:
+    model = CVAEConfig(net=NetConfig(latent_dim=16, width=0.0625), sampling=sampling)
+    expost = ExPostConfig(n_components=10, samples_per_image=4)
+    return TrainConfig(name=name, model=model, data=DataConfig(source="digits"), expost=expost, epochs=20, seed=0)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    "celeba_cvae": _celeba("celeba_cvae", "random", 1.0),
+    "celeba_cuae": _celeba("celeba_cuae", "unscented", 1.0),
+    "celeba_cvae_cpu": _celeba("celeba_cvae_cpu", "random", 0.0625, epochs=3),
+    "celeba_cuae_cpu": _celeba("celeba_cuae_cpu", "unscented", 0.0625, epochs=3),
+    "celeba_cuae_demo": _celeba("celeba_cuae_demo", "unscented", 0.0625, epochs=1, seconds_budget=300.0),
+    "image_digits_cvae": _digits("image_digits_cvae", "random"),
+    "image_digits_cuae": _digits("image_digits_cuae", "unscented"),
+}
+
+
+def is_image_config(name: str) -> bool:
+    return name.startswith("celeba") or name.startswith("image")
+
+
+def get_config(name: str) -> TrainConfig:
+    """A fresh copy of the named preset; ValueError lists the known names."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown image config {name!r}; known: {sorted(PRESETS)}")
+    return TrainConfig.from_dict(replace(PRESETS[name]).to_dict())
