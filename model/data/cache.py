@@ -89,21 +89,23 @@ def recording_samples(rec, polylines, cfg: SampleConfig, only_frame: int | None 
                       targets: np.ndarray | None = None) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """All samples of one recording (or of one t0 frame): (arrays per field, meta arrays), stacked over targets."""
     chunks: list[dict[str, np.ndarray]] = []
+    fut_world: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     meta: dict[str, list] = {k: [] for k in META_FIELDS}
     for case, t0, tgt in sample_times(rec, cfg, only_frame, targets):
         agents = histories(rec, active_tracks(rec, t0, cfg, case), t0, cfg)
-        arrays = build_samples(agents, [str(rec.track_ids[k]) for k in tgt], polylines, cfg)
-        fxy, fyaw, fmask = futures(rec, tgt, t0, cfg)
-        arrays.update(future_features(fxy, fyaw, fmask, arrays["origin_xy"], arrays["origin_yaw"],
-                                      arrays["speed"].astype(np.float64), arrays["size"][:, 0].astype(np.float64),
-                                      cfg.dt_s))
-        chunks.append(arrays)
+        chunks.append(build_samples(agents, [str(rec.track_ids[k]) for k in tgt], polylines, cfg))
+        fut_world.append(futures(rec, tgt, t0, cfg))
         meta["track_id"].extend(rec.track_ids[tgt].tolist())
         meta["frame_id"].extend([t0] * len(tgt))
         meta["case_id"].extend([case] * len(tgt))
     specs = field_specs(cfg)
     if chunks:
         stacked = {k: np.concatenate([c[k] for c in chunks]) for k in ARRAY_FIELDS}
+        # ground truth for all targets at once (row-wise maths: identical to per-scene calls, much faster)
+        fxy, fyaw, fmask = (np.concatenate([f[i] for f in fut_world]) for i in range(3))
+        stacked.update(future_features(fxy, fyaw, fmask, stacked["origin_xy"], stacked["origin_yaw"],
+                                       stacked["speed"].astype(np.float64),
+                                       stacked["size"][:, 0].astype(np.float64), cfg.dt_s))
     else:
         stacked = {k: np.zeros((0, *shape), dtype) for k, (shape, dtype) in specs.items()}
     meta_arr = {"track_id": np.asarray(meta["track_id"], dtype="U32"),
