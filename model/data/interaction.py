@@ -68,6 +68,15 @@ class Recording:
     def cases(self) -> np.ndarray:
         return np.unique(self.case_ids)
 
+    def tracks_of_case(self, case_id: int) -> np.ndarray:
+        """Track indices of one case (all tracks in v1), from an index built once (v1.2 files hold many cases)."""
+        if not hasattr(self, "_case_index"):
+            order = np.argsort(self.case_ids, kind="stable")
+            keys, starts = np.unique(self.case_ids[order], return_index=True)
+            bounds = np.append(starts, len(order))
+            self._case_index = {int(k): order[bounds[i] : bounds[i + 1]] for i, k in enumerate(keys)}
+        return self._case_index.get(int(case_id), np.zeros(0, dtype=np.int64))
+
 
 def _line_of(df: pd.DataFrame, i: int) -> int:
     return int(df["_line"].iloc[i])
@@ -244,8 +253,8 @@ def histories(rec: Recording, tracks: np.ndarray, t0: int, cfg: SampleConfig) ->
 
 def active_tracks(rec: Recording, t0: int, cfg: SampleConfig, case_id: int = 0) -> np.ndarray:
     """Tracks of `case_id` observed in at least one frame of the history window ending at t0."""
-    cand = np.flatnonzero((rec.case_ids == case_id) & (rec.first_frame <= t0)
-                          & (rec.last_frame >= t0 - cfg.history_frames + 1))
+    cand = rec.tracks_of_case(case_id)
+    cand = cand[(rec.first_frame[cand] <= t0) & (rec.last_frame[cand] >= t0 - cfg.history_frames + 1)]
     if len(cand) == 0:
         return cand
     _, mask = window_rows(rec, cand, t0 - cfg.history_frames + 1, cfg.history_frames)
@@ -276,7 +285,8 @@ def sample_times(rec: Recording, cfg: SampleConfig, only_frame: int | None = Non
     cum = np.concatenate([[0], np.cumsum(rec.present)])
     vehicles = rec.is_vehicle if targets is None else np.asarray(targets, dtype=bool)
     for case in rec.cases:
-        in_case = np.flatnonzero((rec.case_ids == case) & vehicles & (rec.last_frame - rec.first_frame + 1 >= H + F))
+        in_case = rec.tracks_of_case(case)
+        in_case = in_case[vehicles[in_case] & (rec.last_frame[in_case] - rec.first_frame[in_case] + 1 >= H + F)]
         if len(in_case) == 0:
             continue
         lo = int(rec.first_frame[in_case].min()) + H - 1
