@@ -190,6 +190,9 @@ def build_cache(data_root, out_dir, cfg: SampleConfig, split: SplitConfig, worke
         e = dict(entries[rel])
         e["split"] = assignment[rel]
         shards.append(e)
+    used = {src for rel in files for src in hashes[rel]}
+    unused = sorted(str(p.relative_to(data_root)) for p in data_root.rglob("*.csv*")
+                    if p.is_file() and str(p.relative_to(data_root)) not in used)
     manifest = {
         "format": CACHE_FORMAT,
         "created_unix": time.time(),
@@ -198,6 +201,7 @@ def build_cache(data_root, out_dir, cfg: SampleConfig, split: SplitConfig, worke
         "split_config": {**asdict(split), "val_files": list(split.val_files)},
         "fields": {k: [list(shape), np.dtype(dt).name] for k, (shape, dt) in field_specs(cfg).items()},
         "shards": shards,
+        "unused_files": unused,  # e.g. pedestrian tracks without a vehicle recording of the same session
         "counts": _counts(shards),
         "build": {"rebuilt_files": len(jobs), "reused_files": len(files) - len(jobs), "workers": workers,
                   "seconds": round(time.perf_counter() - t_start, 2)},

@@ -59,9 +59,13 @@ def _build(args) -> int:
         raise UsageError(str(exc)) from None
     seconds = time.perf_counter() - t
     counts = manifest["counts"]
+    if manifest["unused_files"]:
+        print(f"note: {len(manifest['unused_files'])} CSV file(s) not used (no vehicle recording to attach them to):"
+              f" {manifest['unused_files']}", file=sys.stderr)
     print(f"{counts['total']} samples ({counts['by_split']}) from {len(manifest['shards'])} files "
           f"in {seconds:.1f} s -> {args.out}", file=sys.stderr)
     emit_json({"cache": str(args.out), "counts": counts, "build": manifest["build"], "seconds": round(seconds, 2),
+               "unused_files": manifest["unused_files"],
                "samples_per_s": round(counts["total"] / max(seconds, 1e-9), 1)})
     return 0
 

@@ -27,7 +27,7 @@ def test_build_open_and_batch(two_file_root, tmp_path):
     manifest = build_cache(two_file_root, tmp_path / "c", CFG, SplitConfig(), workers=1, progress=False)
     assert manifest["counts"]["total"] == 94 and manifest["counts"]["files_by_split"] == {"train": 1, "val": 1}
     assert manifest["sample_config"]["stride"] == 5 and len(manifest["shards"][0]["sources"]) == 2  # + pedestrians
-    assert {s["skipped_short_tracks"] for s in manifest["shards"]} == {1}
+    assert {s["skipped_short_tracks"] for s in manifest["shards"]} == {1} and manifest["unused_files"] == []
     on_disk = json.loads((tmp_path / "c" / "manifest.json").read_text())
     assert on_disk["counts"] == manifest["counts"]
     ds = open_split(tmp_path / "c", "train")
@@ -126,7 +126,10 @@ def test_real_build_of_two_recordings(interaction_root, tmp_path):
     (root / "train" / "DR_USA_Roundabout_EP").mkdir(parents=True)
     for f in sorted((interaction_root / "train" / "DR_USA_Roundabout_EP").glob("vehicle_tracks_00[12].csv.gz")):
         (root / "train" / "DR_USA_Roundabout_EP" / f.name).symlink_to(f)
+    orphan = interaction_root / "train" / "DR_DEU_Roundabout_OF" / "pedestrian_tracks_001.csv.gz"
+    (root / "train" / "DR_USA_Roundabout_EP" / "pedestrian_tracks_009.csv.gz").symlink_to(orphan)
     m = build_cache(root, tmp_path / "c", SampleConfig(stride=10), SplitConfig(), workers=2, progress=False)
+    assert m["unused_files"] == ["train/DR_USA_Roundabout_EP/pedestrian_tracks_009.csv.gz"]  # reported, not dropped
     assert m["counts"]["files_by_split"] == {"train": 1, "val": 1} and m["counts"]["total"] > 500
     batch = open_split(tmp_path / "c", "val").get_batch(np.arange(64))
     assert batch.map_mask.any(-1).sum(-1).min() > 0  # every real target has map segments around it

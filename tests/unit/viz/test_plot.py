@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from PIL import Image
 
 from model.data.batch import SampleConfig
@@ -31,3 +32,13 @@ def test_render_sample_without_map_or_future(tmp_path):
     s["map_mask"][:] = False
     s["fut_mask"][:] = False
     assert render_sample(s, tmp_path / "b.png", view_m=30.0).stat().st_size > 5000
+
+
+@pytest.mark.realdata
+def test_render_a_real_sample(interaction_root, tmp_path):
+    rec = read_recording(interaction_root / "train" / "DR_DEU_Roundabout_OF" / "vehicle_tracks_000.csv.gz")
+    polylines = read_map(interaction_root / "maps" / "DR_DEU_Roundabout_OF.osm").polylines
+    arrays, meta = recording_samples(rec, polylines, SampleConfig(), only_frame=700)
+    assert len(meta["frame_id"]) >= 1 and arrays["map_mask"].any(-1).sum(-1).min() > 20
+    path = render_sample({k: v[0] for k, v in arrays.items()}, tmp_path / "real.png")
+    assert path.stat().st_size > 20_000
