@@ -1,0 +1,252 @@
+"""Load test of the gRPC service on loopback vs the model's bare forward, all in one run on one bundle.
+
+`python -m benchmarks.serve_load [--quick] [--variant tiny]`
+
+Measures, side by side:
+ - bare: TrajectoryPredictor.predict on pre-built batches of 1..64 targets (the compute limit; no transport);
+ - served, batching on and off (two `python -m service` subprocesses in turn): closed-loop concurrency sweep
+   (C clients each sending the next request when the last returned) and open-loop Poisson arrivals (latency from
+   the scheduled arrival, so no coordinated omission), one target per request, real gRPC over 127.0.0.1.
+Reports throughput (targets/s) and p50/p90/p99 latency per setting, the server's reported batch sizes and
+queue/compute split, and the headline ratios `served_vs_bare_at_64` (served with batching at 64 clients over the
+bare forward at batch 64), `batching_gain_at_64` (batching on over off at 64 clients) and the single-target
+p50 against its bare forward (`single_p50_ms` <= 1.2 x `bare_single_ms` + 1 ms is the target).
+Server and bare forward use the same torch thread count (--threads). Weights are random-init (speed does not depend
+on training). On a shared CPU the absolute figures move with the load; the ratios are measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import environment, write_result
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "proto"))
+
+
+def make_scene(seed: int, n_agents: int = 8, n_lines: int = 8):
+    """One target (a0) among neighbours on a few lanes (seeded)."""
+    from cuae_proto.v1 import predictor_pb2 as pb
+
+    rng = np.random.default_rng(seed)
+    scene = pb.Scene(header=pb.Header(seq=seed), scene_id=f"load-{seed}", target_ids=["a0"])
+    for i in range(n_agents):
+        x0, y0, v, h = rng.uniform(-30, 30), rng.uniform(-8, 8), rng.uniform(3, 15), rng.normal(0, 0.1)
+        states = [pb.AgentState(t_s=round(-0.1 * k, 6), x_m=x0 - v * 0.1 * k * np.cos(h),
+                                y_m=y0 - v * 0.1 * k * np.sin(h), heading_rad=h, speed_mps=v) for k in range(10)]
+        scene.agents.append(pb.Agent(agent_id=f"a{i}", agent_type="car", length_m=4.5, width_m=1.8, states=states))
+    for j in range(n_lines):
+        pts = [pb.Point2(x_m=float(x), y_m=-14 + 4.0 * j) for x in np.linspace(-60, 60, 30)]
+        scene.map.inline_map.polylines.append(pb.Polyline(type="solid" if j % 2 else "dashed", points=pts))
+    return scene
+
+
+def percentiles_ms(lat_s: list[float]) -> dict[str, float]:
+    if not lat_s:
+        return {"p50_ms": float("nan"), "p90_ms": float("nan"), "p99_ms": float("nan")}
+    a = np.asarray(lat_s) * 1e3
+    return {"p50_ms": float(np.percentile(a, 50)), "p90_ms": float(np.percentile(a, 90)),
+            "p99_ms": float(np.percentile(a, 99))}
+
+
+def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float) -> dict[str, dict[str, float]]:
+    """targets/s and ms per batch of the predictor alone, on the bucket the server would use."""
+    import torch
+    from cuae_proto.v1 import predictor_pb2 as pb
+
+    from model.trajectory.bundle import load_bundle
+    from service.batching import choose_bucket, make_buckets, stack_requests
+    from service.convert import trajectory_request_from_proto
+    from service.predictor import Predictor
+    from service.settings import Settings
+
+    model = load_bundle(bundle)
+    settings = Settings()
+    pred = Predictor(settings, model)
+    arrays = [pred.build_arrays(trajectory_request_from_proto(pb.PredictTrajectoriesRequest(scene=s),
+                                                              model.sample_config, {}, settings)) for s in scenes]
+    sc = model.sample_config
+    buckets = make_buckets(settings.neighbour_buckets, settings.polyline_buckets, sc.max_neighbours, sc.max_segments)
+    out = {}
+    for B in sizes:
+        reqs = arrays[:B]
+        bucket = max(choose_bucket(a, buckets) for a in reqs)
+        batch, _ = stack_requests(reqs, bucket)
+        with torch.no_grad():
+            model.predict(batch)  # warm
+            times = []
+            start = time.perf_counter()
+            while not times or time.perf_counter() - start < min_s:
+                t = time.perf_counter()
+                model.predict(batch)
+                times.append(time.perf_counter() - t)
+        per_batch = float(np.median(times))
+        out[str(B)] = {"ms_per_batch": per_batch * 1e3, "targets_per_s": B / per_batch, "reps": len(times),
+                       "bucket": bucket.name}
+        print(f"bare B={B:3d}: {per_batch * 1e3:8.1f} ms/batch  {B / per_batch:8.1f} targets/s", flush=True)
+    pred._executor.shutdown()
+    return out
+
+
+def start_server(bundle: Path, threads: int, batching: bool) -> tuple[subprocess.Popen, int]:
+    cmd = [sys.executable, "-m", "service", "--trajectory-bundle", str(bundle), "--grpc-port", "0",
+           "--metrics-port", "0", "--torch-threads", str(threads), "--max-batch-size", "64",
+           "--max-queue-size", "100000", "--log-level", "WARNING"]
+    if not batching:
+        cmd.append("--no-batching")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")])}
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    line = proc.stdout.readline()
+    try:
+        return proc, int(json.loads(line)["grpc_port"])
+    except (json.JSONDecodeError, KeyError) as exc:
+        proc.kill()
+        raise RuntimeError(f"server did not start: {line!r}") from exc
+
+
+def stop_server(proc: subprocess.Popen) -> None:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
+async def closed_loop(stub, requests, clients: int, duration_s: float) -> dict[str, float]:
+    lat, batch, queue_us, compute_us = [], [], [], []
+    stop_at = time.perf_counter() + duration_s
+
+    async def worker(k: int) -> None:
+        i = k
+        while time.perf_counter() < stop_at:
+            t = time.perf_counter()
+            resp = await stub.Predict(requests[i % len(requests)], timeout=120)
+            lat.append(time.perf_counter() - t)
+            batch.append(resp.timing.batch_size)
+            queue_us.append(resp.timing.queue_us)
+            compute_us.append(resp.timing.compute_us)
+            i += clients
+
+    start = time.perf_counter()
+    await asyncio.gather(*(worker(k) for k in range(clients)))
+    elapsed = time.perf_counter() - start
+    return {"clients": clients, "requests": len(lat), "targets_per_s": len(lat) / elapsed, **percentiles_ms(lat),
+            "mean_batch_size": float(np.mean(batch)), "queue_ms_p50": float(np.median(queue_us)) / 1e3,
+            "compute_ms_p50": float(np.median(compute_us)) / 1e3}
+
+
+async def open_loop(stub, requests, rate_per_s: float, duration_s: float, seed: int) -> dict[str, float]:
+    rng = np.random.default_rng(seed)
+    gaps = rng.exponential(1.0 / rate_per_s, size=max(1, int(rate_per_s * duration_s * 1.5) + 10))
+    arrivals = np.cumsum(gaps)
+    arrivals = arrivals[arrivals < duration_s]
+    lat: list[float] = []
+    start = time.perf_counter()
+
+    async def one(i: int, at: float) -> None:
+        delay = start + at - time.perf_counter()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        await stub.Predict(requests[i % len(requests)], timeout=120)
+        lat.append(time.perf_counter() - (start + at))  # from the scheduled arrival
+
+    await asyncio.gather(*(one(i, float(a)) for i, a in enumerate(arrivals)))
+    elapsed = time.perf_counter() - start
+    return {"offered_per_s": rate_per_s, "requests": len(lat), "targets_per_s": len(lat) / elapsed,
+            **percentiles_ms(lat)}
+
+
+async def served(port: int, scenes, concurrency: list[int], rates: list[float], duration_s: float) -> dict:
+    import grpc
+    from cuae_proto.v1 import predictor_pb2 as pb
+    from cuae_proto.v1 import predictor_pb2_grpc as pb_grpc
+
+    requests = [pb.PredictTrajectoriesRequest(scene=s) for s in scenes]
+    async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+        stub = pb_grpc.TrajectoryPredictorStub(channel)
+        for r in requests[:4]:
+            await stub.Predict(r, timeout=120)  # connection + first-call warm-up
+        closed = {}
+        for c in concurrency:
+            closed[str(c)] = res = await closed_loop(stub, requests, c, duration_s)
+            print(f"  closed C={c:3d}: {res['targets_per_s']:8.1f} targets/s  p50 {res['p50_ms']:7.1f} ms  "
+                  f"p99 {res['p99_ms']:7.1f} ms  batch {res['mean_batch_size']:5.1f}", flush=True)
+        opened = {}
+        for rate in rates:
+            opened[f"{rate:.1f}"] = res = await open_loop(stub, requests, rate, duration_s, seed=int(rate * 10))
+            print(f"  open {rate:6.1f}/s: {res['targets_per_s']:8.1f} targets/s  p50 {res['p50_ms']:7.1f} ms  "
+                  f"p99 {res['p99_ms']:7.1f} ms", flush=True)
+    return {"closed_loop": closed, "open_loop": opened}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short settings (under a minute)")
+    parser.add_argument("--variant", default="tiny", help="model variant (random-init weights)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads of the server and the bare forward")
+    parser.add_argument("--duration-s", type=float, default=None, help="seconds per load setting")
+    args = parser.parse_args(argv)
+    import torch
+
+    from model.trajectory.bundle import make_random_bundle
+
+    torch.set_num_threads(args.threads)
+    duration = args.duration_s or (2.0 if args.quick else 12.0)
+    concurrency = [1, 64] if args.quick else [1, 4, 16, 64]
+    sizes = [1, 64] if args.quick else [1, 4, 16, 64]
+    scenes = [make_scene(i) for i in range(128)]
+    with tempfile.TemporaryDirectory() as tmp:
+        bundle = make_random_bundle(Path(tmp) / "bundle", variant=args.variant, seed=0)
+        t0 = time.perf_counter()
+        bare = bare_forward(bundle, scenes, sizes, min_s=1.0 if args.quick else 4.0)
+        cap = bare["64"]["targets_per_s"]
+        rates = [0.5 * cap] if args.quick else [0.3 * cap, 0.7 * cap]
+        results = {}
+        for mode, batching in (("batching_on", True), ("batching_off", False)):
+            print(f"served, {mode}:", flush=True)
+            proc, port = start_server(bundle, args.threads, batching)
+            try:
+                results[mode] = asyncio.run(served(port, scenes, concurrency, rates, duration))
+            finally:
+                stop_server(proc)
+    on64 = results["batching_on"]["closed_loop"]["64"]["targets_per_s"]
+    off64 = results["batching_off"]["closed_loop"]["64"]["targets_per_s"]
+    single_p50 = results["batching_on"]["closed_loop"]["1"]["p50_ms"]
+    bare_single = bare["1"]["ms_per_batch"]
+    summary = {
+        "served_vs_bare_at_64": on64 / cap,
+        "batching_gain_at_64": on64 / off64,
+        "single_p50_ms": single_p50,
+        "bare_single_ms": bare_single,
+        "single_p50_bound_ms": 1.2 * bare_single + 1.0,
+        "p50_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p50_ms"],
+        "p99_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p99_ms"],
+        "targets": {"served_vs_bare_at_64": ">= 0.85", "batching_gain_at_64": ">= 1.0 (CPU), >= 5 (GPU)",
+                    "single_p50_ms": "<= 1.2 * bare_single_ms + 1"},
+    }
+    summary["met"] = {"served_vs_bare_at_64": summary["served_vs_bare_at_64"] >= 0.85,
+                      "batching_gain_at_64": summary["batching_gain_at_64"] >= 1.0,
+                      "single_p50": single_p50 <= summary["single_p50_bound_ms"]}
+    write_result("serve_load", {
+        **summary, "variant": args.variant, "quick": args.quick, "threads": args.threads,
+        "duration_s_per_setting": duration, "device": "cpu", "cpu_count": os.cpu_count(),
+        "load_average_1m": os.getloadavg()[0], "bare": bare, "served": results,
+        "wall_s": time.perf_counter() - t0, "environment": environment(),
+    })
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
