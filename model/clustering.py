@@ -6,7 +6,8 @@
   init "farthest": deterministic farthest-point seeding (first centre = the point nearest the batch element's mean).
 - An empty cluster is re-seeded at the point farthest from its current centre (as sklearn); it stays empty only
   when there are fewer distinct points than clusters.
-- Stops when no label changes (per batch element) or after max_iter iterations.
+- Stops when no label changes (per batch element; converged elements leave the active set, so the
+  remaining iterations only touch the others) or after max_iter iterations.
 
 `cluster_trajectories` clusters (B, K, T, 2) samples on features subsampled every `feature_stride` steps (authors:
 steps 0, 3, ..., 27), then computes per cluster the member mean at full resolution (centroid), the member share
@@ -54,7 +55,7 @@ def _sqdist(x: torch.Tensor, c: torch.Tensor, x_sq: torch.Tensor | None = None) 
 
 def _gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """x (B, K, F), idx (B, L) -> (B, L, F)."""
-    return x.gather(1, idx.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
+    return x[torch.arange(x.shape[0], device=x.device).unsqueeze(1), idx]
 
 
 def _draw(weights: torch.Tensor, n: int, generator: torch.Generator) -> torch.Tensor:
@@ -95,11 +96,32 @@ def _init_farthest(x: torch.Tensor, x_sq: torch.Tensor, M: int) -> torch.Tensor:
 
 
 def _update_centres(x: torch.Tensor, labels: torch.Tensor, old: torch.Tensor, M: int) -> tuple:
-    onehot = torch.nn.functional.one_hot(labels, M).to(x.dtype)  # (B, K, M)
-    counts = onehot.sum(1)  # (B, M)
-    sums = onehot.transpose(1, 2) @ x  # (B, M, F)
+    """Member means (B, M, F) (the old centre where a cluster is empty) and counts (B, M)."""
+    member = (labels.unsqueeze(1) == torch.arange(M, device=x.device).view(1, M, 1)).to(x.dtype)  # (B, M, K)
+    counts = member.sum(-1)  # (B, M)
+    sums = member @ x  # (B, M, F)
     centres = torch.where(counts.unsqueeze(-1) > 0, sums / counts.clamp_min(1.0).unsqueeze(-1), old)
     return centres, counts
+
+
+def _assign(x: torch.Tensor, x_sq: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """(B, K) index of the nearest centre (first one on ties, like argmin).
+
+    Distances are laid out (B, M, K) so that the running minimum over the few centres runs on contiguous slices
+    (much faster than argmin over a short last dimension).
+    """
+    M = centres.shape[1]
+    c_sq = (centres * centres).sum(-1, keepdim=True)  # (B, M, 1)
+    d = torch.baddbmm(c_sq + x_sq.transpose(1, 2), centres, x.transpose(1, 2), alpha=-2.0)  # (B, M, K)
+    if M > 32:
+        return d.argmin(1)
+    best = d[:, 0]
+    idx = torch.zeros_like(best, dtype=torch.long)
+    for m in range(1, M):
+        closer = d[:, m] < best
+        best = torch.where(closer, d[:, m], best)
+        idx.masked_fill_(closer, m)
+    return idx
 
 
 def _reseed_empty(
@@ -156,29 +178,55 @@ def kmeans(
         centres = _init_farthest(x, x_sq, M)
     else:
         raise ValueError(f"init must be 'kmeans++' or 'farthest'; got {init!r}")
-    labels = _sqdist(x, centres, x_sq).argmin(-1)  # (B, K)
+    labels = _assign(x, x_sq, centres)  # (B, K)
+    # working set: all elements at first, compacted to the unconverged ones whenever they halve
+    work = torch.arange(B, device=x.device)
+    wx, wsq, wl, wc = x, x_sq, labels, centres
     n_iter = 0
     for n_iter in range(1, max_iter + 1):  # noqa: B007 - n_iter is reported
-        centres, counts = _update_centres(x, labels, centres, M)
-        centres, labels_fixed = _reseed_empty(x, x_sq, labels, centres, counts)
-        if labels_fixed is not labels:
-            centres, counts = _update_centres(x, labels_fixed, centres, M)
-        new_labels = _sqdist(x, centres, x_sq).argmin(-1)
-        changed = bool((new_labels != labels_fixed).any())
-        labels = new_labels
-        if not changed:
+        ca, counts = _update_centres(wx, wl, wc, M)
+        la = wl
+        if bool((counts == 0).any()):
+            ca, la = _reseed_empty(wx, wsq, wl, ca, counts)
+            ca, _ = _update_centres(wx, la, ca, M)
+        new = _assign(wx, wsq, ca)
+        changed = (new != wl).any(-1)  # an unchanged element is a fixed point of Lloyd's iteration
+        wl, wc = new, ca
+        n_changed = int(changed.sum())
+        if n_changed == 0:
             break
+        if n_changed <= work.numel() // 2:
+            labels[work], centres[work] = wl, wc
+            keep = changed.nonzero().squeeze(1)
+            work, wx, wsq, wl, wc = work[keep], wx[keep], wsq[keep], wl[keep], wc[keep]
+    labels[work], centres[work] = wl, wc
     centres, _ = _update_centres(x, labels, centres, M)
-    inertia = _sqdist(x, centres, x_sq).gather(2, labels.unsqueeze(-1)).squeeze(-1).sum(-1)
+    own = _gather_points(centres, labels)  # (B, K, F)
+    inertia = (x - own).pow(2).sum((1, 2))
     return KMeansResult(labels=labels, centres=centres, inertia=inertia, n_iter=n_iter)
 
 
 def _floor_cov(cov: torch.Tensor, min_var: float) -> torch.Tensor:
-    """Symmetrise and clamp the eigenvalues of (..., 2, 2) covariances at min_var."""
-    cov = 0.5 * (cov + cov.transpose(-1, -2))
-    evals, evecs = torch.linalg.eigh(cov)
-    evals = evals.clamp_min(min_var)
-    return (evecs * evals.unsqueeze(-2)) @ evecs.transpose(-1, -2)
+    """Symmetrise (..., 2, 2) covariances and clamp their eigenvalues at min_var (closed-form 2x2 eigensystem).
+
+    With eigenvalues l1 >= l2 and spectral projector P1 = (S - l2 I) / (l1 - l2) (I / 2 when l1 == l2),
+    the result is max(l1, min_var) P1 + max(l2, min_var) (I - P1).
+    """
+    a, d = cov[..., 0, 0], cov[..., 1, 1]
+    b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
+    half_tr = 0.5 * (a + d)
+    r = torch.sqrt((0.5 * (a - d)) ** 2 + b * b)
+    l1, l2 = half_tr + r, half_tr - r
+    degenerate = r <= 1e-12 * half_tr.abs().clamp_min(1e-30)
+    safe_r = torch.where(degenerate, torch.ones_like(r), 2.0 * r)
+    p_a = torch.where(degenerate, torch.full_like(a, 0.5), (a - l2) / safe_r)
+    p_b = torch.where(degenerate, torch.zeros_like(b), b / safe_r)
+    p_d = torch.where(degenerate, torch.full_like(d, 0.5), (d - l2) / safe_r)
+    e1, e2 = l1.clamp_min(min_var), l2.clamp_min(min_var)
+    out_a = e1 * p_a + e2 * (1.0 - p_a)
+    out_b = (e1 - e2) * p_b
+    out_d = e1 * p_d + e2 * (1.0 - p_d)
+    return torch.stack([torch.stack([out_a, out_b], -1), torch.stack([out_b, out_d], -1)], -2)
 
 
 def cluster_trajectories(
