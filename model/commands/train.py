@@ -60,7 +60,12 @@ def run(args: argparse.Namespace) -> int:
     set_threads(args.threads)
     out = Path(args.out or f"runs/{args.config}")
     cache = cache_path(args, out / "cache")
-    train_ds, val_ds = open_split(cache, "train"), open_split(cache, "val")
+    train_ds = open_split(cache, "train")
+    try:
+        val_ds = open_split(cache, "val")
+    except UsageError:  # e.g. a small simulated root with too few recordings for a held-out split
+        print(f"note: {cache} has no 'val' split; training without per-epoch validation", flush=True)
+        val_ds = None
     epochs, max_samples = args.epochs, args.max_samples
     if args.quick:
         epochs, max_samples = epochs or QUICK_EPOCHS, max_samples or QUICK_SAMPLES
