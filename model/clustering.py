@@ -199,7 +199,8 @@ def kmeans(
             labels[work], centres[work] = wl, wc
             keep = changed.nonzero().squeeze(1)
             work, wx, wsq, wl, wc = work[keep], wx[keep], wsq[keep], wl[keep], wc[keep]
-    labels[work], centres[work] = wl, wc
+    if wl is not labels:  # max_iter == 0 leaves the working set aliased to the outputs
+        labels[work], centres[work] = wl, wc
     centres, _ = _update_centres(x, labels, centres, M)
     own = _gather_points(centres, labels)  # (B, K, F)
     inertia = (x - own).pow(2).sum((1, 2))
