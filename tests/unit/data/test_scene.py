@@ -100,3 +100,13 @@ def test_nan_in_masked_frames_is_ignored():
     out = build_samples([_agent(xy_m=xy, mask=np.r_[np.zeros(3, bool), np.ones(7, bool)])], ["a"], None, CFG)
     assert np.isfinite(out["hist_xy"]).all() and out["hist_mask"][0].tolist() == [False] * 3 + [True] * 7
     assert not out["hist_actions"][0, :3].any()
+
+
+def test_no_targets_and_empty_scenes(scene):
+    agents, polylines = scene
+    out = build_samples(agents, [], polylines, CFG)
+    assert all(v.shape[0] == 0 for v in out.values())
+    rec = read_recording(MINI / "train" / "DR_Test" / "vehicle_tracks_000.csv")
+    assert scene_at(rec, 10_000, CFG) == []
+    alone = build_samples([_agent()], ["a"], None, CFG)
+    assert not alone["neigh_mask"].any() and alone["speed"][0] == 0.0
