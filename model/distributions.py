@@ -131,11 +131,22 @@ class GaussianMixture:
         eps = torch.randn((probs.shape[0], n, D), generator=generator, device=generator.device, dtype=self.means.dtype)
         eps = eps.to(self.means.device)
         means = self.means.reshape(-1, C, D)
-        L = self.scale_tril.expand(*self.batch_shape, C, D, D).reshape(-1, C, D, D)
         idx = comp.unsqueeze(-1)
         mu = means.gather(1, idx.expand(-1, -1, D))  # (Bf, n, D)
-        Lc = L.gather(1, idx.unsqueeze(-1).expand(-1, -1, D, D))  # (Bf, n, D, D)
-        z = mu + (Lc @ eps.unsqueeze(-1)).squeeze(-1)
+        L = self.scale_tril
+        nb = L.dim() - 3
+        if nb > 0 and all(st == 0 for st in L.stride()[:nb]):
+            # factors shared across the batch (e.g. a conditioned mixture): one (D, D) matmul per component
+            shared = L[(0,) * nb]  # (C, D, D)
+            z = mu.clone()
+            for c in range(C):
+                sel = comp == c
+                if bool(sel.any()):
+                    z[sel] += eps[sel] @ shared[c].T
+        else:
+            Lf = L.expand(*self.batch_shape, C, D, D).reshape(-1, C, D, D)
+            Lc = Lf.gather(1, idx.unsqueeze(-1).expand(-1, -1, D, D))  # (Bf, n, D, D)
+            z = mu + (Lc @ eps.unsqueeze(-1)).squeeze(-1)
         return z.transpose(0, 1).reshape(n, *self.batch_shape, D)
 
 

@@ -118,3 +118,14 @@ def test_gmm_reconstruction_terms_pick_the_closest_component() -> None:
     assert confident["kl_onehot"][0] < out["kl_onehot"][0]
     authors = gmm_reconstruction_terms(centroids, cov, logw, gt, authors_direction=True)
     assert bool((authors["kl_onehot"] > 0).all())
+
+
+def test_sample_with_factors_shared_across_the_batch(gen: torch.Generator) -> None:
+    base = _random_mixture(gen, C=3, D=2)
+    B = 4
+    means = base.means.expand(B, 3, 2) + torch.arange(B, dtype=torch.float64).view(B, 1, 1)
+    shared = GaussianMixture(base.log_weights.expand(B, 3), means, base.scale_tril.expand(B, 3, 2, 2))
+    full = GaussianMixture(base.log_weights.expand(B, 3), means, base.scale_tril.expand(B, 3, 2, 2).clone())
+    a = shared.sample(64, torch.Generator().manual_seed(3))
+    b = full.sample(64, torch.Generator().manual_seed(3))
+    assert a.shape == (64, B, 2) and torch.allclose(a, b)
