@@ -1,0 +1,73 @@
+"""XP / CXP: paired encodings, and CXP conditioning on the attributes' prior encoding."""
+
+from __future__ import annotations
+
+import torch
+
+from model.expost import FittedGMM
+from model.image.cvae import ConditionalImageVAE, CVAEConfig, std_of
+from model.image.networks import NetConfig, init_weights
+from model.image.xp import ExPostConfig, collect_encodings, condition_point, fit_cxp, fit_xp, sample_cxp, sample_xp
+
+
+def tiny(sampling: str) -> ConditionalImageVAE:
+    m = ConditionalImageVAE(CVAEConfig(net=NetConfig(latent_dim=4, width=0.0625), sampling=sampling))
+    return init_weights(m, torch.Generator().manual_seed(0)).eval()
+
+
+def test_encodings_are_coupled_by_a_shared_offset(gen):
+    for sampling in ("random", "unscented"):
+        m = tiny(sampling)
+        x = (torch.rand(6, 3, 64, 64, generator=gen) * 255).to(torch.uint8)
+        a = (torch.rand(6, 40, generator=gen) > 0.5).float()
+        z_post, z_prior = collect_encodings(m, x, a, ExPostConfig(samples_per_image=3), gen, batch_size=4)
+        assert z_post.shape == z_prior.shape == (18, 4)
+        with torch.no_grad():
+            mu_q, lv_q = m.posterior(x.float() / 255, a)
+            mu_p, lv_p = m.prior_params(a)
+        u_q = (z_post.view(6, 3, 4) - mu_q[:, None]) / std_of(lv_q)[:, None]
+        u_p = (z_prior.view(6, 3, 4) - mu_p[:, None]) / std_of(lv_p)[:, None]
+        assert torch.allclose(u_q, u_p, atol=1e-3)
+
+
+def test_cxp_conditions_on_the_prior_block(gen):
+    """Joint Gaussian z_post = 2 z_prior + noise: conditioned samples follow the prior block, XP samples do not."""
+    z_prior = torch.randn(4000, 2, generator=gen, dtype=torch.float64)
+    z_post = 2 * z_prior + 0.1 * torch.randn(4000, 2, generator=gen, dtype=torch.float64)
+    cfg = ExPostConfig(n_components=2, reg_covar=1e-6)  # (C=1 trips the core k-means++ init)
+    cxp = fit_cxp(z_post, z_prior, cfg, gen)
+    cond = torch.tensor([[1.0, -1.0], [-0.5, 0.25]])
+    z = sample_cxp(cxp, cond, 500, gen)  # (2, 500, 2)
+    assert z.shape == (2, 500, 2)
+    assert torch.allclose(z.mean(1), 2 * cond, atol=0.1)
+    assert torch.allclose(z.std(1), torch.full((2, 2), 0.1), atol=0.03)
+    xp = fit_xp(z_post, cfg, gen)
+    zx = sample_xp(xp, 2, 500, gen)
+    assert zx.shape == (2, 500, 2) and zx.mean(1).abs().max() < 0.3  # ignores the condition
+
+
+def test_conditional_weights_pick_the_matching_component(gen):
+    """Two components, prior block at +-3: conditioning on +3 samples the posterior block of that component."""
+    means = torch.tensor([[5.0, 3.0], [-5.0, -3.0]], dtype=torch.float64)
+    covs = torch.eye(2, dtype=torch.float64).expand(2, 2, 2).clone() * 0.25
+    gmm = FittedGMM(torch.tensor([0.5, 0.5], dtype=torch.float64), means, covs, [], True, 0)
+    z = sample_cxp(gmm, torch.tensor([[3.0], [-3.0]]), 400, gen)
+    assert float(z[0].mean()) > 4.5 and float(z[1].mean()) < -4.5
+
+
+def test_condition_point_modes(gen):
+    m = tiny("unscented")
+    a = (torch.rand(3, 40, generator=gen) > 0.5).float()
+    z = torch.randn(500, 8, generator=gen, dtype=torch.float64)
+    gmm = fit_cxp(z[:, :4], z[:, 4:], ExPostConfig(n_components=2, max_iter=10), gen)
+    mean = condition_point(m, gmm, a, "mean")
+    with torch.no_grad():
+        assert torch.allclose(mean, m.prior_params(a)[0])
+    hi, lo = condition_point(m, gmm, a, "max"), condition_point(m, gmm, a, "min")
+    assert hi.shape == lo.shape == (3, 4)
+    lp_hi = gmm.to_mixture()  # the joint; compare marginal densities through the conditioned block
+    from model.expost import marginal_mixture
+
+    marg = marginal_mixture(gmm, torch.arange(4, 8))
+    assert (marg.log_prob(hi.double()) >= marg.log_prob(lo.double())).all()
+    assert lp_hi is not None
