@@ -38,6 +38,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-samples", type=int, default=2000, help="training samples (a fixed seeded subset)")
     parser.add_argument("--image-seconds", type=float, default=45.0, help="training budget of the image bundle")
     parser.add_argument("--celeba", type=Path, default=DEFAULT_CELEBA, help="CelebA root (digits when absent)")
+    parser.add_argument("--image-max-samples", type=int, default=3000, help="CelebA training images used")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--rest-port", type=int, default=0, help="REST demo port (0 = a free one)")
     parser.add_argument("--rebuild", action="store_true", help="rebuild every bundle")
@@ -89,8 +90,23 @@ def build_trajectory_bundle(out: Path, args: argparse.Namespace) -> tuple[Path, 
     return bundle, sim
 
 
+def _celeba_bundle(bundle: Path, args: argparse.Namespace) -> Path:
+    """model.image's demo preset on the first --image-max-samples CelebA training images (decoding all 162k
+    images would take far longer than the demo's budget on this CPU)."""
+    from model.image.configs import get_config
+    from model.image.train import fit_mixtures, load_split, train, write_bundle
+
+    cfg = get_config("celeba_cuae_demo")
+    cfg.seed, cfg.seconds_budget, cfg.data.root = args.seed, args.image_seconds, str(args.celeba)
+    cfg.data.max_samples = args.image_max_samples
+    train_set = load_split(cfg.data, "train", cfg.data.max_samples)
+    state = train(cfg, train_set)
+    xp, cxp = fit_mixtures(state.model, train_set, cfg)
+    return write_bundle(bundle, state, cfg, train_set, xp, cxp)
+
+
 def build_image_bundle(out: Path, args: argparse.Namespace) -> tuple[Path, str]:
-    from model.image.bundle import build_celeba_bundle, build_digits_bundle
+    from model.image.bundle import build_digits_bundle
 
     bundle = out / "image"
     source = "celeba" if args.celeba.is_dir() else "digits"
@@ -99,7 +115,7 @@ def build_image_bundle(out: Path, args: argparse.Namespace) -> tuple[Path, str]:
     if not (bundle / "manifest.json").is_file():
         t = _step(f"building the image bundle from {source} ({args.image_seconds:.0f} s budget)")
         if source == "celeba":
-            build_celeba_bundle(bundle, args.celeba, seconds_budget=args.image_seconds, seed=args.seed)
+            _celeba_bundle(bundle, args)
         else:
             build_digits_bundle(bundle, seconds_budget=args.image_seconds, seed=args.seed)
         _done(t, "image bundle built")

@@ -96,6 +96,10 @@ async def serve(settings) -> int:
         ports |= {"grpc_port": grpc_server.port, "metrics_port": metrics_server.server_port}
 
     if settings.enable_rest:
+        # uvicorn handles SIGTERM/SIGINT itself and re-raises the signal once it has shut down; a no-op handler
+        # underneath makes that re-raise harmless, so a drained shutdown exits 0
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: None)
         app = create_app(predictor, grpc_server, scenes)
         config = uvicorn.Config(app, host=settings.host, port=settings.rest_port, log_level="warning",
                                 timeout_graceful_shutdown=int(settings.grace_s) + 1, lifespan="on")
