@@ -84,7 +84,11 @@ def build_trajectory_bundle(out: Path, args: argparse.Namespace) -> tuple[Path, 
         opts = TrainOptions(epochs=args.epochs, max_samples=args.max_samples, device="cpu", seed=args.seed,
                             progress=False, val_samples=256,
                             data_manifest={"source": "simulated (model.data.simulate)", "seed": args.seed})
-        result = train(get_variant("tiny"), open_split(cache, "train"), open_split(cache, "val"), out / "runs", opts)
+        try:
+            val = open_split(cache, "val")
+        except (KeyError, ValueError):  # very short simulations may leave no file for validation
+            val = None
+        result = train(get_variant("tiny"), open_split(cache, "train"), val, out / "runs", opts)
         shutil.copytree(result.bundle, bundle)
         _done(t, f"trained on {result.train_samples} samples ({result.samples_per_s:.0f} samples/s)")
     return bundle, sim
