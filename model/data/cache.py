@@ -290,7 +290,8 @@ class TrajectoryDataset:
             if e["split"] != split or e["count"] == 0:
                 continue
             d = _shard_dir(self.cache_dir, e["file"], e["scenario"])
-            arrays = {n: np.load(d / f"{n}.npy", mmap_mode="r") for n in (*ARRAY_FIELDS, *META_FIELDS)}
+            # plain ndarray views of the maps: np.memmap's Python-level __getitem__ costs ~25 us per gather
+            arrays = {n: np.asarray(np.load(d / f"{n}.npy", mmap_mode="r")) for n in (*ARRAY_FIELDS, *META_FIELDS)}
             if len(arrays["speed"]) != e["count"]:
                 raise ValueError(f"{d}: {len(arrays['speed'])} samples on disk, manifest says {e['count']}")
             self.shards.append(_Shard(e, arrays))
