@@ -11,7 +11,8 @@ Reports throughput (targets/s) and p50/p90/p99 latency per setting, the server's
 queue/compute split, and the headline ratios `served_vs_bare_at_64` (served with batching at 64 clients over the
 bare forward at batch 64), `batching_gain_at_64` (batching on over off at 64 clients) and the single-target
 p50 against its bare forward (`single_p50_ms` <= 1.2 x `bare_single_ms` + 1 ms is the target).
-Server and bare forward use the same torch thread count (--threads). Weights are random-init (speed does not depend
+Server and bare forward use the same torch thread count (--threads); the bare forward runs before and after the
+load and the faster pass is the reference. Weights are random-init (speed does not depend
 on training). On a shared CPU the absolute figures move with the load; the ratios are measured in the same run.
 """
 
@@ -210,8 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         bundle = make_random_bundle(Path(tmp) / "bundle", variant=args.variant, seed=0)
         t0 = time.perf_counter()
-        bare = bare_forward(bundle, scenes, sizes, min_s=1.0 if args.quick else 4.0)
-        cap = bare["64"]["targets_per_s"]
+        bare_before = bare_forward(bundle, scenes, sizes, min_s=1.0 if args.quick else 4.0)
+        cap = bare_before["64"]["targets_per_s"]
         rates = [0.5 * cap] if args.quick else [0.3 * cap, 0.7 * cap]
         results = {}
         for mode, batching in (("batching_on", True), ("batching_off", False)):
@@ -221,6 +222,11 @@ def main(argv: list[str] | None = None) -> int:
                 results[mode] = asyncio.run(served(port, scenes, concurrency, rates, duration))
             finally:
                 stop_server(proc)
+        # the CPU may be shared: measure the bare forward again after the load runs and keep, per batch size, the
+        # faster pass (the stricter reference for served_vs_bare)
+        bare_after = bare_forward(bundle, scenes, sizes, min_s=1.0 if args.quick else 4.0)
+    bare = {b: min(bare_before[b], bare_after[b], key=lambda r: r["ms_per_batch"]) for b in bare_before}
+    cap = bare["64"]["targets_per_s"]
     on64 = results["batching_on"]["closed_loop"]["64"]["targets_per_s"]
     off64 = results["batching_off"]["closed_loop"]["64"]["targets_per_s"]
     single_p50 = results["batching_on"]["closed_loop"]["1"]["p50_ms"]
@@ -242,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     write_result("serve_load", {
         **summary, "variant": args.variant, "quick": args.quick, "threads": args.threads,
         "duration_s_per_setting": duration, "device": "cpu", "cpu_count": os.cpu_count(),
-        "load_average_1m": os.getloadavg()[0], "bare": bare, "served": results,
+        "load_average_1m": os.getloadavg()[0], "bare": bare,
+        "bare_passes": {"before": bare_before, "after": bare_after}, "served": results,
         "wall_s": time.perf_counter() - t0, "environment": environment(),
     })
     return 0
