@@ -281,6 +281,9 @@ class MicroBatcher:
         while units < self.cfg.max_batch_size:
             item = await self._next(wait_until - self._clock())
             if item is None:
+                await asyncio.sleep(0)  # let RPCs already received on this loop finish converting and enqueue
+                item = await self._next(0.0)
+            if item is None:
                 break
             if units + item.size > self.cfg.max_batch_size:
                 self._carry = item  # starts the next batch (still counted as queued)
