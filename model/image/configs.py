@@ -3,7 +3,8 @@
     celeba_cvae / celeba_cuae              the paper's setup: UAE channels (width 1.0), D = 64, 100 epochs, Adam 5e-3,
                                            batch 64, LR halved on a 5-epoch plateau of the training loss.
     celeba_cvae_cpu / celeba_cuae_cpu      the same models at width 1/16 for the CPU table (benchmarks.celeba_table).
-    celeba_cuae_demo                       a quick CUAE for the demo when CelebA is present (never committed).
+    celeba_cuae_demo                       a quick CUAE for the demo when CelebA is present (4,000 faces, one epoch
+                                           or 300 s; never committed).
     image_digits_cvae / image_digits_cuae  tiny models on the packaged digits set (model.image.digits), D = 16.
 Every config names its data source; `--data` overrides the CelebA root.
 """
@@ -77,7 +78,15 @@ PRESETS: dict[str, TrainConfig] = {
     "celeba_cuae": _celeba("celeba_cuae", "unscented", 1.0),
     "celeba_cvae_cpu": _celeba("celeba_cvae_cpu", "random", 0.0625, epochs=3),
     "celeba_cuae_cpu": _celeba("celeba_cuae_cpu", "unscented", 0.0625, epochs=3),
-    "celeba_cuae_demo": _celeba("celeba_cuae_demo", "unscented", 0.0625, epochs=1, seconds_budget=300.0),
+    "celeba_cuae_demo": _celeba(
+        "celeba_cuae_demo",
+        "unscented",
+        0.0625,
+        epochs=1,
+        seconds_budget=300.0,
+        data=DataConfig(max_samples=4000),
+        expost=ExPostConfig(samples_per_image=1, max_iter=30),
+    ),
     "image_digits_cvae": _digits("image_digits_cvae", "random"),
     "image_digits_cuae": _digits("image_digits_cuae", "unscented"),
 }
