@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from google.protobuf import json_format
 
+from clients.grpc_client import ClientConfig, CuaeClient
 from tests.integration.service_helpers import free_port, make_bundles, make_scene
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -31,13 +32,17 @@ def test_page_samples_faces_and_draws_modes(tmp_path):
     scene = json_format.MessageToDict(make_scene(5), preserving_proto_field_name=True)
     scenes.write_text(json.dumps([{"title": "synthetic 5", "request": {"scene": scene}}]))
     port = free_port()
-    cmd = [sys.executable, "-m", "service", "--rest", "--no-grpc", "--rest-port", str(port),
+    # REST and gRPC in one process (the gRPC server lives in the REST app's lifespan, sharing the batcher)
+    cmd = [sys.executable, "-m", "service", "--rest", "--rest-port", str(port), "--grpc-port", "0",
+           "--metrics-port", "0",
            "--trajectory-bundle", str(traj), "--image-bundle", str(img), "--demo-scenes", str(scenes),
            "--torch-threads", "1"]
     server = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         ready = json.loads(server.stdout.readline())
         assert ready["rest_port"] == port
+        with CuaeClient(ClientConfig(f"127.0.0.1:{ready['grpc_port']}", timeout_s=20)) as client:
+            assert client.health() == "SERVING"
         dom = subprocess.run(
             [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
              "--virtual-time-budget=20000", "--dump-dom", f"http://127.0.0.1:{port}/?autorun=1"],
@@ -45,7 +50,8 @@ def test_page_samples_faces_and_draws_modes(tmp_path):
         ).stdout
     finally:
         server.terminate()
-        server.wait(30)
+        code = server.wait(30)
+    assert code == 0  # SIGTERM: drained, clean exit
     state = re.search(r'<body data-state="([^"]*)"', dom)
     assert state and state.group(1) == "done", (state.group(1) if state else dom[:2000])
     assert len(re.findall(r'<img class="face" src="data:image/png;base64,', dom)) == 6  # default 6 samples
