@@ -54,14 +54,19 @@ def _build(root: Path, out: Path, cfg: SampleConfig, workers: int) -> tuple[dict
     return timed(lambda: build_cache(root, out, cfg, split, workers=workers, progress=False))
 
 
-def _read_rate(cache: Path, batch: int = 64, batches: int = 50) -> float:
+def _read_rates(cache: Path, batch: int = 64, batches: int = 50) -> tuple[float, float]:
+    """Random get_batch samples/s: first touch (includes page faults from disk), then the same batches again
+    (resident pages: the gather cost alone)."""
     ds = open_split(cache, "train")
     rng = np.random.default_rng(0)
-    ds.get_batch(rng.integers(0, len(ds), batch))  # warm the page cache of the index arrays
-    t = time.perf_counter()
-    for _ in range(batches):
-        ds.get_batch(rng.integers(0, len(ds), batch))
-    return batch * batches / (time.perf_counter() - t)
+    index = [rng.integers(0, len(ds), batch) for _ in range(batches)]
+    rates = []
+    for _ in range(2):
+        t = time.perf_counter()
+        for idx in index:
+            ds.get_batch(idx)
+        rates.append(batch * batches / (time.perf_counter() - t))
+    return rates[0], rates[1]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         manifest, seconds = _build(root, work / "cache", cfg, args.workers)
         total = manifest["counts"]["total"]
         _, noop_s = _build(root, work / "cache", cfg, args.workers)
-        read_rate = _read_rate(work / "cache")
+        read_cold, read_hot = _read_rates(work / "cache")
         # side by side: the same code on a small subset with 1 worker vs --workers
         small = _subset_root(args.root, work / "small", 1 if args.quick else 2, 4)
         m1, s1 = _build(small, work / "small_w1", cfg, 1)
@@ -96,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
             "target_s": TARGET_S, "within_target": bool(seconds < TARGET_S) if not args.quick else None,
             "cache_bytes": sum(f.stat().st_size for f in (work / "cache").rglob("*") if f.is_file()),
             "noop_rebuild_s": round(noop_s, 3),
-            "get_batch64_samples_per_s": round(read_rate, 1),
+            "get_batch64_samples_per_s": round(read_cold, 1),
+            "get_batch64_resident_samples_per_s": round(read_hot, 1),
             "subset_files": len(discover(small)),
             "subset_samples_per_s_1_worker": round(m1["counts"]["total"] / s1, 1),
             "subset_samples_per_s_n_workers": round(mw["counts"]["total"] / sw, 1),
