@@ -6,8 +6,10 @@ functions, so both transports validate identically. Bad input raises InvalidRequ
 
 from __future__ import annotations
 
+import hashlib
 import io
 import math
+from collections import OrderedDict
 from collections.abc import Iterable
 
 import numpy as np
@@ -34,6 +36,9 @@ from service.settings import Settings
 GRID_TOLERANCE = 0.25  # a state's t_s may be off the model's time grid by this fraction of dt_s
 IMAGE_SIZE = 64
 MAX_IMAGE_SIDE = 4096  # pixels; larger images are refused before decoding the pixels
+# planners that send the same inline map every cycle: validated and segment-indexed once (LRU by content)
+INLINE_MAP_CACHE = 32
+_INLINE_MAPS: OrderedDict[tuple, MapPolylines] = OrderedDict()
 # physical ranges (beyond them a number is a unit or encoding error, and would overflow the features)
 RANGES = {"t_s": 1e4, "x_m": 1e7, "y_m": 1e7, "heading_rad": 1e3, "speed_mps": 150.0, "length_m": 50.0,
           "width_m": 50.0}
@@ -46,6 +51,21 @@ def _finite(value: float, field: str) -> float:
     if bound is not None and abs(value) > bound:
         raise InvalidRequest(field, f"{value} is outside [-{bound:g}, {bound:g}]")
     return value
+
+
+STATE_FIELDS = ("t_s", "x_m", "y_m", "heading_rad", "speed_mps")
+_STATE_BOUNDS = np.array([RANGES[f] for f in STATE_FIELDS])
+
+
+def _state_values(states, where: str) -> np.ndarray:
+    """(S, 5) float64 of (t_s, x_m, y_m, heading_rad, speed_mps), checked finite and in range at once."""
+    vals = np.array([(s.t_s, s.x_m, s.y_m, s.heading_rad, s.speed_mps) for s in states], dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(vals) | (np.abs(vals) > _STATE_BOUNDS)
+    if bad.any():
+        j, c = (int(x) for x in np.argwhere(bad)[0])
+        _finite(float(vals[j, c]), f"{where}[{j}].{STATE_FIELDS[c]}")  # raises, naming the field
+    return vals
 
 
 def _grid_index(t_s: float, dt_s: float, field: str) -> int:
@@ -75,24 +95,30 @@ def _agent_from_proto(agent: pb.Agent, where: str, cfg: SampleConfig, limits: Se
     if len(agent.states) > limits.max_states_per_agent:
         raise InvalidRequest(f"{where}.states", f"{len(agent.states)} states exceed the limit "
                                                 f"{limits.max_states_per_agent}")
+    vals = _state_values(agent.states, f"{where}.states")  # (S, 5)
+    dt = cfg.dt_s
+    k = np.rint(vals[:, 0] / dt)  # grid steps from now, <= 0 for history
+    off_grid = np.abs(vals[:, 0] - k * dt) > GRID_TOLERANCE * dt
+    if off_grid.any():
+        j = int(np.flatnonzero(off_grid)[0])
+        raise InvalidRequest(f"{where}.states[{j}].t_s", f"{vals[j, 0]} s is not on the model's {dt} s time grid")
+    if (k > 0).any():
+        j = int(np.flatnonzero(k > 0)[0])
+        raise InvalidRequest(f"{where}.states[{j}].t_s",
+                             f"{vals[j, 0]} s lies in the future; history states have t_s <= 0")
+    slot = (H - 1 + k).astype(np.int64)
+    keep = np.flatnonzero(slot >= 0)  # older states than the model's history window are not needed
+    seen: dict[int, int] = {}
+    for j in keep.tolist():
+        if slot[j] in seen:
+            raise InvalidRequest(f"{where}.states[{j}].t_s",
+                                 f"two states of agent {agent.agent_id!r} at t_s = {vals[j, 0]} s")
+        seen[slot[j]] = j
     xy, yaw, vel = np.zeros((H, 2)), np.zeros(H), np.zeros((H, 2))
     mask = np.zeros(H, bool)
-    for j, st in enumerate(agent.states):
-        sw = f"{where}.states[{j}]"
-        for name in ("t_s", "x_m", "y_m", "heading_rad", "speed_mps"):
-            _finite(getattr(st, name), f"{sw}.{name}")
-        k = _grid_index(st.t_s, cfg.dt_s, f"{sw}.t_s")  # <= 0 for history
-        if k > 0:
-            raise InvalidRequest(f"{sw}.t_s", f"{st.t_s} s lies in the future; history states have t_s <= 0")
-        slot = H - 1 + k
-        if slot < 0:
-            continue  # older than the model's history window: not needed
-        if mask[slot]:
-            raise InvalidRequest(f"{sw}.t_s", f"two states of agent {agent.agent_id!r} at t_s = {st.t_s} s")
-        xy[slot] = (st.x_m, st.y_m)
-        yaw[slot] = st.heading_rad
-        vel[slot] = (st.speed_mps * math.cos(st.heading_rad), st.speed_mps * math.sin(st.heading_rad))
-        mask[slot] = True
+    s, v = slot[keep], vals[keep]
+    xy[s], yaw[s], mask[s] = v[:, 1:3], v[:, 3], True
+    vel[s] = v[:, 4:5] * np.stack([np.cos(v[:, 3]), np.sin(v[:, 3])], axis=-1)
     return AgentHistory(agent.agent_id, agent.agent_type, xy, yaw, vel, mask, agent.length_m, agent.width_m)
 
 
@@ -104,7 +130,21 @@ def _map_from_proto(ctx: pb.MapContext, maps: dict[str, MapPolylines], limits: S
         if ctx.map_id not in maps:
             raise InvalidRequest("scene.map.map_id", f"unknown map {ctx.map_id!r}; loaded: {sorted(maps)}")
         return maps[ctx.map_id]
-    lines = ctx.inline_map.polylines
+    key = (hashlib.blake2b(ctx.inline_map.SerializeToString(deterministic=True), digest_size=16).digest(),
+           limits.max_polylines, limits.max_points_per_polyline)
+    cached = _INLINE_MAPS.get(key)
+    if cached is not None:
+        _INLINE_MAPS.move_to_end(key)
+        return cached
+    polylines = _inline_map(ctx.inline_map, limits)
+    _INLINE_MAPS[key] = polylines
+    if len(_INLINE_MAPS) > INLINE_MAP_CACHE:
+        _INLINE_MAPS.popitem(last=False)
+    return polylines
+
+
+def _inline_map(inline: pb.InlineMap, limits: Settings) -> MapPolylines:
+    lines = inline.polylines
     if len(lines) > limits.max_polylines:
         raise InvalidRequest("scene.map.inline_map.polylines", f"{len(lines)} polylines exceed the limit "
                                                                f"{limits.max_polylines}")
@@ -223,18 +263,19 @@ def _header_to_proto(h: Header) -> pb.Header:
 
 
 def _modes_to_proto(agent, dt_s: float) -> list[pb.Mode]:
-    modes = []
-    T = agent.xy_m.shape[1]
-    for m in range(agent.xy_m.shape[0]):
-        xy, yaw, cov = agent.xy_m[m], agent.yaw_rad[m], agent.cov_m2[m]
-        points = [
-            pb.TrajectoryPoint(t_s=(k + 1) * dt_s, x_m=float(xy[k, 0]), y_m=float(xy[k, 1]),
-                               heading_rad=float(yaw[k]), cov_xx_m2=float(cov[k, 0, 0]),
-                               cov_xy_m2=float(cov[k, 0, 1]), cov_yy_m2=float(cov[k, 1, 1]))
+    M, T = agent.xy_m.shape[:2]
+    times = [(k + 1) * dt_s for k in range(T)]
+    xy, yaw = agent.xy_m.tolist(), agent.yaw_rad.tolist()  # plain floats: much faster to put into protos
+    cxx, cxy, cyy = (agent.cov_m2[..., i, j].tolist() for i, j in ((0, 0), (0, 1), (1, 1)))
+    prob = agent.prob.tolist()
+    return [
+        pb.Mode(probability=prob[m], points=[
+            pb.TrajectoryPoint(t_s=times[k], x_m=xy[m][k][0], y_m=xy[m][k][1], heading_rad=yaw[m][k],
+                               cov_xx_m2=cxx[m][k], cov_xy_m2=cxy[m][k], cov_yy_m2=cyy[m][k])
             for k in range(T)
-        ]
-        modes.append(pb.Mode(probability=float(agent.prob[m]), points=points))
-    return modes
+        ])
+        for m in range(M)
+    ]
 
 
 def _model_to_proto(model: dict[str, str]) -> pb.ModelVersion:
