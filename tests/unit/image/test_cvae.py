@@ -60,7 +60,7 @@ def test_loss_is_finite_and_trains(sampling, reg, gen):
         out["loss"].backward()
         opt.step()
         first = first if first is not None else float(out["rec"])
-        assert math.isfinite(float(out["loss"])) and float(out["reg"]) >= 0
+        assert math.isfinite(float(out["loss"].detach())) and float(out["reg"]) >= 0
     assert float(out["rec"]) < first
 
 
