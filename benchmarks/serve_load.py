@@ -1,6 +1,6 @@
 """Load test of the gRPC service on loopback vs the model's bare forward, all in one run on one bundle.
 
-`python -m benchmarks.serve_load [--quick] [--variant tiny]`
+`python -m benchmarks.serve_load [--quick] [--variant cuae_clusters] [--name serve_load]`
 
 Measures, side by side:
  - bare: TrajectoryPredictor.predict on pre-built batches of 1..64 targets (the compute limit; no transport);
@@ -195,7 +195,9 @@ async def served(port: int, scenes, concurrency: list[int], rates: list[float], 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short settings (under a minute)")
-    parser.add_argument("--variant", default="tiny", help="model variant (random-init weights)")
+    parser.add_argument("--variant", default=None,
+                        help="model variant, random-init weights (default: cuae_clusters; tiny with --quick)")
+    parser.add_argument("--name", default="serve_load", help="results file name (benchmarks/results/NAME.json)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the server and the bare forward")
     parser.add_argument("--duration-s", type=float, default=None, help="seconds per load setting")
     args = parser.parse_args(argv)
@@ -204,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     from model.trajectory.bundle import make_random_bundle
 
     torch.set_num_threads(args.threads)
-    duration = args.duration_s or (2.0 if args.quick else 12.0)
+    args.variant = args.variant or ("tiny" if args.quick else "cuae_clusters")
+    duration = args.duration_s or (2.0 if args.quick else 30.0)
     concurrency = [1, 64] if args.quick else [1, 4, 16, 64]
     sizes = [1, 64] if args.quick else [1, 4, 16, 64]
     scenes = [make_scene(i) for i in range(128)]
@@ -245,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     summary["met"] = {"served_vs_bare_at_64": summary["served_vs_bare_at_64"] >= 0.85,
                       "batching_gain_at_64": summary["batching_gain_at_64"] >= 1.0,
                       "single_p50": single_p50 <= summary["single_p50_bound_ms"]}
-    write_result("serve_load", {
+    write_result(args.name, {
         **summary, "variant": args.variant, "quick": args.quick, "threads": args.threads,
         "duration_s_per_setting": duration, "device": "cpu", "cpu_count": os.cpu_count(),
         "load_average_1m": os.getloadavg()[0], "bare": bare,
