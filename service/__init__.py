@@ -1,0 +1,1 @@
+"""The prediction service: gRPC and REST adapters over one batched, transport-agnostic Predictor."""
