@@ -53,6 +53,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--device", default="auto")
     p.add_argument("--fresh", action="store_true", help="discard stored rows of another budget")
     p.add_argument("--report-only", action="store_true", help="only rewrite the markdown from the stored JSON")
+    p.add_argument("--note", action="append", default=[], help="with --report-only: add a note to JSON and markdown")
     return p.parse_args(argv)
 
 
@@ -141,9 +142,10 @@ def markdown(results: dict[str, Any]) -> str:
         "",
         f"Budget ({b['mode']}): {b['train_samples']} training samples x {b['epochs']} epochs, batch "
         f"{b['batch_size']}, lr {b['lr']}; evaluation on {b['eval_samples']} validation samples (held-out "
-        f"recordings); CXP EM <= {b['cxp_em_iter']} iterations; seed {b['seed']}. Wall time "
-        f"{results.get('wall_s', float('nan')) / 60:.1f} min on {results['environment'].get('machine', '?')} CPU "
-        f"({results['environment'].get('torch_threads', '?')} thread).",
+        f"recordings); CXP EM <= {b['cxp_em_iter']} iterations; seed {b['seed']}. Summed per-row wall time "
+        f"{results.get('wall_s', float('nan')) / 60:.1f} min on a shared {results['environment'].get('machine', '?')}"
+        f" CPU ({results['environment'].get('torch_threads', '?')} torch thread per process).",
+        *[f"\n{note}" for note in results.get("notes", [])],
         "",
         "| Model | K | M | minADE | minFDE | MR | mixNLL 1s | mixNLL 2s | mixNLL 3s | winNLL 1s | winNLL 2s | "
         "winNLL 3s | P(winner) | ECE |",
@@ -227,6 +229,9 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"{path} holds rows of another budget {stored.get('budget')}; pass --fresh to discard")
     if args.report_only:
         results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
+        if args.note:
+            results["notes"] = [*results.get("notes", []), *args.note]
+            path.write_text(json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
         (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
         print(json.dumps({"rows": sorted(results["rows"]), "baseline": "baseline" in results}), flush=True)
         return 0
