@@ -257,7 +257,7 @@ def cluster_trajectories(
     centroids = torch.where(
         (counts > 0).view(B, M, 1, 1), (sums / counts.clamp_min(1.0).unsqueeze(-1)).view(B, M, T, 2), mean_all
     )
-    member_centroid = centroids.gather(1, res.labels.view(B, K, 1, 1).expand(B, K, T, 2))  # (B, K, T, 2)
+    member_centroid = centroids[torch.arange(B, device=samples.device).unsqueeze(1), res.labels]  # (B, K, T, 2)
     dev = samples - member_centroid  # (B, K, T, 2)
     outer = (dev.unsqueeze(-1) * dev.unsqueeze(-2)).reshape(B, K, T * 4)
     cov = (onehot.transpose(1, 2) @ outer) / counts.clamp_min(1.0).unsqueeze(-1)

@@ -110,11 +110,21 @@ class GaussianMixture:
         )
 
     def component_log_prob(self, x: torch.Tensor) -> torch.Tensor:
-        """log N(x; mu_c, Sigma_c) (..., C) for x (..., D) broadcastable against the batch shape."""
+        """log N(x; mu_c, Sigma_c) (..., C) for x (..., D) broadcastable against the batch shape.
+
+        An unbatched mixture solves C triangular systems with all points as right-hand sides (no per-point copies
+        of the factors), so scoring N points costs O(N C D^2) time and O(N C D) memory.
+        """
+        log_det = torch.log(torch.diagonal(self.scale_tril, dim1=-2, dim2=-1)).sum(-1)  # (..., C)
+        if not self.batch_shape:
+            pts = x.reshape(-1, self.dim)  # (N, D)
+            diff = pts.T.unsqueeze(0) - self.means.unsqueeze(-1)  # (C, D, N)
+            y = torch.linalg.solve_triangular(self.scale_tril, diff, upper=False)  # (C, D, N)
+            maha = y.pow(2).sum(1).T.reshape(*x.shape[:-1], self.n_components)
+            return -0.5 * maha - log_det - 0.5 * self.dim * LOG_2PI
         diff = (x.unsqueeze(-2) - self.means).unsqueeze(-1)  # (..., C, D, 1)
         L = self.scale_tril.expand(*diff.shape[:-1], self.dim)
         y = torch.linalg.solve_triangular(L, diff, upper=False).squeeze(-1)  # (..., C, D)
-        log_det = torch.log(torch.diagonal(self.scale_tril, dim1=-2, dim2=-1)).sum(-1)
         return -0.5 * y.pow(2).sum(-1) - log_det - 0.5 * self.dim * LOG_2PI
 
     def log_prob(self, x: torch.Tensor) -> torch.Tensor:

@@ -85,7 +85,7 @@ class FittedGMM:
     def to_mixture(self) -> GaussianMixture:
         return GaussianMixture(self.weights.log(), self.means, _safe_cholesky(self.covs))
 
-    def mean_log_likelihood(self, x: torch.Tensor, chunk_size: int = 16384) -> float:
+    def mean_log_likelihood(self, x: torch.Tensor, chunk_size: int = 4096) -> float:
         """Mean log-likelihood per sample of x (N, D) in float64 (triangular solves, chunked)."""
         mix = self.to_mixture()
         total = 0.0
