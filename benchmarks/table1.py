@@ -42,9 +42,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--train-samples", type=int, default=500)
     p.add_argument("--epochs", type=int, default=2)
     p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--lr", type=float, default=1e-3, help="constant learning rate of the short budget")
+    p.add_argument("--lr", type=float, default=1e-3, help="initial learning rate of the short budget")
+    p.add_argument("--milestones", type=int, nargs="*", default=[],
+                   help="1-based epochs at which the short budget's lr is halved (default: none, constant lr)")
     p.add_argument("--eval-samples", type=int, default=400)
     p.add_argument("--cxp-iter", type=int, default=30, help="EM iterations at most for the CXP mixtures")
+    p.add_argument("--cxp-samples", type=int, default=0,
+                   help="training samples whose latent pairs fit the CXP mixture (0: the training subset)")
+    p.add_argument("--reverse", action="store_true",
+                   help="take rows in reverse order (a second process starts with the slow GMM rows)")
     p.add_argument("--rows", nargs="*", help="only these variants (default: all rows)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
@@ -65,9 +71,15 @@ def budget_of(args: argparse.Namespace) -> dict[str, Any]:
     if args.quick:
         args.train_samples, args.epochs, args.eval_samples, args.cxp_iter = 48, 1, 48, 5
         args.rows = args.rows or ["cvae_k6", "cuae_k6", "cxp_cuae_clusters"]
+    schedule = f"halved at epochs {'/'.join(map(str, args.milestones))}" if args.milestones else "constant"
     return {"mode": "quick" if args.quick else "cpu", "train_samples": args.train_samples, "epochs": args.epochs,
-            "batch_size": args.batch_size, "lr": args.lr, "lr_schedule": "constant", "eval_samples": args.eval_samples,
-            "cxp_em_iter": args.cxp_iter, "seed": args.seed}
+            "batch_size": args.batch_size, "lr": args.lr, "lr_schedule": schedule, "eval_samples": args.eval_samples,
+            "cxp_em_iter": args.cxp_iter, "cxp_fit_samples": cxp_fit_samples(args), "seed": args.seed}
+
+
+def cxp_fit_samples(args: argparse.Namespace) -> int:
+    """Training samples used for the CXP fit (a seeded subset of the train split; the training subset by default)."""
+    return args.cxp_samples or args.train_samples
 
 
 def row_config(name: str, args: argparse.Namespace):
@@ -77,7 +89,8 @@ def row_config(name: str, args: argparse.Namespace):
     if args.full:
         return cfg
     train = dataclasses.replace(cfg.train, epochs=args.epochs, max_samples=args.train_samples,
-                                batch_size=args.batch_size, lr=args.lr, milestones=())
+                                batch_size=args.batch_size, lr=args.lr,
+                                milestones=tuple(args.milestones), gamma=0.5)
     return cfg.replace(train=train)
 
 
@@ -97,7 +110,7 @@ def run_row(name: str, label: str, paper: dict, args, train_ds, val_ds) -> dict[
     if cfg.inference.method == "cxp":
         t1 = time.perf_counter()
         fit = fit_bundle_mixture(result.bundle, train_ds, seed=args.seed,
-                                 max_samples=None if args.full else args.train_samples,
+                                 max_samples=None if args.full else cxp_fit_samples(args),
                                  max_iter=100 if args.full else args.cxp_iter)
         fit["seconds"] = time.perf_counter() - t1
         fit["loglik_history"] = [round(v, 4) for v in fit["loglik_history"]]
@@ -141,8 +154,10 @@ def markdown(results: dict[str, Any]) -> str:
         "# Table I on INTERACTION (ours, paper in parentheses)",
         "",
         f"Budget ({b['mode']}): {b['train_samples']} training samples x {b['epochs']} epochs, batch "
-        f"{b['batch_size']}, lr {b['lr']}; evaluation on {b['eval_samples']} validation samples (held-out "
-        f"recordings); CXP EM <= {b['cxp_em_iter']} iterations; seed {b['seed']}. Summed per-row wall time "
+        f"{b['batch_size']}, lr {b['lr']} ({b.get('lr_schedule', 'constant')}); evaluation on "
+        f"{b['eval_samples']} validation samples (held-out recordings); CXP EM <= {b['cxp_em_iter']} iterations on "
+        f"the latent pairs of "
+        f"{b.get('cxp_fit_samples', b['train_samples'])} training samples; seed {b['seed']}. Summed per-row wall time "
         f"{results.get('wall_s', float('nan')) / 60:.1f} min on a shared {results['environment'].get('machine', '?')}"
         f" CPU ({results['environment'].get('torch_threads', '?')} torch thread per process).",
         *[f"\n{note}" for note in results.get("notes", [])],
@@ -240,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         (Path(args.cache) / "manifest.json").read_text()).get("counts", {})}
     train_ds, val_ds = open_split(args.cache, "train"), open_split(args.cache, "val")
     rows = [r for r in PAPER_TABLE1 if not args.rows or r[0] in args.rows]
+    rows = rows[::-1] if args.reverse else rows
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
     for variant, label, paper in rows:
         if variant in results["rows"]:

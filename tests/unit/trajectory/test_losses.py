@@ -111,3 +111,40 @@ def test_kl_term_matches_torch_distributions(gen):
     p = torch.distributions.Normal(mu_p, torch.exp(0.5 * lv_p))
     ref = torch.distributions.kl_divergence(q, p).sum(-1).mean()
     assert math.isclose(logs["kl_raw"], float(ref), rel_tol=1e-5)
+
+
+def test_cluster_wta_gradient_by_hand():
+    """WTA cluster REC: gradient only to the winner's members, (centroid - gt) / (n sigma^2) with the clamped std.
+
+    Labels carry no gradient; a singleton (std 0) gives finite gradients; a cluster wider than the clamp also
+    gets the gradient through its std (d/dx of d^2/(2 s^2) + log s with s the unbiased member std).
+    """
+    T = 30
+    cfg = get_variant("cuae_clusters")
+    cfg = cfg.replace(inference=cfg.inference.__class__(method="clusters", num_modes=2))
+    gt, mask = torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool)
+    tight = torch.zeros(1, 1, 4, T, 2)
+    tight[0, 0, :3, :, 0] = 1.0 + 0.01 * torch.arange(3.0)[:, None]  # std 0.01 m < clamp 0.1 m
+    tight[0, 0, 3, :, 0] = 20.0  # a singleton far away
+    tight.requires_grad_(True)
+    loss, _ = compute_loss(cfg, _outputs(tight), gt, mask)
+    loss.backward()
+    g = tight.grad[0, 0]
+    centroid_x = 1.01
+    assert torch.allclose(g[:3, :, 0], torch.full((3, T), centroid_x / (3 * 0.1**2)), rtol=1e-4)
+    assert torch.all(g[:3, :, 1] == 0) and torch.all(g[3] == 0)
+
+    wide = torch.zeros(1, 1, 4, T, 2)
+    wide[0, 0, :3, :, 0] = torch.tensor([0.0, 1.0, 2.0])[:, None]  # std 1 m
+    wide[0, 0, :3, :, 1] = 0.5
+    wide[0, 0, 3] = 50.0
+    wide.requires_grad_(True)
+    loss, _ = compute_loss(cfg, _outputs(wide), gt, mask)
+    loss.backward()
+    ref = wide.detach()[0, 0, :3].clone().requires_grad_(True)
+    s = ref.std(0, unbiased=True).clamp(0.1, 10.0)
+    nll = (0.5 * (ref.mean(0) / s) ** 2 + torch.log(s) + 0.5 * math.log(2 * math.pi)).sum()
+    nll.backward()
+    assert torch.allclose(wide.grad[0, 0, :3], ref.grad, rtol=1e-4, atol=1e-6)
+    assert torch.all(wide.grad[0, 0, 3] == 0)
+    assert torch.isfinite(wide.grad).all()
