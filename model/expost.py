@@ -14,9 +14,11 @@ M-step), covariance regularisation `reg_covar * I`, stopping when the mean log-l
 and accumulates the M-step statistics, chunk by chunk, without a Python loop over components:
     log N(x; mu_c, S_c) = q(x) . a_c + x . b_c + c_c,  q(x) = upper-triangular products x_i x_j (D(D+1)/2 values),
 so the E-step is one matmul (n, D(D+1)/2) x (D(D+1)/2, C) and the M-step statistics sum_n r_nc q(x_n) another.
-Data are centred on their mean first. The heavy matmuls run in `EMConfig.dtype` (float32 by default: about twice
-as fast as float64 on CPU, with mean log-likelihoods equal to ~1e-5 relative on well-scaled data); statistics are
-accumulated and parameters kept in float64. Use dtype="float64" for badly scaled data (components whose variance
+Data are centred on their mean first; the quadratic features are computed once and kept when they fit in
+`feature_cache_bytes` (2 GiB: 200,000 x 64-D points in float32), else per chunk in every iteration.
+The heavy matmuls run in `EMConfig.dtype` (float32 by default: about twice as fast as float64 on CPU, with mean
+log-likelihoods equal to ~1e-5 relative on well-scaled data); statistics are accumulated and parameters kept in
+float64. Use dtype="float64" for badly scaled data (components whose variance
 is tiny relative to their distance from the data mean). Runs on any device the data live on.
 """
 
@@ -49,6 +51,7 @@ class EMConfig:
     kmeans_iter: int = 0  # Lloyd iterations after k-means++ seeding (0: the seeds as they are)
     dtype: str = "float32"  # compute dtype of the big matmuls: "float32" or "float64"
     chunk_size: int = 16384  # rows per chunk (memory ~ chunk_size * D^2 / 2 values)
+    feature_cache_bytes: int = 2**31  # keep all quadratic features in memory when they fit (else per chunk)
 
     def validate(self) -> None:
         if self.n_components < 1:
@@ -124,7 +127,14 @@ class _QuadFeatures:
         self.offdiag_factor = torch.where(self.i == self.j, 1.0, 2.0).to(torch.float64)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        return x[:, self.i] * x[:, self.j]  # (n, P)
+        """(n, P) features, row-block by row-block (x_i * x_i..D) into one buffer (no index gathers)."""
+        out = torch.empty(x.shape[0], self.i.numel(), dtype=x.dtype, device=x.device)
+        offset = 0
+        for i in range(self.D):
+            width = self.D - i
+            torch.mul(x[:, i : i + 1], x[:, i:], out=out[:, offset : offset + width])
+            offset += width
+        return out
 
     def pack_quadratic_form(self, A: torch.Tensor) -> torch.Tensor:
         """(C, P) coefficients so that q(x) . a_c = x^T A_c x for symmetric A (C, D, D)."""
@@ -166,8 +176,13 @@ def _e_step_coefficients(weights: torch.Tensor, means: torch.Tensor, covs: torch
     return a.T.contiguous(), pm.T.contiguous(), c
 
 
-def _pass(x: torch.Tensor, coef: tuple | None, resp_fn, feats: _QuadFeatures, C: int, chunk: int) -> _Stats:
-    """One pass over x: responsibilities per chunk (E-step) and the float64 M-step statistics."""
+def _pass(
+    x: torch.Tensor, coef: tuple, feats: _QuadFeatures, C: int, chunk: int, q_all: torch.Tensor | None
+) -> _Stats:
+    """One pass over x: responsibilities per chunk (E-step) and the float64 M-step statistics.
+
+    q_all: (N, P) cached quadratic features, or None to compute them chunk by chunk.
+    """
     D = x.shape[1]
     dev = x.device
     stats = _Stats(
@@ -178,8 +193,8 @@ def _pass(x: torch.Tensor, coef: tuple | None, resp_fn, feats: _QuadFeatures, C:
     loglik = torch.zeros((), dtype=torch.float64, device=dev)
     for start in range(0, x.shape[0], chunk):
         xc = x[start : start + chunk]
-        q = feats(xc)  # (n, P)
-        r, ll = resp_fn(xc, q, coef)  # (n, C), scalar
+        q = feats(xc) if q_all is None else q_all[start : start + chunk]  # (n, P)
+        r, ll = _soft_resp(xc, q, coef)  # (n, C), scalar
         loglik = loglik + ll
         stats.nk += r.sum(0, dtype=torch.float64)
         stats.s1 += (r.T @ xc).to(torch.float64)
@@ -265,6 +280,8 @@ def fit_gmm(
     xc = (x64 - centre).to(getattr(torch, cfg.dtype))
     del x64
     feats = _QuadFeatures(D, x.device)
+    fits = N * feats.i.numel() * xc.element_size() <= cfg.feature_cache_bytes
+    q_all = torch.cat([feats(xc[s : s + cfg.chunk_size]) for s in range(0, N, cfg.chunk_size)]) if fits else None
     weights = init.weights.to(x.device, torch.float64)
     means = init.means.to(x.device, torch.float64) - centre
     covs = init.covs.to(x.device, torch.float64)
@@ -274,7 +291,7 @@ def fit_gmm(
     for n_iter in range(1, cfg.max_iter + 1):  # noqa: B007 - reported
         a, b, c = _e_step_coefficients(weights, means, covs, feats)
         coef = (a.to(xc.dtype), b.to(xc.dtype), c.to(xc.dtype))
-        stats = _pass(xc, coef, _soft_resp, feats, cfg.n_components, cfg.chunk_size)
+        stats = _pass(xc, coef, feats, cfg.n_components, cfg.chunk_size, q_all)
         weights, means, covs = _m_step(stats, feats, N, cfg.reg_covar)
         history.append(stats.loglik_sum / N)
         if progress is not None:
