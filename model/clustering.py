@@ -216,7 +216,7 @@ def _floor_cov(cov: torch.Tensor, min_var: float) -> torch.Tensor:
     a, d = cov[..., 0, 0], cov[..., 1, 1]
     b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
     half_tr = 0.5 * (a + d)
-    r = torch.sqrt((0.5 * (a - d)) ** 2 + b * b)
+    r = torch.sqrt(((0.5 * (a - d)) ** 2 + b * b).clamp_min(1e-30))  # clamp: finite gradient at r = 0
     l1, l2 = half_tr + r, half_tr - r
     degenerate = r <= 1e-12 * half_tr.abs().clamp_min(1e-30)
     safe_r = torch.where(degenerate, torch.ones_like(r), 2.0 * r)

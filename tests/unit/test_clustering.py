@@ -105,3 +105,12 @@ def test_empty_cluster_gets_zero_weight_and_finite_centroid() -> None:
     assert res.weights[0, empty] == 0
     assert torch.allclose(res.centroids[0, empty], samples[0].mean(0))
     assert torch.allclose(res.cov[0, empty], 0.01 * torch.eye(2).expand(30, 2, 2))
+
+
+def test_gradients_are_finite_with_singletons_and_empty_clusters(gen: torch.Generator) -> None:
+    samples = torch.randn(2, 7, 30, 2, generator=gen, dtype=torch.float64)
+    samples[0, 1:4] = samples[0, 0]  # duplicates: an isotropic zero covariance
+    samples = samples.requires_grad_(True)
+    res = cluster_trajectories(samples, 5, gen)
+    (res.centroids.sum() + res.cov.sum()).backward()
+    assert bool(torch.isfinite(samples.grad).all())
