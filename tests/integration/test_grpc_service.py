@@ -177,24 +177,33 @@ def _dropped() -> float:
     return sum(metrics.DROPPED_TOTAL.labels("trajectory", r)._value.get() for r in ("expired", "cancelled"))
 
 
+def _wait_for(cond, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, "condition not reached"
+        time.sleep(0.005)
+
+
 def test_deadline_cancellation_overload_and_drain(bundles):
-    srv = start_server(bundles[0], None, slow_s=0.4, max_batch_size=4, max_queue_size=6, grace_s=5.0)
+    srv = start_server(bundles[0], None, slow_s=0.6, max_batch_size=4, max_queue_size=6, grace_s=5.0)
     model = srv.predictor.trajectory_model
+    batcher = srv.predictor.trajectory_batcher
     try:
         with CuaeClient(ClientConfig(srv.target, timeout_s=30, retries=0)) as c, ThreadPoolExecutor(12) as pool:
+            forwards0 = len(model.batch_sizes)
             busy = pool.submit(c.predict, make_scene(1, n_agents=1))
-            time.sleep(0.1)  # the first forward is running
-            dropped0, forwards0 = _dropped(), len(model.batch_sizes)
+            _wait_for(lambda: len(model.batch_sizes) > forwards0)  # the first forward is running
+            dropped0, forwards1 = _dropped(), len(model.batch_sizes)
             with pytest.raises(grpc.RpcError) as err:
-                c.predict(make_scene(2, n_agents=1), timeout_s=0.15)
+                c.predict(make_scene(2, n_agents=1), timeout_s=0.15)  # queued behind the busy forward
             assert err.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
             cancelled = c.trajectory.Predict.future(pb.PredictTrajectoriesRequest(scene=make_scene(3, n_agents=1)))
-            time.sleep(0.05)
+            _wait_for(lambda: batcher.queued_units >= 2)  # both wait in the queue
             cancelled.cancel()
             busy.result()
-            time.sleep(0.6)
-            assert _dropped() >= dropped0 + 2  # both dropped before compute ...
-            assert len(model.batch_sizes) == forwards0  # ... and no forward ran for them
+            _wait_for(lambda: _dropped() >= dropped0 + 2)  # both dropped before compute ...
+            time.sleep(0.2)
+            assert len(model.batch_sizes) == forwards1  # ... and no forward ran for them
 
             # overload: 6 queued targets at most
             futures = [pool.submit(c.predict, make_scene(10 + i, n_agents=2)) for i in range(8)]
@@ -207,11 +216,11 @@ def test_deadline_cancellation_overload_and_drain(bundles):
                     codes.append(exc.code().name)
             assert "RESOURCE_EXHAUSTED" in codes and "OK" in codes, codes
 
-            # drain: in-flight work finishes, health turns NOT_SERVING, new work is refused
+            # drain: in-flight work finishes, then new work is refused
+            n = len(model.batch_sizes)
             inflight = pool.submit(c.predict, make_scene(30, n_agents=1))
-            time.sleep(0.1)
+            _wait_for(lambda: len(model.batch_sizes) > n)
             stopping = srv.stop_async(grace_s=5.0)
-            time.sleep(0.05)
             assert len(inflight.result().agents) == 1
             stopping.result(10)
             with pytest.raises(grpc.RpcError) as err:
