@@ -249,3 +249,47 @@ def test_subprocess_server_sigterm_drains_and_exits(bundles, tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_not_serving_until_every_bucket_is_warmed_up(bundles):
+    import asyncio
+    import threading
+
+    from model.trajectory.bundle import load_bundle
+    from service.grpc_server import GrpcServer
+    from service.predictor import Predictor
+    from service.settings import Settings
+    from tests.integration.service_helpers import SlowModel
+
+    settings = Settings(grpc_port=0, max_batch_size=2)
+    model = SlowModel(load_bundle(bundles[0]), delay_s=0.15)
+    predictor = Predictor(settings, model)
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    try:
+        server = asyncio.run_coroutine_threadsafe(_build(GrpcServer, predictor, settings), loop).result(10)
+        starting = asyncio.run_coroutine_threadsafe(server.start(), loop)
+        seen = []
+        with CuaeClient(ClientConfig(f"127.0.0.1:{server.port}", timeout_s=5, retries=0)) as c:
+            while not starting.done():
+                try:
+                    seen.append((c.health(timeout_s=1), len(model.batch_sizes)))
+                except grpc.RpcError:
+                    pass
+                time.sleep(0.02)
+            starting.result()
+            assert c.health() == "SERVING"
+        assert seen and seen[0][0] == "NOT_SERVING"
+        warm_forwards = len(predictor.buckets) * 2  # every bucket at batch 1 and max_batch_size
+        assert len(model.batch_sizes) >= warm_forwards
+        assert any(status == "NOT_SERVING" and n < warm_forwards for status, n in seen)  # seen mid warm-up
+        assert all(n >= warm_forwards for status, n in seen if status == "SERVING")  # SERVING only after it
+        asyncio.run_coroutine_threadsafe(server.stop(0.5), loop).result(10)
+    finally:
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5)
+
+
+async def _build(cls, predictor, settings):
+    return cls(predictor, settings)
