@@ -6,13 +6,14 @@ Every benchmark writes benchmarks/results/NAME.json and prints the same JSON as 
 from __future__ import annotations
 
 import json
-import math
 import platform
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
+
+from cuae_cli.common import json_safe
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
@@ -24,21 +25,6 @@ def timed(fn: Callable[[], T]) -> tuple[T, float]:
     start = time.perf_counter()
     value = fn()
     return value, time.perf_counter() - start
-
-
-def _clean(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if hasattr(obj, "item") and callable(obj.item):  # numpy / torch scalars
-        try:
-            return _clean(obj.item())
-        except (TypeError, ValueError):
-            return str(obj)
-    return obj
 
 
 def environment() -> dict[str, Any]:
@@ -57,7 +43,7 @@ def environment() -> dict[str, Any]:
 def write_result(name: str, result: dict[str, Any]) -> None:
     """Write `result` to benchmarks/results/NAME.json and print it as the final JSON line on stdout."""
     RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    payload = _clean(dict(result))
+    payload = json_safe(dict(result))
     payload.setdefault("benchmark", name)
     text = json.dumps(payload, sort_keys=True)
     (RESULTS_DIR / f"{name}.json").write_text(json.dumps(payload, sort_keys=True, indent=2) + "\n")

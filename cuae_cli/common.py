@@ -12,17 +12,23 @@ class UsageError(Exception):
     """Bad input from the user (a flag, a file, a line): printed as `error: ...`, exit code 2."""
 
 
-def _clean(obj: Any) -> Any:
+def json_safe(obj: Any) -> Any:
+    """`obj` with non-finite floats as None, numpy/torch scalars as Python numbers and dict keys as strings."""
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
+        return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):  # numpy / torch scalars
+        try:
+            return json_safe(obj.item())
+        except (TypeError, ValueError):
+            return str(obj)
     return obj
 
 
 def emit_json(obj: dict[str, Any]) -> None:
     """Print `obj` as the final single JSON line on stdout (non-finite floats become null)."""
-    sys.stdout.write(json.dumps(_clean(obj), sort_keys=True) + "\n")
+    sys.stdout.write(json.dumps(json_safe(obj), sort_keys=True) + "\n")
     sys.stdout.flush()

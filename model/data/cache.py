@@ -11,7 +11,6 @@ split. Rebuilding is incremental: shards whose sources and sample config are unc
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model.checkpoint import file_sha256
 from model.data.batch import ARRAY_FIELDS, SampleConfig, TrajectoryBatch, field_specs
 from model.data.features import future_features
 from model.data.interaction import (
@@ -55,21 +55,13 @@ def discover(data_root: Path) -> dict[str, str]:
     return found
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def source_hashes(data_root: Path, rel: str) -> dict[str, str]:
     """sha256 of a track file and of the sibling files it pulls in (pedestrians)."""
     path = data_root / rel
-    out = {rel: _sha256(path)}
+    out = {rel: file_sha256(path)}
     ped = _sibling_pedestrians(path)
     if ped is not None:
-        out[str(ped.relative_to(data_root))] = _sha256(ped)
+        out[str(ped.relative_to(data_root))] = file_sha256(ped)
     return out
 
 
