@@ -11,9 +11,12 @@ Reports throughput (targets/s) and p50/p90/p99 latency per setting, the server's
 queue/compute split, and the headline ratios `served_vs_bare_at_64` (served with batching at 64 clients over the
 bare forward at batch 64), `batching_gain_at_64` (batching on over off at 64 clients) and the single-target
 p50 against its bare forward (`single_p50_ms` <= 1.2 x `bare_single_ms` + 1 ms is the target).
-Server and bare forward use the same torch thread count (--threads); the bare forward runs before and after the
-load and the faster pass is the reference. Weights are random-init (speed does not depend
-on training). On a shared CPU the absolute figures move with the load; the ratios are measured in the same run.
+Server and bare forward use the same torch thread count (--threads); the bare forward runs before, between (after
+the batching-on server) and after the load, and the fastest pass is the reference. On a shared CPU the absolute
+figures move with the load, so the run also reports `served_vs_adjacent_bare_at_64` (against the mean of the two
+bare passes right before and after the batching-on server) and, per response, the client latency minus the
+server-reported compute time (`overhead_ms_p50`: transport, conversion, feature building and queueing), which does
+not depend on how fast the forward happened to be. Weights are random-init (speed does not depend on training).
 """
 
 from __future__ import annotations
@@ -126,7 +129,7 @@ def stop_server(proc: subprocess.Popen) -> None:
 
 
 async def closed_loop(stub, requests, clients: int, duration_s: float) -> dict[str, float]:
-    lat, batch, queue_us, compute_us = [], [], [], []
+    lat, batch, queue_us, compute_us, overhead = [], [], [], [], []
     stop_at = time.perf_counter() + duration_s
 
     async def worker(k: int) -> None:
@@ -135,6 +138,7 @@ async def closed_loop(stub, requests, clients: int, duration_s: float) -> dict[s
             t = time.perf_counter()
             resp = await stub.Predict(requests[i % len(requests)], timeout=120)
             lat.append(time.perf_counter() - t)
+            overhead.append(lat[-1] - resp.timing.compute_us / 1e6)  # transport + conversion + queue
             batch.append(resp.timing.batch_size)
             queue_us.append(resp.timing.queue_us)
             compute_us.append(resp.timing.compute_us)
@@ -145,7 +149,8 @@ async def closed_loop(stub, requests, clients: int, duration_s: float) -> dict[s
     elapsed = time.perf_counter() - start
     return {"clients": clients, "requests": len(lat), "targets_per_s": len(lat) / elapsed, **percentiles_ms(lat),
             "mean_batch_size": float(np.mean(batch)), "queue_ms_p50": float(np.median(queue_us)) / 1e3,
-            "compute_ms_p50": float(np.median(compute_us)) / 1e3}
+            "compute_ms_p50": float(np.median(compute_us)) / 1e3,
+            "overhead_ms_p50": float(np.median(overhead)) * 1e3}
 
 
 async def open_loop(stub, requests, rate_per_s: float, duration_s: float, seed: int) -> dict[str, float]:
@@ -225,10 +230,16 @@ def main(argv: list[str] | None = None) -> int:
                 results[mode] = asyncio.run(served(port, scenes, concurrency, rates, duration))
             finally:
                 stop_server(proc)
+            if batching:
+                bare_between = bare_forward(bundle, scenes, sizes, min_s=1.0 if args.quick else 4.0)
         # the CPU may be shared: measure the bare forward again after the load runs and keep, per batch size, the
-        # faster pass (the stricter reference for served_vs_bare)
+        # fastest of the three passes (the strictest reference for served_vs_bare)
         bare_after = bare_forward(bundle, scenes, sizes, min_s=1.0 if args.quick else 4.0)
-    bare = {b: min(bare_before[b], bare_after[b], key=lambda r: r["ms_per_batch"]) for b in bare_before}
+    passes = (bare_before, bare_between, bare_after)
+    bare = {b: min((p[b] for p in passes), key=lambda r: r["ms_per_batch"]) for b in bare_before}
+    # the CPU is shared: the bare passes right before and right after the batching-on server saw the same load
+    adjacent64 = float(np.mean([bare_before["64"]["targets_per_s"], bare_between["64"]["targets_per_s"]]))
+    adjacent1_ms = float(np.mean([bare_before["1"]["ms_per_batch"], bare_between["1"]["ms_per_batch"]]))
     cap = bare["64"]["targets_per_s"]
     on64 = results["batching_on"]["closed_loop"]["64"]["targets_per_s"]
     off64 = results["batching_off"]["closed_loop"]["64"]["targets_per_s"]
@@ -236,10 +247,14 @@ def main(argv: list[str] | None = None) -> int:
     bare_single = bare["1"]["ms_per_batch"]
     summary = {
         "served_vs_bare_at_64": on64 / cap,
+        "served_vs_adjacent_bare_at_64": on64 / adjacent64,
         "batching_gain_at_64": on64 / off64,
         "single_p50_ms": single_p50,
         "bare_single_ms": bare_single,
         "single_p50_bound_ms": 1.2 * bare_single + 1.0,
+        "adjacent_bare_single_ms": adjacent1_ms,
+        "single_server_compute_ms_p50": results["batching_on"]["closed_loop"]["1"]["compute_ms_p50"],
+        "single_overhead_ms_p50": results["batching_on"]["closed_loop"]["1"]["overhead_ms_p50"],
         "p50_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p50_ms"],
         "p99_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p99_ms"],
         "targets": {"served_vs_bare_at_64": ">= 0.85", "batching_gain_at_64": ">= 1.0 (CPU), >= 5 (GPU)",
@@ -252,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         **summary, "variant": args.variant, "quick": args.quick, "threads": args.threads,
         "duration_s_per_setting": duration, "device": "cpu", "cpu_count": os.cpu_count(),
         "load_average_1m": os.getloadavg()[0], "bare": bare,
-        "bare_passes": {"before": bare_before, "after": bare_after}, "served": results,
+        "bare_passes": {"before": bare_before, "between": bare_between, "after": bare_after}, "served": results,
         "wall_s": time.perf_counter() - t0, "environment": environment(),
     })
     return 0

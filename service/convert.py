@@ -166,12 +166,53 @@ def _inline_map(inline: pb.InlineMap, limits: Settings) -> MapPolylines:
     return MapPolylines(polylines, types)
 
 
+def _valid_agents_at_once(agents, cfg: SampleConfig, limits: Settings) -> list[AgentHistory] | None:
+    """The histories of a scene in one vectorised pass, or None when anything is invalid.
+
+    Same values as `_agent_from_proto` agent by agent (bit for bit); on None the caller runs that per-agent path,
+    which raises the error naming the first offending field.
+    """
+    H, dt = cfg.history_frames, cfg.dt_s
+    counts, ids = [], set()
+    for agent in agents:
+        n = len(agent.states)
+        if (not agent.agent_id or agent.agent_id in ids or agent.agent_type not in AGENT_TYPE_INDEX
+                or not 0 < n <= limits.max_states_per_agent or not 0 < agent.length_m <= RANGES["length_m"]
+                or not 0 < agent.width_m <= RANGES["width_m"]):  # the comparisons are False for NaN
+            return None
+        ids.add(agent.agent_id)
+        counts.append(n)
+    vals = np.array([(s.t_s, s.x_m, s.y_m, s.heading_rad, s.speed_mps) for a in agents for s in a.states],
+                    dtype=np.float64)  # (S, 5) over all agents
+    with np.errstate(invalid="ignore"):
+        if (~np.isfinite(vals) | (np.abs(vals) > _STATE_BOUNDS)).any():
+            return None
+    k = np.rint(vals[:, 0] / dt)  # grid steps from now
+    if (np.abs(vals[:, 0] - k * dt) > GRID_TOLERANCE * dt).any() or (k > 0).any():
+        return None
+    slot = (H - 1 + k).astype(np.int64)
+    keep = slot >= 0  # older states than the history window are not needed
+    flat = np.repeat(np.arange(len(agents)), counts)[keep] * H + slot[keep]  # (agent, frame) -> row
+    if len(np.unique(flat)) != len(flat):  # two states of one agent on one frame
+        return None
+    A, v = len(agents), vals[keep]
+    xy, yaw, vel, mask = np.zeros((A * H, 2)), np.zeros(A * H), np.zeros((A * H, 2)), np.zeros(A * H, bool)
+    xy[flat], yaw[flat], mask[flat] = v[:, 1:3], v[:, 3], True
+    vel[flat] = v[:, 4:5] * np.stack([np.cos(v[:, 3]), np.sin(v[:, 3])], axis=-1)
+    xy, yaw, vel, mask = xy.reshape(A, H, 2), yaw.reshape(A, H), vel.reshape(A, H, 2), mask.reshape(A, H)
+    return [AgentHistory(a.agent_id, a.agent_type, xy[i], yaw[i], vel[i], mask[i], a.length_m, a.width_m)
+            for i, a in enumerate(agents)]
+
+
 def _scene_agents(scene: pb.Scene, cfg: SampleConfig, limits: Settings) -> list[AgentHistory]:
     if not scene.agents:
         raise InvalidRequest("scene.agents", "no agents")
     if len(scene.agents) > limits.max_agents:
         raise InvalidRequest("scene.agents", f"{len(scene.agents)} agents exceed the limit {limits.max_agents}")
-    agents, seen = [], set()
+    fast = _valid_agents_at_once(scene.agents, cfg, limits)
+    if fast is not None:
+        return fast
+    agents, seen = [], set()  # something is wrong: agent by agent, to name the first bad field
     for i, agent in enumerate(scene.agents):
         history = _agent_from_proto(agent, f"scene.agents[{i}]", cfg, limits)
         if history.track_id in seen:
@@ -262,20 +303,73 @@ def _header_to_proto(h: Header) -> pb.Header:
     return pb.Header(stamp_ns=h.stamp_ns, frame_id=h.frame_id, seq=h.seq)
 
 
-def _modes_to_proto(agent, dt_s: float) -> list[pb.Mode]:
+# Response modes are written straight in the protobuf wire format by numpy (one structured array per agent)
+# instead of as M x T TrajectoryPoint objects: building ~200 point messages in Python was the largest per-target
+# cost of the response and competed with the compute thread for the GIL. The layout below is checked against the
+# descriptors at import, so a proto change that breaks it fails loudly rather than writing wrong bytes.
+POINT_FIELDS = ("t_s", "x_m", "y_m", "heading_rad", "cov_xx_m2", "cov_xy_m2", "cov_yy_m2")
+_WIRE_FIXED64, _WIRE_LEN = 1, 2
+_POINT_BYTES = len(POINT_FIELDS) * 9  # per field: 1 key byte + 8 bytes little-endian double
+# one repeated `points` element of a Mode: key, length, then the fields
+_POINT_DTYPE = np.dtype([("key", "u1"), ("len", "u1")]
+                        + [(n, t) for f in POINT_FIELDS for n, t in ((f"k_{f}", "u1"), (f, "<f8"))])
+
+
+def _check_wire_layout() -> None:
+    point = pb.TrajectoryPoint.DESCRIPTOR
+    for number, name in enumerate(POINT_FIELDS, start=1):
+        fd = point.fields_by_name[name]
+        if fd.number != number or fd.type != fd.TYPE_DOUBLE:
+            raise RuntimeError(f"TrajectoryPoint.{name} is not double field {number}; update service/convert.py")
+    prob, points = pb.Mode.DESCRIPTOR.fields_by_name["probability"], pb.Mode.DESCRIPTOR.fields_by_name["points"]
+    if (prob.number, prob.type, points.number) != (1, prob.TYPE_DOUBLE, 2):
+        raise RuntimeError("Mode is not (double probability = 1, repeated points = 2); update service/convert.py")
+    for msg in (pb.AgentPrediction, pb.AgentReconstruction):
+        if msg.DESCRIPTOR.fields_by_name["modes"].number != 2:
+            raise RuntimeError(f"{msg.DESCRIPTOR.name}.modes is not field 2; update service/convert.py")
+    if _POINT_BYTES >= 128 or _POINT_DTYPE.itemsize != _POINT_BYTES + 2:
+        raise RuntimeError("TrajectoryPoint no longer fits a one-byte length")
+
+
+_check_wire_layout()
+
+
+def _key(number: int, wire_type: int) -> int:
+    return (number << 3) | wire_type
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte, n = n & 0x7F, n >> 7
+        out.append(byte | 0x80 if n else byte)
+        if not n:
+            return bytes(out)
+
+
+def _modes_wire(agent, dt_s: float) -> bytes:
+    """The `repeated Mode modes = 2` field of an AgentPrediction/AgentReconstruction, as wire bytes.
+
+    Parsing these bytes gives exactly the message that pb.Mode(probability=..., points=[pb.TrajectoryPoint(...)])
+    builds (tests/unit/service/test_convert.py checks equality against that construction).
+    """
     M, T = agent.xy_m.shape[:2]
-    times = [(k + 1) * dt_s for k in range(T)]
-    xy, yaw = agent.xy_m.tolist(), agent.yaw_rad.tolist()  # plain floats: much faster to put into protos
-    cxx, cxy, cyy = (agent.cov_m2[..., i, j].tolist() for i, j in ((0, 0), (0, 1), (1, 1)))
-    prob = agent.prob.tolist()
-    return [
-        pb.Mode(probability=prob[m], points=[
-            pb.TrajectoryPoint(t_s=times[k], x_m=xy[m][k][0], y_m=xy[m][k][1], heading_rad=yaw[m][k],
-                               cov_xx_m2=cxx[m][k], cov_xy_m2=cxy[m][k], cov_yy_m2=cyy[m][k])
-            for k in range(T)
-        ])
-        for m in range(M)
-    ]
+    pts = np.empty((M, T), _POINT_DTYPE)
+    pts["key"], pts["len"] = _key(2, _WIRE_LEN), _POINT_BYTES
+    for number, name in enumerate(POINT_FIELDS, start=1):
+        pts[f"k_{name}"] = _key(number, _WIRE_FIXED64)
+    pts["t_s"] = (np.arange(T) + 1) * dt_s  # (T,) broadcast over modes
+    pts["x_m"], pts["y_m"] = agent.xy_m[..., 0], agent.xy_m[..., 1]
+    pts["heading_rad"] = agent.yaw_rad
+    pts["cov_xx_m2"], pts["cov_xy_m2"], pts["cov_yy_m2"] = (agent.cov_m2[..., 0, 0], agent.cov_m2[..., 0, 1],
+                                                            agent.cov_m2[..., 1, 1])
+    prob = np.asarray(agent.prob, "<f8")
+    mode_len = 9 + T * _POINT_DTYPE.itemsize
+    head = bytes([_key(2, _WIRE_LEN)]) + _varint(mode_len) + bytes([_key(1, _WIRE_FIXED64)])
+    parts = []
+    for m in range(M):
+        parts += [head, prob[m].tobytes(), pts[m].tobytes()]
+    return b"".join(parts)
 
 
 def _model_to_proto(model: dict[str, str]) -> pb.ModelVersion:
@@ -288,11 +382,13 @@ def _timing_to_proto(t) -> pb.ServerTiming:
 
 
 def trajectory_response_to_proto(resp: TrajectoryResponse) -> pb.PredictTrajectoriesResponse:
-    agents = [pb.AgentPrediction(agent_id=a.agent_id, modes=_modes_to_proto(a, resp.dt_s)) for a in resp.agents]
-    return pb.PredictTrajectoriesResponse(
-        header=_header_to_proto(resp.header), scene_id=resp.scene_id, agents=agents, method=resp.method,
+    out = pb.PredictTrajectoriesResponse(
+        header=_header_to_proto(resp.header), scene_id=resp.scene_id, method=resp.method,
         model=_model_to_proto(resp.model), timing=_timing_to_proto(resp.timing), time_step_s=resp.dt_s,
     )
+    for a in resp.agents:
+        out.agents.add(agent_id=a.agent_id).MergeFromString(_modes_wire(a, resp.dt_s))
+    return out
 
 
 def _metrics_to_proto(m: dict[str, float]) -> pb.ReconstructionMetrics:
@@ -300,16 +396,15 @@ def _metrics_to_proto(m: dict[str, float]) -> pb.ReconstructionMetrics:
 
 
 def reconstruct_response_to_proto(resp: TrajectoryResponse) -> pb.ReconstructTrajectoriesResponse:
-    agents = [
-        pb.AgentReconstruction(agent_id=a.agent_id, modes=_modes_to_proto(a, resp.dt_s),
-                               metrics=_metrics_to_proto(a.metrics or {}))
-        for a in resp.agents
-    ]
-    return pb.ReconstructTrajectoriesResponse(
-        header=_header_to_proto(resp.header), scene_id=resp.scene_id, agents=agents,
+    out = pb.ReconstructTrajectoriesResponse(
+        header=_header_to_proto(resp.header), scene_id=resp.scene_id,
         mean_metrics=_metrics_to_proto(resp.mean_metrics or {}), method=resp.method,
         model=_model_to_proto(resp.model), timing=_timing_to_proto(resp.timing),
     )
+    for a in resp.agents:
+        out.agents.add(agent_id=a.agent_id, metrics=_metrics_to_proto(a.metrics or {})).MergeFromString(
+            _modes_wire(a, resp.dt_s))
+    return out
 
 
 def model_info_to_proto(info: dict) -> pb.ModelInfo:

@@ -54,7 +54,35 @@ class MapPolylines:
 
 
 def _stack_agents(agents: list[AgentHistory], H: int) -> dict[str, np.ndarray]:
-    """Validate and stack the agents into (A, ...) arrays; raise ValueError naming the agent and field."""
+    """Validate and stack the agents into (A, ...) arrays; raise ValueError naming the agent and field.
+
+    Valid scenes (the serving hot path) are stacked and checked in one vectorised pass; when that finds anything
+    wrong, `_stack_agents_one_by_one` runs to name the first offending agent and field.
+    """
+    A = len(agents)
+    if A == 0:
+        return _stack_agents_one_by_one(agents, H)
+    try:
+        mask = np.array([np.asarray(ag.mask, dtype=bool) for ag in agents])  # (A, H)
+        xy = np.array([np.asarray(ag.xy_m, dtype=np.float64) for ag in agents])  # (A, H, 2)
+        yaw = np.array([np.asarray(ag.yaw_rad, dtype=np.float64) for ag in agents])  # (A, H)
+        vel = np.array([np.asarray(ag.vel_mps, dtype=np.float64) for ag in agents])  # (A, H, 2)
+        size = np.array([(ag.length_m, ag.width_m) for ag in agents], dtype=np.float64)  # (A, 2)
+    except (ValueError, TypeError):  # ragged shapes or non-numbers
+        return _stack_agents_one_by_one(agents, H)
+    if (mask.shape, xy.shape, yaw.shape, vel.shape) != ((A, H), (A, H, 2), (A, H), (A, H, 2)):
+        return _stack_agents_one_by_one(agents, H)
+    typ = [AGENT_TYPE_INDEX.get(ag.agent_type, -1) for ag in agents]
+    ok = (min(typ) >= 0 and np.isfinite(size).all() and (size > 0).all() and np.isfinite(xy[mask]).all()
+          and np.isfinite(yaw[mask]).all() and np.isfinite(vel[mask]).all())
+    if not ok:
+        return _stack_agents_one_by_one(agents, H)
+    xy[~mask], yaw[~mask], vel[~mask] = 0.0, 0.0, 0.0
+    return {"xy": xy, "yaw": yaw, "vel": vel, "mask": mask, "size": size, "type": np.asarray(typ, dtype=np.int64)}
+
+
+def _stack_agents_one_by_one(agents: list[AgentHistory], H: int) -> dict[str, np.ndarray]:
+    """`_stack_agents` agent by agent: raises on the first bad agent and field (same arrays when all are valid)."""
     A = len(agents)
     xy, yaw, vel = np.zeros((A, H, 2)), np.zeros((A, H)), np.zeros((A, H, 2))
     mask, size, typ = np.zeros((A, H), bool), np.zeros((A, 2)), np.zeros(A, np.int64)

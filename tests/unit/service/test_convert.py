@@ -17,6 +17,7 @@ from model.data.scene import build_samples
 from service import convert
 from service.errors import InvalidRequest
 from service.predictor import _to_world
+from service.requests import AgentModes, Header, Timing, TrajectoryResponse
 from service.settings import Settings
 
 CFG = SampleConfig()
@@ -101,6 +102,51 @@ def test_world_frame_rotates_positions_yaws_and_covariances():
     np.testing.assert_allclose(xy_w[0, 0], [10.0, 21.0], atol=1e-12)
     np.testing.assert_allclose(yaw_w[0, 0], 0.5 + math.pi / 2)
     np.testing.assert_allclose(cov_w[0, 0], [[1.0, 0.0], [0.0, 4.0]], atol=1e-12)
+
+
+def _modes_by_construction(a: AgentModes, dt_s: float) -> list[pb.Mode]:
+    """The plain protobuf construction that convert._modes_wire must reproduce exactly."""
+    M, T = a.xy_m.shape[:2]
+    return [pb.Mode(probability=float(a.prob[m]), points=[
+        pb.TrajectoryPoint(t_s=(k + 1) * dt_s, x_m=float(a.xy_m[m, k, 0]), y_m=float(a.xy_m[m, k, 1]),
+                           heading_rad=float(a.yaw_rad[m, k]), cov_xx_m2=float(a.cov_m2[m, k, 0, 0]),
+                           cov_xy_m2=float(a.cov_m2[m, k, 0, 1]), cov_yy_m2=float(a.cov_m2[m, k, 1, 1]))
+        for k in range(T)]) for m in range(M)]
+
+
+@pytest.mark.parametrize(("M", "T", "dt_s"), [(1, 1, 0.1), (6, 30, 0.1), (3, 200, 0.04)])
+def test_wire_encoded_modes_equal_the_constructed_messages(M, T, dt_s):
+    rng = np.random.default_rng(M * T)
+    xy = rng.normal(size=(M, T, 2)) * 1e3
+    xy[0, 0] = (0.0, -0.0)  # zeros are dropped on re-serialisation exactly as for constructed messages
+    cov = rng.normal(size=(M, T, 2, 2))
+    cov[..., 0, 1] = 0.0
+    a = AgentModes("7", rng.dirichlet(np.ones(M)), xy, rng.normal(size=(M, T)), cov,
+                   {"min_ade_m": 1.0, "min_fde_m": 2.0, "nll": 0.5})
+    resp = TrajectoryResponse(Header(3, "map", 9), "s", [a], "m", {"name": "n"}, Timing(1, 2, 3, 4, "b"), dt_s,
+                              {"min_ade_m": 1.0, "min_fde_m": 2.0, "nll": 0.5})
+    expected = pb.AgentPrediction(agent_id="7", modes=_modes_by_construction(a, dt_s))
+    got = convert.trajectory_response_to_proto(resp).agents[0]
+    assert got == expected
+    assert got.SerializeToString() == expected.SerializeToString()
+    rec = convert.reconstruct_response_to_proto(resp).agents[0]
+    assert list(rec.modes) == list(expected.modes) and rec.metrics.min_fde_m == 2.0
+
+
+def test_vectorised_agents_equal_the_agent_by_agent_path():
+    req = predict(agent("a", n=12), agent("b", "pedestrian", n=3, x0=5), agent("c", n=7, x0=-8))
+    del req.scene.agents[0].states[4]
+    req.scene.agents[2].states[2].heading_rad = 0.7
+    fast = convert._valid_agents_at_once(req.scene.agents, CFG, LIMITS)
+    assert fast is not None
+    for i, (got, pa) in enumerate(zip(fast, req.scene.agents, strict=True)):
+        ref = convert._agent_from_proto(pa, f"scene.agents[{i}]", CFG, LIMITS)
+        assert (got.track_id, got.agent_type, got.length_m, got.width_m) == (ref.track_id, ref.agent_type,
+                                                                              ref.length_m, ref.width_m)
+        for name in ("xy_m", "yaw_rad", "vel_mps", "mask"):
+            assert getattr(got, name).tobytes() == getattr(ref, name).tobytes(), name
+    req.scene.agents[1].states.add(t_s=-0.1)  # a duplicate frame: the fast path declines, the slow one names it
+    assert convert._valid_agents_at_once(req.scene.agents, CFG, LIMITS) is None
 
 
 def _png(size=(64, 64)) -> bytes:
