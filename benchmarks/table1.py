@@ -4,10 +4,12 @@
 
 Every row (model.trajectory.config.PAPER_TABLE1) is trained on the same fixed seeded subset of the cache's train
 split (split by recording file, see the cache manifest) with the same epochs, batch size and learning rate; CXP rows
-then get their mixture fitted on the same subset; every row and a constant-velocity baseline are evaluated on the
-same fixed seeded subset of the validation recordings. The default budget is sized for this shared 2-core CPU;
-`--full` is the paper's setting (whole train split, the configs' schedules: 30/40 epochs, lr 1e-4 halved at
-10/15/20/25, whole val split) for a GPU.
+then get their mixture fitted on a seeded subset of the train split (--cxp-samples); every row and a
+constant-velocity baseline are evaluated on the same fixed seeded subset of the validation recordings.
+The default budget (2000 samples x 2 epochs at the paper's lr 1e-4, 1000 validation samples; about 31 min wall as
+two processes, the second with --reverse) is sized for this shared 2-core CPU (a higher lr makes the cluster rows
+fan out, see results/table1.md). `--full` is the paper's setting (whole train split, the configs' schedules: 30/40
+epochs, lr 1e-4 halved at 10/15/20/25, whole val split) for a GPU.
 
 Resumable: results are appended row by row to benchmarks/results/table1.json (a row already there with the same
 budget is skipped; an interrupted row resumes from its last epoch checkpoint under --runs). Writes
@@ -30,7 +32,7 @@ import torch
 from benchmarks.common import RESULTS_DIR, environment, write_result
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
-DEFAULT_RUNS = "/work/runs/table1"
+DEFAULT_RUNS = "/work/runs/table1b"
 METRICS = ("minADE", "minFDE", "miss", "nll_mix_1s", "nll_mix_2s", "nll_mix_3s", "nll_win_1s", "nll_win_2s",
            "nll_win_3s", "winner_prob", "top1_is_winner", "brier", "ece")
 
@@ -39,15 +41,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cache", default=DEFAULT_CACHE)
     p.add_argument("--runs", default=DEFAULT_RUNS, help="run directories (outside the repo)")
-    p.add_argument("--train-samples", type=int, default=500)
+    p.add_argument("--train-samples", type=int, default=2000)
     p.add_argument("--epochs", type=int, default=2)
     p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--lr", type=float, default=1e-3, help="initial learning rate of the short budget")
+    p.add_argument("--lr", type=float, default=1e-4, help="initial learning rate of the short budget (the paper's)")
     p.add_argument("--milestones", type=int, nargs="*", default=[],
                    help="1-based epochs at which the short budget's lr is halved (default: none, constant lr)")
-    p.add_argument("--eval-samples", type=int, default=400)
+    p.add_argument("--eval-samples", type=int, default=1000)
     p.add_argument("--cxp-iter", type=int, default=30, help="EM iterations at most for the CXP mixtures")
-    p.add_argument("--cxp-samples", type=int, default=0,
+    p.add_argument("--cxp-samples", type=int, default=1000,
                    help="training samples whose latent pairs fit the CXP mixture (0: the training subset)")
     p.add_argument("--reverse", action="store_true",
                    help="take rows in reverse order (a second process starts with the slow GMM rows)")
@@ -69,7 +71,7 @@ def budget_of(args: argparse.Namespace) -> dict[str, Any]:
                 "lr": "1e-4 halved at epochs 10/15/20/25 (GMM 20/25/30/35)", "eval_samples": "all",
                 "cxp_em_iter": 100, "seed": args.seed}
     if args.quick:
-        args.train_samples, args.epochs, args.eval_samples, args.cxp_iter = 48, 1, 48, 5
+        args.train_samples, args.epochs, args.eval_samples, args.cxp_iter, args.cxp_samples = 48, 1, 48, 5, 48
         args.rows = args.rows or ["cvae_k6", "cuae_k6", "cxp_cuae_clusters"]
     schedule = f"halved at epochs {'/'.join(map(str, args.milestones))}" if args.milestones else "constant"
     return {"mode": "quick" if args.quick else "cpu", "train_samples": args.train_samples, "epochs": args.epochs,
@@ -233,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     from model.trajectory.config import PAPER_TABLE1
 
     budget = budget_of(args)
+    if args.quick and args.runs == DEFAULT_RUNS:
+        args.runs = DEFAULT_RUNS + "_quick"  # never resume the full run's checkpoints with the smoke budget
     name = "table1_quick" if args.quick else "table1"
     path = RESULTS_DIR / f"{name}.json"
     results: dict[str, Any] = {"budget": budget, "rows": {}, "wall_s": 0.0}
