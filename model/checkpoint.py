@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 FORMAT_VERSION = 1
@@ -140,9 +141,27 @@ def load_bundle_files(path: str | Path, *, domain: str, verify_hashes: bool = Tr
         config = json.loads((root / CONFIG).read_text())
     except json.JSONDecodeError as exc:
         raise BundleError(f"{root / CONFIG}: invalid JSON at line {exc.lineno}: {exc.msg}") from exc
-    state_dict = load_file(str(root / WEIGHTS))
+    state_dict = load_weights(root / WEIGHTS)
     extras = {n: root / n for n in hashes if n not in (CONFIG, WEIGHTS)}
     return BundleFiles(root, config, state_dict, manifest, manifest.get("bundle_hash", ""), extras)
+
+
+def load_weights(path: Path) -> dict[str, torch.Tensor]:
+    """A safetensors file as a state dict, refusing an unreadable file and non-finite floating-point weights.
+
+    A corrupted header (SafetensorError "header too large", ...) or NaN/inf weights become one BundleError naming
+    the file (and the tensor), so `cuae serve` exits 2 with one line instead of failing later in the warm-up.
+    """
+    try:
+        state_dict = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise BundleError(f"{path}: not a readable safetensors file ({type(exc).__name__}: {exc})") from exc
+    for name, tensor in state_dict.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            bad = int((~torch.isfinite(tensor)).sum())
+            raise BundleError(f"{path}: tensor {name!r} has {bad} non-finite values (NaN or inf); "
+                              "the weights are corrupted or the training diverged")
+    return state_dict
 
 
 def check_state_dict(module: torch.nn.Module, state_dict: dict[str, torch.Tensor], where: str) -> None:
