@@ -2,6 +2,9 @@
 #   docker compose -f deploy/docker-compose.yml up --build
 # Settings are CUAE_* variables (service/settings.py); tests/unit/deploy/test_compose.py checks that every name,
 # port and healthcheck here matches the service's real settings.
+# Exposure: every port is published on 127.0.0.1 only (CUAE_PUBLISH_ADDR), in plaintext. To serve other hosts, add
+# the TLS override, which mounts a certificate and publishes gRPC on all interfaces with TLS (docs/service.md, "TLS"):
+#   CUAE_CERTS_DIR=./certs docker compose -f deploy/docker-compose.yml -f deploy/docker-compose.tls.yml up --build
 name: cuae-serve
 
 x-service: &service
@@ -28,8 +31,8 @@ services:
       CUAE_GRACE_S: "10"
       CUAE_MAPS: '${CUAE_MAPS:-["/bundles/sim/maps/Sim_Intersection.osm", "/bundles/sim/maps/Sim_Merge.osm", "/bundles/sim/maps/Sim_Roundabout.osm"]}'
     ports:
-      - "50051:50051"
-      - "9464:9464"
+      - "${CUAE_PUBLISH_ADDR:-127.0.0.1}:50051:50051"
+      - "${CUAE_PUBLISH_ADDR:-127.0.0.1}:9464:9464"
     healthcheck:
       # grpc.health.v1 Check over the real client (SERVING only after warm-up)
       test: ["CMD", "python", "-c", "from clients.grpc_client import CuaeClient; import sys; sys.exit(CuaeClient('127.0.0.1:50051').health(timeout_s=3) != 'SERVING')"]
@@ -49,7 +52,7 @@ services:
       CUAE_DEVICE: ${CUAE_DEVICE:-cpu}
       CUAE_GRACE_S: "10"
     ports:
-      - "8080:8080"
+      - "${CUAE_PUBLISH_ADDR:-127.0.0.1}:8080:8080"
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/readyz', timeout=3)"]
       interval: 10s
@@ -63,7 +66,7 @@ services:
     volumes:
       - ./prometheus.yml:/etc/prometheus/prometheus.yml:ro
     ports:
-      - "9090:9090"
+      - "${CUAE_PUBLISH_ADDR:-127.0.0.1}:9090:9090"
     depends_on:
       grpc:
         condition: service_healthy

@@ -100,3 +100,34 @@ def _seconds(value: str) -> float:
     m = re.fullmatch(r"(\d+)s", value)
     assert m, value
     return float(m.group(1))
+
+
+class _ComposeLoader(yaml.SafeLoader):
+    """safe_load plus compose's merge tags (`!override`, `!reset`), which only mark how override files merge."""
+
+
+_ComposeLoader.add_constructor("!override", lambda loader, node: loader.construct_sequence(node)
+                               if isinstance(node, yaml.SequenceNode) else loader.construct_mapping(node))
+_ComposeLoader.add_constructor("!reset", lambda loader, node: None)
+
+
+def test_every_port_is_published_on_loopback_by_default(compose):
+    for name, svc in compose["services"].items():
+        for port in svc.get("ports", []):
+            host = substitute(port).split(":")
+            assert len(host) == 3 and host[0] == "127.0.0.1", f"{name} publishes {port} beyond 127.0.0.1"
+
+
+def test_tls_override_exposes_grpc_only_with_tls(compose, monkeypatch):
+    override = yaml.load((REPO / "deploy" / "docker-compose.tls.yml").read_text(), Loader=_ComposeLoader)
+    svc = dict(compose["services"]["grpc"])
+    tls = override["services"]["grpc"]
+    svc["environment"] = {**svc["environment"], **tls["environment"]}
+    s = service_settings(svc, monkeypatch)
+    assert s.tls_cert is not None and s.tls_key is not None
+    mounts = {substitute(v).split(":")[1] for v in tls["volumes"]}
+    assert str(s.tls_cert.parent) in mounts and "/bundles" in mounts
+    exposed = [p for p in tls["ports"] if not substitute(p).startswith("127.0.0.1:")]
+    assert exposed == [f"0.0.0.0:{s.grpc_port}:{s.grpc_port}"]  # only gRPC, and only with TLS
+    assert "tls_ca" in " ".join(tls["healthcheck"]["test"])
+    assert set(override["services"]) == {"grpc"}  # REST demo and Prometheus keep their loopback binds
