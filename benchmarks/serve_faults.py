@@ -279,13 +279,15 @@ def mutate(path: str, data: bytes, rng: np.random.Generator) -> tuple[str, bytes
 # ---------------------------------------------------------------- phase: fuzz
 
 
-async def fuzz(target: str, n: int, seed: int, concurrency: int = 16) -> dict[str, Any]:
+async def fuzz(target: str, n: int, seed: int, concurrency: int = 16,
+               max_message_bytes: int = 16 * 1024 * 1024) -> dict[str, Any]:
     import grpc
 
     seeds = seed_requests()
     paths = sorted(seeds)
     rng = np.random.default_rng(seed)
     codes: Counter[str] = Counter()
+    oversized: Counter[str] = Counter()  # beyond the server's message limit: refused by gRPC itself, uncounted
     by_rpc: dict[str, Counter[str]] = {p: Counter() for p in paths}
     by_kind: dict[str, Counter[str]] = {}
     slowest_s = 0.0
@@ -308,6 +310,8 @@ async def fuzz(target: str, n: int, seed: int, concurrency: int = 16) -> dict[st
                 except grpc.aio.AioRpcError as exc:
                     code = exc.code().name
                 slowest_s = max(slowest_s, time.perf_counter() - t)
+                if len(data) > max_message_bytes:
+                    oversized[code] += 1
                 codes[code] += 1
                 by_rpc[path][code] += 1
                 by_kind.setdefault(kind, Counter())[code] += 1
@@ -315,7 +319,8 @@ async def fuzz(target: str, n: int, seed: int, concurrency: int = 16) -> dict[st
         await asyncio.gather(*(worker() for _ in range(concurrency)))
     wall = time.perf_counter() - started
     return {"requests": sum(codes.values()), "by_code": dict(codes), "unknown": codes.get("UNKNOWN", 0),
-            "internal": codes.get("INTERNAL", 0), "by_rpc": {p.strip("/"): dict(c) for p, c in by_rpc.items()},
+            "internal": codes.get("INTERNAL", 0), "oversized_by_code": dict(oversized),
+            "oversized": sum(oversized.values()), "by_rpc": {p.strip("/"): dict(c) for p, c in by_rpc.items()},
             "by_mutation": {k: dict(c) for k, c in by_kind.items()}, "slowest_ms": slowest_s * 1e3,
             "wall_s": wall, "per_s": sum(codes.values()) / wall}
 
@@ -401,14 +406,20 @@ async def open_loop(target: str, requests: list[bytes], rate_per_s: float, durat
             "p99_admitted_ms": pct_ms(ok_lat, 99), "deadline_ms": deadline_s * 1e3}
 
 
-async def overload(target: str, duration_s: float, deadline_s: float, factor: float = 4.0) -> dict[str, Any]:
+async def overload(target: str, duration_s: float, short_deadline_s: float, factor: float = 4.0) -> dict[str, Any]:
+    """Capacity, then 4x its rate twice: with a deadline that requests at capacity meet (2 x their p99: the
+    headline goodput) and with the planner's short deadline of the issue (50 ms)."""
     from cuae_proto.v1 import predictor_pb2 as pb
 
     requests = [pb.PredictTrajectoriesRequest(scene=make_scene(100 + i)).SerializeToString() for i in range(64)]
     cap = await capacity(target, requests, clients=32, duration_s=duration_s)
+    deadline_s = 2.0 * cap["p99_ms"] / 1e3
     over = await open_loop(target, requests, factor * cap["ok_per_s"], duration_s, deadline_s, seed=4)
-    return {"capacity": cap, "at_4x": over, "factor": factor, "goodput_ratio": over["ok_per_s"] / cap["ok_per_s"],
-            "p99_admitted_ms": over["p99_admitted_ms"], "deadline_ms": deadline_s * 1e3}
+    short = await open_loop(target, requests, factor * cap["ok_per_s"], duration_s, short_deadline_s, seed=5)
+    return {"capacity": cap, "at_4x": over, "at_4x_short_deadline": short, "factor": factor,
+            "goodput_ratio": over["ok_per_s"] / cap["ok_per_s"], "p99_admitted_ms": over["p99_admitted_ms"],
+            "deadline_ms": deadline_s * 1e3, "short_deadline_goodput_ratio": short["ok_per_s"] / cap["ok_per_s"],
+            "short_deadline_ms": short_deadline_s * 1e3}
 
 
 # ---------------------------------------------------------------- phase: event-loop stalls under hostile input
@@ -709,7 +720,9 @@ async def run_all(args, bundles, log_dir: Path) -> dict[str, Any]:
         out["fuzz"] = await fuzz(target, args.fuzz, seed=11)
         await asyncio.sleep(0.2)
         out["fuzz"]["counted_by_server"] = grpc_requests_counted(scrape(ready["metrics_port"])) - counted0
-        out["fuzz"]["uncounted"] = out["fuzz"]["requests"] - out["fuzz"]["counted_by_server"]
+        # requests beyond the message limit never reach a handler (gRPC answers RESOURCE_EXHAUSTED itself)
+        out["fuzz"]["uncounted"] = (out["fuzz"]["requests"] - out["fuzz"]["oversized"]
+                                    - out["fuzz"]["counted_by_server"])
         out["fuzz"]["tracebacks_in_server_log"] = tracebacks(main_log) - tb0
         print(f"  {out['fuzz']['by_code']} ({out['fuzz']['per_s']:.0f}/s)", flush=True)
         print("overload:", flush=True)

@@ -98,12 +98,12 @@ def test_requests_beyond_the_in_flight_bound_are_refused_early(bundles):
     model = srv.predictor.trajectory_model
     try:
         with CuaeClient(ClientConfig(srv.target, timeout_s=30, retries=0)) as c, ThreadPoolExecutor(8) as pool:
-            rejected0 = metrics.REJECTED_TOTAL.labels("grpc", "inflight_full")._value.get()
+            rejected0 = metrics.REJECTED_TOTAL.labels("trajectory", "inflight_full")._value.get()
             forwards0 = len(model.batch_sizes)
             futures = [pool.submit(_code, lambda i=i: c.predict(make_scene(40 + i, n_agents=1))) for i in range(8)]
             codes = [f.result() for f in futures]
         assert codes.count("OK") == 3 and codes.count("RESOURCE_EXHAUSTED") == 5, codes
-        assert metrics.REJECTED_TOTAL.labels("grpc", "inflight_full")._value.get() == rejected0 + 5
+        assert metrics.REJECTED_TOTAL.labels("trajectory", "inflight_full")._value.get() == rejected0 + 5
         assert len(model.batch_sizes) - forwards0 == 3  # the refused ones never reached the model
     finally:
         srv.close()
@@ -116,9 +116,9 @@ def test_work_whose_deadline_cannot_be_met_is_dropped_before_compute(bundles):
         with CuaeClient(ClientConfig(srv.target, timeout_s=30, retries=0)) as c, ThreadPoolExecutor(4) as pool:
             for i in range(2):  # the server learns that a forward takes about 0.4 s
                 c.predict(make_scene(50 + i, n_agents=1))
+            forwards = len(model.batch_sizes) + 1
             busy = pool.submit(c.predict, make_scene(52, n_agents=1))
-            _wait_for(lambda: srv.predictor.trajectory_batcher.queued_units == 0 and model.batch_sizes)
-            forwards = len(model.batch_sizes)
+            _wait_for(lambda: len(model.batch_sizes) == forwards)  # its forward is running
             dropped0 = metrics.DROPPED_TOTAL.labels("trajectory", "deadline_unmeetable")._value.get()
             # 0.3 s left, but the next forward starts after the running one and needs ~0.4 s itself
             assert _code(lambda: c.predict(make_scene(53, n_agents=1), timeout_s=0.3)) == "DEADLINE_EXCEEDED"
@@ -166,7 +166,7 @@ def test_conversion_runs_off_the_event_loop(server, monkeypatch):
 
 def test_inline_map_cache_is_bounded_in_bytes():
     from service.settings import Settings
-    from service.wire_limits import InlineMapCache
+    from service.convert.inline_maps import InlineMapCache
 
     cache = InlineMapCache(max_bytes=10_000)
     import numpy as np
@@ -213,8 +213,9 @@ def test_shutdown_reports_not_serving_keeps_serving_then_drains(bundles):
             watch = health.Watch(health_pb2.HealthCheckRequest(service=""), timeout=60)
             assert next(watch).status == health_pb2.HealthCheckResponse.SERVING
             with ThreadPoolExecutor(4) as pool:
+                forwards = len(srv.predictor.trajectory_model.batch_sizes)
                 inflight = pool.submit(c.predict, make_scene(60, n_agents=1))
-                _wait_for(lambda: srv.predictor.trajectory_model.batch_sizes)
+                _wait_for(lambda: len(srv.predictor.trajectory_model.batch_sizes) > forwards)
                 started = time.monotonic()
                 stopping = srv.stop_async()
                 assert next(watch).status == health_pb2.HealthCheckResponse.NOT_SERVING
@@ -260,10 +261,10 @@ def test_rest_body_beyond_the_limit_is_413(rest):
 
 def test_rest_counts_are_checked_before_full_validation(rest):
     agent = _scene_json(7)["agents"][0]
-    scene = {"agents": [dict(agent, agent_id=str(i)) for i in range(2_000)]}  # ~1.6 MB, 2,000 agents
+    scene = {"agents": [dict(agent, agent_id=str(i)) for i in range(500)]}  # under the body limit, 500 agents
     r = rest.post("/v1/trajectory/predict", json={"scene": scene})
     assert r.status_code == 422
-    assert r.json()["field"] == "scene.agents" and "2000 agents exceed the limit 256" in r.json()["detail"]
+    assert r.json()["field"] == "scene.agents" and "500 agents exceed the limit 256" in r.json()["detail"]
 
 
 def test_rest_error_bodies_are_bounded(rest):
@@ -287,7 +288,7 @@ def test_rest_refuses_strings_for_numbers_and_nan_deadlines(rest):
 def test_image_open_only_probes_png_and_jpeg(monkeypatch):
     import PIL.Image
 
-    from service.image_wire import decode_image
+    from service.convert.image import decode_image
     from service.settings import Settings
 
     calls = []
