@@ -25,4 +25,4 @@ VOLUME ["/bundles"]
 EXPOSE 50051 9464 8080
 
 # the same start command `make demo` uses for its servers; settings come from flags or CUAE_* variables
-ENTRYPOINT ["python", "-m", "service"]
+ENTRYPOINT ["python", "-m", "cuae_cli", "serve"]

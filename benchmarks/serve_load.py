@@ -4,7 +4,7 @@
 
 Measures, side by side:
  - bare: TrajectoryPredictor.predict on pre-built batches of 1..64 targets (the compute limit; no transport);
- - served, batching on and off (two `python -m service` subprocesses in turn): closed-loop concurrency sweep
+ - served, batching on and off (two `python -m cuae_cli serve` subprocesses in turn): closed-loop concurrency sweep
    (C clients each sending the next request when the last returned) and open-loop Poisson arrivals (latency from
    the scheduled arrival, so no coordinated omission), one target per request, real gRPC over 127.0.0.1.
 Reports throughput (targets/s) and p50/p90/p99 latency per setting, the server's reported batch sizes and
@@ -105,7 +105,7 @@ def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float) -> dict[s
 
 
 def start_server(bundle: Path, threads: int, batching: bool) -> tuple[subprocess.Popen, int]:
-    cmd = [sys.executable, "-m", "service", "--trajectory-bundle", str(bundle), "--grpc-port", "0",
+    cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(bundle), "--grpc-port", "0",
            "--metrics-port", "0", "--torch-threads", str(threads), "--max-batch-size", "64",
            "--max-queue-size", "100000", "--log-level", "WARNING"]
     if not batching:

@@ -1,8 +1,8 @@
-"""`python -m service`: the same as `cuae serve` (flags and CUAE_* environment variables)."""
+"""`python -m cuae_cli ARGS`: the same as `cuae ARGS` (the server process is `python -m cuae_cli serve ...`)."""
 
 import sys
 
 from cuae_cli.main import main
 
 if __name__ == "__main__":
-    sys.exit(main(["serve", *sys.argv[1:]]))
+    sys.exit(main())

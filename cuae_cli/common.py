@@ -1,4 +1,5 @@
-"""Helpers every `cuae` subcommand shares: usage errors (exit code 2) and the final JSON line."""
+"""Helpers every `cuae` subcommand shares: usage errors (exit code 2, defined in model.errors) and the final JSON
+line."""
 
 from __future__ import annotations
 
@@ -7,9 +8,9 @@ import math
 import sys
 from typing import Any
 
+from model.errors import UsageError
 
-class UsageError(Exception):
-    """Bad input from the user (a flag, a file, a line): printed as `error: ...`, exit code 2."""
+__all__ = ["UsageError", "emit_json", "json_safe"]
 
 
 def json_safe(obj: Any) -> Any:

@@ -1,7 +1,8 @@
 """`cuae`: the single command-line entry point.
 
-Each subcommand lives in its own module exposing `configure(parser)` and `run(args) -> int`; this file only
-maps names to modules and imports the chosen one lazily (so `cuae data` never pays for grpc or FastAPI).
+Each subcommand lives in its own module `cuae_cli/commands/<command>.py` exposing `configure(parser)` and
+`run(args) -> int` (the only modules that parse arguments or print JSON); this file only maps names to modules
+and imports the chosen one lazily (so `cuae data` never pays for grpc or FastAPI).
 Exit codes: 0 success, 1 failure, 2 bad input (with a message naming the flag, file or line).
 """
 
@@ -15,14 +16,14 @@ from cuae_cli.common import UsageError
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "data": ("model.data.cli", "build, inspect and simulate trajectory data (build, stats, simulate)"),
-    "viz": ("model.viz.cli", "render a trajectory sample (and predictions) to PNG"),
-    "train": ("model.commands.train", "train a model from a named config"),
-    "fit-mixture": ("model.commands.fit_mixture", "fit the XP/CXP ex-post mixture of a trained bundle"),
-    "evaluate": ("model.commands.evaluate", "evaluate a bundle (minADE/minFDE/MR/NLL or FID)"),
-    "serve": ("service.cli", "run the gRPC server and the REST demo"),
-    "predict": ("clients.cli", "call a running server with a scene from a recording"),
-    "demo": ("cuae_cli.demo", "the main job: default bundle, server, a real client call, a plot"),
+    "data": ("cuae_cli.commands.data", "build, inspect and simulate trajectory data (build, stats, simulate)"),
+    "viz": ("cuae_cli.commands.viz", "render a trajectory sample (and predictions) to PNG"),
+    "train": ("cuae_cli.commands.train", "train a model from a named config"),
+    "fit-mixture": ("cuae_cli.commands.fit_mixture", "fit the XP/CXP ex-post mixture of a trained bundle"),
+    "evaluate": ("cuae_cli.commands.evaluate", "evaluate a bundle (minADE/minFDE/MR/NLL or FID)"),
+    "serve": ("cuae_cli.commands.serve", "run the gRPC server and the REST demo"),
+    "predict": ("cuae_cli.commands.predict", "call a running server with a scene from a recording"),
+    "demo": ("cuae_cli.commands.demo", "the main job: default bundle, server, a real client call, a plot"),
 }
 
 

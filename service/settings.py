@@ -1,6 +1,6 @@
 """Server settings: one typed, validated pydantic-settings object read from flags and `CUAE_*` environment variables.
 
-Precedence: command-line flags (service.cli) > environment (`CUAE_GRPC_PORT=50051`, lists as JSON:
+Precedence: command-line flags (`cuae serve`) > environment (`CUAE_GRPC_PORT=50051`, lists as JSON:
 `CUAE_MAPS='["maps/DR_USA_Roundabout_FT.osm"]'`) > the defaults below. The docker-compose file and the README list
 the same names; tests/unit/deploy/test_compose.py checks that compose only uses names defined here.
 """

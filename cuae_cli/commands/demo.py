@@ -165,7 +165,7 @@ def _predict_request(scene):
 
 def start_server(extra: list[str], log_path: Path, timeout_s: float = 120.0) -> tuple[subprocess.Popen, dict]:
     """`python -m service ...` in a subprocess; waits for its ready line."""
-    cmd = [sys.executable, "-m", "service", *extra]
+    cmd = [sys.executable, "-m", "cuae_cli", "serve", *extra]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto"),
                                                          os.environ.get("PYTHONPATH", "")])}
     log = open(log_path, "w")  # noqa: SIM115 - lives as long as the server

@@ -1,7 +1,7 @@
 """`cuae evaluate --bundle B --data D`: minADE6, minFDE6, miss rate, mixture- and winner-NLL at 1/2/3 s, weight
 calibration, overall and per scenario, on the validation split. `--baseline constant_velocity` evaluates the
 constant-velocity baseline with the same code. Prints a table, writes the JSON (--out, default
-<bundle>/eval_<split>.json) and prints it as the last stdout line. Image bundles go to model.image.commands.
+<bundle>/eval_<split>.json) and prints it as the last stdout line. Image bundles go to cuae_cli.commands.image_evaluate.
 """
 
 from __future__ import annotations
@@ -10,8 +10,15 @@ import argparse
 import json
 from pathlib import Path
 
+from cuae_cli.commands.model_flags import (
+    add_data_flags,
+    add_image_flags,
+    cache_path,
+    delegate_image,
+    open_split,
+    set_threads,
+)
 from cuae_cli.common import UsageError, emit_json
-from model.commands.common import add_data_flags, add_image_flags, cache_path, delegate_image, open_split, set_threads
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

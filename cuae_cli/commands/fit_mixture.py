@@ -1,7 +1,8 @@
 """`cuae fit-mixture --bundle B --cache D`: fit the CXP joint mixture of a trained bundle on its training split.
 
 Shows a progress bar while collecting [posterior; prior] latent pairs and one line per EM iteration with the mean
-log-likelihood; rewrites the bundle with the mixture. Image bundles are delegated to model.image.commands.
+log-likelihood; rewrites the bundle with the mixture. Image bundles go to
+cuae_cli.commands.image_fit_mixture.
 """
 
 from __future__ import annotations
@@ -9,8 +10,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cuae_cli.commands.model_flags import (
+    add_data_flags,
+    add_image_flags,
+    cache_path,
+    delegate_image,
+    open_split,
+    set_threads,
+)
 from cuae_cli.common import UsageError, emit_json
-from model.commands.common import add_data_flags, add_image_flags, cache_path, delegate_image, open_split, set_threads
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -11,8 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
+from cuae_cli.commands.image_flags import add_common, data_config, positive, resolve_device, set_threads
 from cuae_cli.common import UsageError, emit_json
-from model.image.commands.common import add_common, data_config, positive, resolve_device, set_threads
 
 
 def configure_extra(parser: argparse.ArgumentParser) -> None:

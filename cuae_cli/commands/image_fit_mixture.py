@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cuae_cli.commands.image_flags import add_common, data_config, positive, set_threads
 from cuae_cli.common import UsageError, emit_json
-from model.image.commands.common import add_common, data_config, positive, set_threads
 
 
 def configure_extra(parser: argparse.ArgumentParser) -> None:

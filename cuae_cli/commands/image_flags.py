@@ -10,7 +10,7 @@ from model.image.configs import DEFAULT_CELEBA_ROOT, DataConfig
 
 
 def add_common(parser: argparse.ArgumentParser) -> None:
-    """The flags model.commands defines for every domain (for standalone use of these modules)."""
+    """The flags cuae_cli.commands.{train,fit_mixture,evaluate} define for every domain (for standalone use)."""
     parser.add_argument("--config")
     parser.add_argument("--out")
     parser.add_argument("--data")

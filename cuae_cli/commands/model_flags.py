@@ -15,9 +15,9 @@ IMAGE_PREFIXES = ("celeba", "image")
 
 
 def image_module(command: str) -> ModuleType | None:
-    """model.image.commands.<command> if the image helper provides it, else None."""
+    """cuae_cli.commands.image_<command> if the image helper provides it, else None."""
     try:
-        return importlib.import_module(f"model.image.commands.{command}")
+        return importlib.import_module(f"cuae_cli.commands.image_{command}")
     except ModuleNotFoundError:
         return None
 
@@ -33,7 +33,7 @@ def add_image_flags(parser: argparse.ArgumentParser, command: str) -> None:
 def delegate_image(command: str, args: argparse.Namespace) -> int:
     mod = image_module(command)
     if mod is None:
-        raise UsageError(f"image-domain `{command}` is not available (model.image.commands.{command} missing)")
+        raise UsageError(f"image-domain `{command}` is not available (cuae_cli.commands.image_{command} missing)")
     return int(mod.run(args) or 0)
 
 

@@ -3,7 +3,7 @@
 Flags override `CUAE_*` environment variables (service.settings). When the servers listen and every bucket is warmed
 up, one JSON line `{"event": "ready", "grpc_port": ..., "metrics_port": ..., "rest_port": ...}` goes to stdout
 (port 0 picks free ports; orchestration such as `cuae demo` reads that line). SIGTERM or SIGINT: NOT_SERVING,
-drain in-flight work for up to --grace-s, stop, exit 0.
+drain in-flight work for up to --grace-s, stop, exit 0. The serving itself is service.server.serve.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ import argparse
 import asyncio
 import json
 import logging
-import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -74,61 +73,6 @@ def _ready_line(**ports: int) -> None:
     sys.stdout.flush()
 
 
-async def serve(settings) -> int:
-    """Load, warm up, serve until SIGTERM/SIGINT, drain, stop."""
-    import uvicorn
-    from prometheus_client import start_http_server
-
-    from model.checkpoint import BundleError
-    from service.grpc_server import GrpcServer
-    from service.predictor import Predictor
-    from service.rest_app import create_app, load_demo_scenes
-
-    try:
-        predictor = Predictor.load(settings)
-        scenes = load_demo_scenes(settings.demo_scenes) if settings.enable_rest else []
-    except (BundleError, ValueError, RuntimeError, OSError) as exc:
-        raise UsageError(str(exc)) from exc
-    grpc_server = GrpcServer(predictor, settings) if settings.enable_grpc else None
-    ports: dict[str, int] = {}
-    if grpc_server is not None:
-        metrics_server, _ = start_http_server(settings.metrics_port, addr=settings.host)
-        ports |= {"grpc_port": grpc_server.port, "metrics_port": metrics_server.server_port}
-
-    if settings.enable_rest:
-        # uvicorn handles SIGTERM/SIGINT itself and re-raises the signal once it has shut down; a no-op handler
-        # underneath makes that re-raise harmless, so a drained shutdown exits 0
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: None)
-        app = create_app(predictor, grpc_server, scenes)
-        config = uvicorn.Config(app, host=settings.host, port=settings.rest_port, log_level="warning",
-                                timeout_graceful_shutdown=int(settings.grace_s) + 1, lifespan="on")
-        server = uvicorn.Server(config)
-        task = asyncio.create_task(server.serve())
-        while not server.started and not task.done():
-            await asyncio.sleep(0.05)
-        if task.done():
-            await task
-            return 1
-        ports["rest_port"] = server.servers[0].sockets[0].getsockname()[1]
-        _ready_line(**ports)
-        await task  # uvicorn handles SIGTERM/SIGINT and runs the lifespan shutdown (drain)
-        return 0
-
-    assert grpc_server is not None
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, stop.set)
-    await grpc_server.start()
-    _ready_line(**ports)
-    await stop.wait()
-    logging.getLogger(__name__).info("signal received: draining for up to %.1f s", settings.grace_s)
-    await grpc_server.stop()
-    metrics_server.shutdown()
-    return 0
-
-
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -138,4 +82,6 @@ def run(args: argparse.Namespace) -> int:
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
-    return asyncio.run(serve(settings))
+    from service.server import serve
+
+    return asyncio.run(serve(settings, _ready_line))

@@ -11,8 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cuae_cli.common import UsageError, emit_json
-from model.commands.common import (
+from cuae_cli.commands.model_flags import (
     IMAGE_PREFIXES,
     add_data_flags,
     add_image_flags,
@@ -21,6 +20,7 @@ from model.commands.common import (
     open_split,
     set_threads,
 )
+from cuae_cli.common import UsageError, emit_json
 
 QUICK_EPOCHS, QUICK_SAMPLES = 1, 256
 

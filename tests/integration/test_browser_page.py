@@ -33,7 +33,7 @@ def test_page_samples_faces_and_draws_modes(tmp_path):
     scenes.write_text(json.dumps([{"title": "synthetic 5", "request": {"scene": scene}}]))
     port = free_port()
     # REST and gRPC in one process (the gRPC server lives in the REST app's lifespan, sharing the batcher)
-    cmd = [sys.executable, "-m", "service", "--rest", "--rest-port", str(port), "--grpc-port", "0",
+    cmd = [sys.executable, "-m", "cuae_cli", "serve", "--rest", "--rest-port", str(port), "--grpc-port", "0",
            "--metrics-port", "0",
            "--trajectory-bundle", str(traj), "--image-bundle", str(img), "--demo-scenes", str(scenes),
            "--torch-threads", "1"]

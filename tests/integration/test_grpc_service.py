@@ -232,7 +232,7 @@ def test_deadline_cancellation_overload_and_drain(bundles):
 
 @pytest.mark.slow
 def test_subprocess_server_sigterm_drains_and_exits(bundles, tmp_path):
-    cmd = [sys.executable, "-m", "service", "--trajectory-bundle", str(bundles[0]), "--image-bundle",
+    cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(bundles[0]), "--image-bundle",
            str(bundles[1]), "--grpc-port", "0", "--metrics-port", "0", "--grace-s", "5", "--torch-threads", "1"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clients import cli
+from cuae_cli.commands import predict as cli
 from tests.integration.service_helpers import make_bundles, start_server
 
 pytestmark = pytest.mark.integration

@@ -16,7 +16,7 @@ import pytest
 
 yaml = pytest.importorskip("yaml")
 
-from service import cli  # noqa: E402
+from cuae_cli.commands import serve as cli  # noqa: E402
 from service.settings import Settings  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[3]
@@ -89,9 +89,9 @@ def test_prometheus_scrapes_the_metrics_ports(compose, monkeypatch):
 def test_dockerfile_layers_and_start_command():
     text = (REPO / "Dockerfile").read_text()
     assert text.index("COPY requirements/lock.txt") < text.index("COPY service service")  # deps before source
-    assert 'ENTRYPOINT ["python", "-m", "service"]' in text
-    demo = (REPO / "cuae_cli" / "demo.py").read_text()
-    assert '[sys.executable, "-m", "service", *extra]' in demo  # the demo starts the same command
+    assert 'ENTRYPOINT ["python", "-m", "cuae_cli", "serve"]' in text
+    demo = (REPO / "cuae_cli" / "commands" / "demo.py").read_text()
+    assert '[sys.executable, "-m", "cuae_cli", "serve", *extra]' in demo  # the demo starts the same command
     for port in (Settings().grpc_port, Settings().metrics_port, Settings().rest_port):
         assert str(port) in text.split("EXPOSE", 1)[1].splitlines()[0]
 

@@ -5,8 +5,8 @@ import argparse
 import pytest
 from pydantic import ValidationError
 
+from cuae_cli.commands import serve as cli
 from cuae_cli.common import UsageError
-from service import cli
 from service.settings import Settings
 
 
