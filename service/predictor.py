@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from model.bundle import load_predictor
 from model.data.batch import AGENT_TYPES, MAP_TYPES, SampleConfig, empty_arrays
 from model.data.features import future_features
 from model.data.scene import MapPolylines, build_samples
@@ -150,13 +151,9 @@ class Predictor:
         device = resolve_device(settings.device)
         traj = image = None
         if settings.trajectory_bundle is not None:
-            from model.trajectory.bundle import load_bundle
-
-            traj = load_bundle(settings.trajectory_bundle, device=device)
+            traj = load_predictor(settings.trajectory_bundle, device=device, domain="trajectory")
         if settings.image_bundle is not None:
-            from model.image.bundle import load_image_bundle
-
-            image = load_image_bundle(settings.image_bundle, device=device)
+            image = load_predictor(settings.image_bundle, device=device, domain="image")
         return cls(settings, traj, image, load_maps(settings.maps), device=device)
 
     async def start(self) -> None:

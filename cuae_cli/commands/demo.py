@@ -110,7 +110,7 @@ def _celeba_bundle(bundle: Path, args: argparse.Namespace) -> Path:
 
 
 def build_image_bundle(out: Path, args: argparse.Namespace) -> tuple[Path, str]:
-    from model.image.bundle import build_digits_bundle
+    from model.image.train import build_digits_bundle
 
     bundle = out / "image"
     source = "celeba" if args.celeba.is_dir() else "digits"

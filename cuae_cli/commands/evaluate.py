@@ -55,8 +55,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.bundle and not args.baseline:
         raise UsageError("give --bundle DIR or --baseline constant_velocity")
     if args.bundle:
+        from model.bundle import bundle_domain
         from model.checkpoint import BundleError
-        from model.trajectory.bundle import bundle_domain
 
         try:
             if bundle_domain(args.bundle) == "image":

@@ -33,8 +33,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from model.bundle import bundle_domain
     from model.checkpoint import BundleError
-    from model.trajectory.bundle import bundle_domain
 
     bundle = Path(args.bundle)
     try:

@@ -24,7 +24,7 @@ from model.expost import FittedGMM, load_mixture, save_mixture
 from model.image.celeba import CELEBA_ATTRIBUTES
 from model.image.cvae import ConditionalImageVAE, CVAEConfig, std_of
 from model.image.networks import NetConfig, init_weights
-from model.image.xp import ExPostConfig, condition_point, sample_cxp, sample_xp
+from model.image.xp import ExPostConfig, collect_encodings, condition_point, fit_cxp, fit_xp, sample_cxp, sample_xp
 from model.sampling import sample_random, sample_sigma
 
 DOMAIN = "image"
@@ -186,8 +186,6 @@ def load_image_bundle(path: str | Path, device: str = "cpu") -> ImagePredictor:
 
 
 def _fit_mixtures(model, images_u8, attrs, expost_cfg, seed):
-    from model.image.xp import collect_encodings, fit_cxp, fit_xp
-
     gen = torch.Generator().manual_seed(seed + 1)
     z_post, z_prior = collect_encodings(model, images_u8, attrs, expost_cfg, gen)
     return fit_xp(z_post, expost_cfg, gen), fit_cxp(z_post, z_prior, expost_cfg, gen)
@@ -217,20 +215,6 @@ def _seeded_model(cfg: CVAEConfig, seed: int) -> ConditionalImageVAE:
     model = ConditionalImageVAE(cfg)
     init_weights(model, torch.Generator().manual_seed(seed))
     return model.eval()
-
-
-def build_digits_bundle(out_dir: str | Path, seconds_budget: float = 60, seed: int = 0) -> Path:
-    """Train a tiny CUAE on the packaged digits set within `seconds_budget`, fit XP/CXP, and write the bundle."""
-    from model.image.train import build_bundle_from_preset
-
-    return build_bundle_from_preset("image_digits_cuae", out_dir, None, seconds_budget, seed)
-
-
-def build_celeba_bundle(out_dir: str | Path, data_root: str | Path, seconds_budget: float = 300, seed: int = 0) -> Path:
-    """Train a quick CUAE on CelebA at `data_root` within `seconds_budget` (demo; never committed)."""
-    from model.image.train import build_bundle_from_preset
-
-    return build_bundle_from_preset("celeba_cuae_demo", out_dir, data_root, seconds_budget, seed)
 
 
 def describe(path: str | Path) -> str:

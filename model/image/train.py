@@ -19,6 +19,7 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
+from model.image.bundle import save_image_bundle
 from model.image.celeba import CELEBA_ATTRIBUTES, CelebAConfig, ImageSet, load_celeba
 from model.image.configs import DataConfig, TrainConfig, get_config
 from model.image.cvae import ConditionalImageVAE
@@ -184,8 +185,6 @@ def write_bundle(
     cxp=None,
     extra: dict[str, Any] | None = None,
 ) -> Path:
-    from model.image.bundle import save_image_bundle
-
     dataset = {
         "source": cfg.data.source,
         "n_train": len(train_set),
@@ -219,3 +218,13 @@ def build_bundle_from_preset(
     state = train(cfg, train_set)
     xp, cxp = fit_mixtures(state.model, train_set, cfg)
     return write_bundle(out_dir, state, cfg, train_set, xp, cxp)
+
+
+def build_digits_bundle(out_dir: str | Path, seconds_budget: float = 60, seed: int = 0) -> Path:
+    """Train a tiny CUAE on the packaged digits set within `seconds_budget`, fit XP/CXP, and write the bundle."""
+    return build_bundle_from_preset("image_digits_cuae", out_dir, None, seconds_budget, seed)
+
+
+def build_celeba_bundle(out_dir: str | Path, data_root: str | Path, seconds_budget: float = 300, seed: int = 0) -> Path:
+    """Train a quick CUAE on CelebA at `data_root` within `seconds_budget` (demo; never committed)."""
+    return build_bundle_from_preset("celeba_cuae_demo", out_dir, data_root, seconds_budget, seed)

@@ -21,7 +21,6 @@ from model.checkpoint import (
     BundleError,
     check_state_dict,
     load_bundle_files,
-    read_manifest,
     save_bundle_files,
 )
 from model.trajectory.config import ModelConfig, get_variant
@@ -127,11 +126,6 @@ def load_bundle(path: str | Path, device: str = "cpu") -> TrajectoryPredictor:
     return TrajectoryPredictor(
         model, mixture, version=manifest.get("code_version", CODE_VERSION), bundle_hash=bundle_hash, device=device
     )
-
-
-def bundle_domain(path: str | Path) -> str:
-    """The manifest's domain ("trajectory" or "image") without loading weights."""
-    return str(read_manifest(path).get("domain", ""))
 
 
 def make_random_bundle(out_dir: str | Path, variant: str = "tiny", seed: int = 0) -> Path:
