@@ -201,3 +201,20 @@ def trajectory_metrics(
         out[f"nll_mix_{name}"] = mixture_nll(pred, cov, prob, gt, idx)
         out[f"nll_win_{name}"] = winner_nll(pred, cov, gt, idx, mask=mask)
     return out
+
+
+def path_mixture_nll(
+    pred: torch.Tensor, cov: torch.Tensor, prob: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """(B,) NLL of the whole ground-truth path under the mode mixture, in nats per valid step.
+
+    -log sum_m p_m prod_t N(gt_t; mu_m,t, Sigma_m,t) over the valid steps t (mask; all when None), divided by their
+    number (NaN where no step is valid). The service's Reconstruct reports it next to minADE / minFDE.
+    """
+    _check(pred, gt)
+    nll = gaussian_nll_2d(pred - gt.unsqueeze(1), cov)  # (B, M, T)
+    valid = torch.ones(nll.shape[0], nll.shape[2], dtype=torch.bool, device=nll.device) if mask is None else mask
+    path = torch.where(valid.unsqueeze(1), nll, torch.zeros_like(nll)).sum(-1)  # (B, M)
+    n = valid.sum(-1).to(nll.dtype)
+    out = -torch.logsumexp(_log_prob(prob, pred) - path, dim=-1) / n
+    return torch.where(n > 0, out, torch.full_like(out, math.nan))

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from model.data.batch import ARRAY_FIELDS, TrajectoryBatch
+from model.trajectory.serving import ARRAY_FIELDS, TrajectoryBatch
 from model.types import ModePrediction
 from service import metrics
 from service.errors import DeadlineExpired, ModelNotReady, Overloaded, RequestCancelled

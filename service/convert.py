@@ -18,9 +18,14 @@ from google.protobuf import json_format
 from google.protobuf.message import Message
 from PIL import Image
 
-from model.data.batch import MAP_TYPES, SampleConfig
-from model.data.features import AGENT_TYPE_INDEX, VEHICLE_TYPES
-from model.data.scene import AgentHistory, MapPolylines
+from model.trajectory.serving import (
+    AGENT_TYPE_INDEX,
+    MAP_TYPES,
+    VEHICLE_TYPES,
+    AgentHistory,
+    MapPolylines,
+    SampleConfig,
+)
 from service.errors import InvalidRequest
 from service.requests import (
     AgentFuture,

@@ -73,7 +73,7 @@ class TrajectoryServicer(pb_grpc.TrajectoryPredictorServicer):
         self.p = predictor
 
     def _cfg(self):
-        return self.p._trajectory().sample_config
+        return self.p.trajectory_sample_config()
 
     async def _predict(self, request: pb.PredictTrajectoriesRequest, context, received: float):
         req = convert.trajectory_request_from_proto(request, self._cfg(), self.p.maps, self.p.settings)
@@ -108,8 +108,8 @@ class ImageServicer(pb_grpc.ImagePredictorServicer):
 
     async def Predict(self, request, context):
         async def call(received: float):
-            model = self.p._image()
-            req = convert.image_sample_request_from_proto(request, list(model.attribute_names),
+            names = self.p.image_attribute_names()
+            req = convert.image_sample_request_from_proto(request, names,
                                                           self.p.image_info()["image_methods"], self.p.settings)
             resp = await self.p.sample_images(req, received, _deadline_s(context), _cancelled(context))
             return convert.image_response_to_proto(resp)
@@ -118,8 +118,8 @@ class ImageServicer(pb_grpc.ImagePredictorServicer):
 
     async def Reconstruct(self, request, context):
         async def call(received: float):
-            model = self.p._image()
-            req = convert.image_reconstruct_request_from_proto(request, list(model.attribute_names), self.p.settings)
+            names = self.p.image_attribute_names()
+            req = convert.image_reconstruct_request_from_proto(request, names, self.p.settings)
             resp = await self.p.reconstruct_image(req, received, _deadline_s(context), _cancelled(context))
             return convert.image_reconstruct_response_to_proto(resp)
 

@@ -9,20 +9,26 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import torch
 
 from model.bundle import load_predictor
-from model.data.batch import AGENT_TYPES, MAP_TYPES, SampleConfig, empty_arrays
-from model.data.features import future_features
-from model.data.scene import MapPolylines, build_samples
+from model.trajectory.serving import (
+    MAP_TYPES,
+    MapPolylines,
+    SampleConfig,
+    agent_type_names,
+    load_maps,
+    modes_to_numpy,
+    scene_modes,
+    scene_samples,
+    synthetic_samples,
+)
 from model.types import ModePrediction
 from service import metrics
 from service.batching import (
@@ -38,7 +44,6 @@ from service.batching import (
 )
 from service.errors import InvalidRequest, ModelNotLoaded, ModelNotReady
 from service.requests import (
-    AgentModes,
     ImageReconstructRequest,
     ImageResponse,
     ImageSampleRequest,
@@ -46,7 +51,6 @@ from service.requests import (
     TrajectoryRequest,
     TrajectoryResponse,
 )
-from service.scoring import reconstruction_metrics
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -90,26 +94,6 @@ def resolve_device(device: str) -> str:
         log.warning("--device auto resolved to %s", chosen)
         return chosen
     raise ValueError(f"device must be cpu, cuda or auto, got {device!r}")
-
-
-def load_maps(paths: list[Path]) -> dict[str, MapPolylines]:
-    """Lanelet2 maps loaded once at start; the map id is the file stem."""
-    from model.data.lanelet2 import read_map
-
-    maps: dict[str, MapPolylines] = {}
-    for path in paths:
-        maps[Path(path).stem] = read_map(path).polylines
-    return maps
-
-
-def _to_world(xy: np.ndarray, yaw: np.ndarray, cov: np.ndarray, origin_xy: np.ndarray, origin_yaw: float):
-    """Agent-frame modes -> world frame: p = R^T p' + p0 with R the world->agent rotation of model.data.features."""
-    c, s = math.cos(origin_yaw), math.sin(origin_yaw)
-    rot = np.array([[c, -s], [s, c]])  # agent -> world
-    xy_w = xy @ rot.T + origin_xy  # (M, T, 2)
-    yaw_w = (yaw + origin_yaw + np.pi) % (2 * np.pi) - np.pi
-    cov_w = rot @ cov @ rot.T  # (M, T, 2, 2)
-    return xy_w, yaw_w, cov_w
 
 
 def _timing(stats: BatchStats, received_s: float, bucket: str) -> Timing:
@@ -190,12 +174,13 @@ class Predictor:
             sc = self.trajectory_model.sample_config
             for bucket in self.buckets:
                 for size in sorted({1, self.settings.max_batch_size if self.settings.batching else 1}):
-                    arrays = _synthetic_arrays(sc, size, bucket)
+                    arrays = synthetic_samples(sc, size, bucket.neighbours, bucket.segments)
                     try:
                         self._run_trajectory_group(f"predict:{bucket.name}", [arrays], record=False)
                     except Exception as exc:
                         raise RuntimeError(f"warm-up of bucket {bucket.name} (batch {size}) failed: {exc}") from exc
-            arrays = _synthetic_arrays(sc, 1, self.buckets[0], with_future=True)
+            first = self.buckets[0]
+            arrays = synthetic_samples(sc, 1, first.neighbours, first.segments, with_future=True)
             self._run_trajectory_group(f"reconstruct:{self.buckets[0].name}", [arrays], record=False)
         if self.image_model is not None:
             flags = np.zeros(len(self.image_model.attribute_names), np.float32)
@@ -216,7 +201,7 @@ class Predictor:
         s = self.settings
         base: dict[str, Any] = {
             "domain": "trajectory", "loaded": self.trajectory_model is not None, "device": self.device,
-            "map_ids": sorted(self.maps), "agent_types": sorted(_agent_type_names()), "map_types": list(MAP_TYPES),
+            "map_ids": sorted(self.maps), "agent_types": agent_type_names(), "map_types": list(MAP_TYPES),
             "limits": self._limits(), "max_batch_size": s.max_batch_size if s.batching else 1,
             "buckets": [b.name for b in self.buckets], "determinism": DETERMINISM,
             "versions": {"torch": torch.__version__},
@@ -261,23 +246,21 @@ class Predictor:
             raise ModelNotLoaded("no trajectory bundle is loaded (start with --trajectory-bundle)")
         return self.trajectory_model
 
+    def trajectory_sample_config(self) -> SampleConfig:
+        """The loaded trajectory model's sample layout (what request validation must follow); ModelNotLoaded else."""
+        return self._trajectory().sample_config
+
+    def image_attribute_names(self) -> list[str]:
+        """The loaded image model's attribute names, in flag order; ModelNotLoaded else."""
+        return list(self._image().attribute_names)
+
     def build_arrays(self, req: TrajectoryRequest) -> dict[str, np.ndarray]:
         """Samples for the request's targets (plus the ground-truth future for Reconstruct)."""
         model = self._trajectory()
-        sc = model.sample_config
         try:
-            arrays = build_samples(req.agents, req.target_ids, req.map_polylines, sc)
+            return scene_samples(model.sample_config, req.agents, req.target_ids, req.map_polylines, req.futures)
         except ValueError as exc:
             raise InvalidRequest("scene", str(exc)) from exc
-        if req.futures is not None:
-            fut = [req.futures[t] for t in req.target_ids]
-            lengths = arrays["size"][:, 0].astype(np.float64)
-            ff = future_features(
-                np.stack([f.xy_m for f in fut]), np.stack([f.yaw_rad for f in fut]), np.stack([f.mask for f in fut]),
-                arrays["origin_xy"], arrays["origin_yaw"], arrays["speed"].astype(np.float64), lengths, sc.dt_s,
-            )
-            arrays.update(ff)
-        return arrays
 
     async def predict_trajectories(self, req: TrajectoryRequest, received_s: float, deadline_s: float | None = None,
                                    is_cancelled: Callable[[], bool] | None = None) -> TrajectoryResponse:
@@ -299,16 +282,7 @@ class Predictor:
         key = f"{op}:{bucket.name}"
         pred, stats = await self.trajectory_batcher.submit(key, arrays, len(req.target_ids), deadline_s,
                                                            is_cancelled)
-        agents = []
-        for b, agent_id in enumerate(req.target_ids):
-            order = np.argsort(-pred["prob"][b], kind="stable")
-            xy, yaw, cov = pred["xy"][b][order], pred["yaw"][b][order], pred["cov"][b][order]
-            scores = None
-            if op == "reconstruct":
-                scores = reconstruction_metrics(xy, cov, pred["prob"][b][order], arrays["fut_xy"][b].astype(np.float64),
-                                                arrays["fut_mask"][b])
-            xy_w, yaw_w, cov_w = _to_world(xy, yaw, cov, arrays["origin_xy"][b], float(arrays["origin_yaw"][b]))
-            agents.append(AgentModes(agent_id, pred["prob"][b][order], xy_w, yaw_w, cov_w, scores))
+        agents = scene_modes(arrays, pred, req.target_ids, with_metrics=op == "reconstruct")
         mean = None
         if op == "reconstruct":
             mean = {k: float(np.nanmean([a.metrics[k] for a in agents])) for k in ("min_ade_m", "min_fde_m", "nll")}
@@ -331,14 +305,7 @@ class Predictor:
         batch = batch.to(self.device)
         with torch.no_grad():
             pred = model.predict(batch) if op == "predict" else model.reconstruct(batch)
-        out = []
-        for part in split_outputs(pred, sizes):
-            out.append({
-                "xy": part.xy.detach().cpu().double().numpy(), "yaw": part.yaw.detach().cpu().double().numpy(),
-                "cov": part.cov.detach().cpu().double().numpy(), "prob": part.prob.detach().cpu().double().numpy(),
-                "method": part.method,
-            })
-        return out
+        return [modes_to_numpy(part) for part in split_outputs(pred, sizes)]
 
     # ------------------------------------------------------------ images
 
@@ -383,32 +350,3 @@ class Predictor:
                 continue
             out.append((imgs.detach().cpu().clamp(0, 1) * 255).round().to(torch.uint8).numpy())
         return out
-
-
-def _agent_type_names() -> set[str]:
-    from model.data.features import AGENT_TYPE_INDEX
-
-    return set(AGENT_TYPE_INDEX) | set(AGENT_TYPES)
-
-
-def _synthetic_arrays(cfg: SampleConfig, batch: int, bucket: Bucket, with_future: bool = False
-                      ) -> dict[str, np.ndarray]:
-    """A plausible straight-driving sample that fills every slot of `bucket`, for warm-up."""
-    a = empty_arrays(cfg, batch)
-    H = cfg.history_frames
-    t = np.arange(-(H - 1), 1) * cfg.dt_s
-    a["hist_xy"][:, :, 0] = 10.0 * t
-    a["hist_speed"][:] = 10.0
-    a["hist_mask"][:] = True
-    a["size"][:] = (4.5, 1.8)
-    a["speed"][:] = 10.0
-    n, p = bucket.neighbours, bucket.segments
-    a["neigh_xy"][:, :n, :, 0] = 10.0 * t + 20.0
-    a["neigh_mask"][:, :n] = True
-    a["neigh_size"][:, :n] = (4.5, 1.8)
-    a["map_xy"][:, :p, :, 0] = np.linspace(-20, 20, cfg.segment_points)
-    a["map_mask"][:, :p] = True
-    if with_future:
-        a["fut_xy"][:, :, 0] = 10.0 * cfg.dt_s * np.arange(1, cfg.future_frames + 1)
-        a["fut_mask"][:] = True
-    return a

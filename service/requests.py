@@ -10,7 +10,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from model.data.scene import AgentHistory, MapPolylines
+from model.trajectory.serving import AgentFuture, AgentHistory, AgentModes, MapPolylines
+
+__all__ = ["AgentFuture", "AgentModes", "Header", "ImageReconstructRequest", "ImageResponse", "ImageSampleRequest",
+           "Timing", "TrajectoryRequest", "TrajectoryResponse"]
 
 
 @dataclass(frozen=True)
@@ -18,15 +21,6 @@ class Header:
     stamp_ns: int = 0
     frame_id: str = ""
     seq: int = 0
-
-
-@dataclass
-class AgentFuture:
-    """Ground-truth future of one target in the world frame."""
-
-    xy_m: np.ndarray  # (F, 2)
-    yaw_rad: np.ndarray  # (F,)
-    mask: np.ndarray  # (F,) bool
 
 
 @dataclass
@@ -46,16 +40,6 @@ class Timing:
     total_us: int
     batch_size: int
     bucket: str
-
-
-@dataclass
-class AgentModes:
-    agent_id: str
-    prob: np.ndarray  # (M,) sums to 1, sorted decreasing
-    xy_m: np.ndarray  # (M, T, 2) world
-    yaw_rad: np.ndarray  # (M, T) world
-    cov_m2: np.ndarray  # (M, T, 2, 2) world
-    metrics: dict[str, float] | None = None  # Reconstruct: min_ade_m, min_fde_m, nll
 
 
 @dataclass

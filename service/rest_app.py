@@ -21,6 +21,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
+from model.trajectory.serving import MAP_TYPES
 from service import convert, metrics
 from service.errors import InvalidRequest, ServiceError, http_status
 from service.page import PAGE_HTML
@@ -62,8 +63,6 @@ def _polylines_to_draw(predictor: Predictor, request: dict[str, Any]) -> list[di
                 for p in ctx["inline_map"]["polylines"]]
     if "map_id" not in ctx or ctx["map_id"] not in predictor.maps:
         return []
-    from model.data.batch import MAP_TYPES
-
     centres = np.array([[s["x_m"], s["y_m"]] for a in scene["agents"] for s in a["states"]])
     out = []
     polylines = predictor.maps[ctx["map_id"]]
@@ -155,7 +154,7 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
                                  x_timeout_ms: float | None = Header(default=None)) -> dict:
         received = time.monotonic()
         msg = convert.proto_from_json(body_dict(body), pb.PredictTrajectoriesRequest)
-        req = convert.trajectory_request_from_proto(msg, predictor._trajectory().sample_config, predictor.maps,
+        req = convert.trajectory_request_from_proto(msg, predictor.trajectory_sample_config(), predictor.maps,
                                                     predictor.settings)
         resp = await predictor.predict_trajectories(req, received, deadline(x_timeout_ms))
         return convert.proto_to_json(convert.trajectory_response_to_proto(resp))
@@ -165,7 +164,7 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
                                      x_timeout_ms: float | None = Header(default=None)) -> dict:
         received = time.monotonic()
         msg = convert.proto_from_json(body_dict(body), pb.ReconstructTrajectoriesRequest)
-        req = convert.reconstruct_request_from_proto(msg, predictor._trajectory().sample_config, predictor.maps,
+        req = convert.reconstruct_request_from_proto(msg, predictor.trajectory_sample_config(), predictor.maps,
                                                      predictor.settings)
         resp = await predictor.reconstruct_trajectories(req, received, deadline(x_timeout_ms))
         return convert.proto_to_json(convert.reconstruct_response_to_proto(resp))
@@ -177,9 +176,9 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
     @app.post("/v1/image/predict")
     async def image_predict(body: PredictImagesIn, x_timeout_ms: float | None = Header(default=None)) -> dict:
         received = time.monotonic()
-        model = predictor._image()
+        names = predictor.image_attribute_names()
         msg = convert.proto_from_json(body_dict(body), pb.PredictImagesRequest)
-        req = convert.image_sample_request_from_proto(msg, list(model.attribute_names),
+        req = convert.image_sample_request_from_proto(msg, names,
                                                       predictor.image_info()["image_methods"], predictor.settings)
         resp = await predictor.sample_images(req, received, deadline(x_timeout_ms))
         return convert.proto_to_json(convert.image_response_to_proto(resp))
@@ -188,9 +187,9 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
     async def image_reconstruct(body: ReconstructImagesIn,
                                 x_timeout_ms: float | None = Header(default=None)) -> dict:
         received = time.monotonic()
-        model = predictor._image()
+        names = predictor.image_attribute_names()
         msg = convert.proto_from_json(body_dict(body), pb.ReconstructImagesRequest)
-        req = convert.image_reconstruct_request_from_proto(msg, list(model.attribute_names), predictor.settings)
+        req = convert.image_reconstruct_request_from_proto(msg, names, predictor.settings)
         resp = await predictor.reconstruct_image(req, received, deadline(x_timeout_ms))
         return convert.proto_to_json(convert.image_reconstruct_response_to_proto(resp))
 

@@ -2,10 +2,12 @@
 
 The service codes against this class: `.predict(batch)` (prior path, the prediction), `.reconstruct(batch)`
 (posterior path, needs the ground-truth future), `.sample_config` (what `build_samples` must use), `.info`
-and `.device`. Outputs are deterministic: bit-identical on repeated calls, and independent of the batch a
-target is in (see model.trajectory.inference for how latents are chosen). For the batch independence, the network
-runs in float64 (`precision`, default) and decodes are rounded to 1 um before clustering: float32 kernels give
-last-bit differences between batch sizes, and near-ties of symmetric sigma points in k-means would amplify them into
+and `.device`, with the stages of model.trajectory.serving around the forward; `.predict_scene(...)` is the
+whole serving call for one world-frame scene (no batcher). Outputs are deterministic: bit-identical on
+repeated calls, and independent of the batch a target is in (see model.trajectory.inference for how latents are
+chosen). For the batch independence, the network runs in float64 (`precision`, default) and decodes are rounded to
+1 um before clustering: float32 kernels give last-bit differences between batch sizes, and near-ties of symmetric
+sigma points in k-means would amplify them into
 different clusters. Outputs are float32.
 """
 
@@ -16,10 +18,12 @@ from typing import Any
 import torch
 
 from model.data.batch import SampleConfig, TrajectoryBatch
+from model.data.scene import AgentHistory, MapPolylines
 from model.trajectory.config import ModelConfig
 from model.trajectory.cvae import TrajectoryCVAE
 from model.trajectory.inference import predict_modes
-from model.types import ModePrediction
+from model.trajectory.serving import modes_to_numpy, scene_modes, scene_samples
+from model.types import AgentFuture, AgentModes, ModePrediction
 
 
 class TrajectoryPredictor:
@@ -73,3 +77,18 @@ class TrajectoryPredictor:
     def reconstruct(self, batch: TrajectoryBatch) -> ModePrediction:
         """Modes from the posterior path (the ground-truth future fut_* must be filled)."""
         return self._run(batch, "posterior")
+
+    def predict_scene(self, agents: list[AgentHistory], target_ids: list[str], map_polylines: MapPolylines | None,
+                      futures: dict[str, AgentFuture] | None = None) -> list[AgentModes]:
+        """The serving call for one scene: world-frame histories in, each target's world-frame modes out.
+
+        Without `futures`: the prediction (prior path). With `futures` (target id -> ground truth, world frame):
+        the reconstruction (posterior path) and its minADE / minFDE / NLL per target. The same three stages the
+        service runs around its batcher (model.trajectory.serving), on one unpadded batch. ValueError names the
+        offending agent or field.
+        """
+        samples = scene_samples(self.sample_config, agents, target_ids, map_polylines, futures)
+        batch = TrajectoryBatch.from_numpy(samples)
+        with torch.no_grad():
+            pred = self.predict(batch) if futures is None else self.reconstruct(batch)
+        return scene_modes(samples, modes_to_numpy(pred), target_ids, with_metrics=futures is not None)

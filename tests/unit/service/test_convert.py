@@ -14,9 +14,9 @@ from PIL import Image
 
 from model.data.batch import SampleConfig
 from model.data.scene import build_samples
+from model.trajectory.serving import to_world_frame
 from service import convert
 from service.errors import InvalidRequest
-from service.predictor import _to_world
 from service.requests import AgentModes, Header, Timing, TrajectoryResponse
 from service.settings import Settings
 
@@ -98,7 +98,7 @@ def test_reconstruct_needs_matching_futures():
 def test_world_frame_rotates_positions_yaws_and_covariances():
     xy = np.array([[[1.0, 0.0]]])  # (M=1, T=1, 2)
     cov = np.array([[[[4.0, 0.0], [0.0, 1.0]]]])
-    xy_w, yaw_w, cov_w = _to_world(xy, np.array([[0.5]]), cov, np.array([10.0, 20.0]), math.pi / 2)
+    xy_w, yaw_w, cov_w = to_world_frame(xy, np.array([[0.5]]), cov, np.array([10.0, 20.0]), math.pi / 2)
     np.testing.assert_allclose(xy_w[0, 0], [10.0, 21.0], atol=1e-12)
     np.testing.assert_allclose(yaw_w[0, 0], 0.5 + math.pi / 2)
     np.testing.assert_allclose(cov_w[0, 0], [[1.0, 0.0], [0.0, 4.0]], atol=1e-12)
