@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed-stamp
 # torch threads: two cores here; tests are small
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: install test test-fast test-realdata lint demo proto clean
+.PHONY: install test test-fast test-realdata lint lint-imports demo proto clean
 
 $(STAMP): pyproject.toml requirements/lock.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,8 @@ $(STAMP): pyproject.toml requirements/lock.txt
 install: $(STAMP)
 
 test: install
+	# the layers contract of pyproject.toml [tool.importlinter] (docs/architecture.md), then the suite
+	PYTHONPATH=$(CURDIR):$(CURDIR)/proto $(VENV)/bin/lint-imports
 	$(PY) -m pytest -q
 
 test-fast: install
@@ -32,6 +34,9 @@ test-realdata: install
 
 lint: install
 	$(VENV)/bin/ruff check .
+
+lint-imports: install
+	PYTHONPATH=$(CURDIR):$(CURDIR)/proto $(VENV)/bin/lint-imports
 
 proto: install
 	$(PY) proto/generate.py
