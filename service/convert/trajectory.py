@@ -1,22 +1,17 @@
-"""Wire conversion: proto <-> domain requests/responses, with every validation that names the offending field.
+"""Trajectory requests and responses: proto <-> domain, with every validation that names the offending field.
 
-The REST adapter parses JSON into the same proto messages (google.protobuf.json_format) and then uses these
-functions, so both transports validate identically. Bad input raises InvalidRequest("scene.agents[2].x_m", ...).
+Bad input raises InvalidRequest("scene.agents[2].x_m", ...). The response modes are written by service.convert.wire.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import math
 from collections import OrderedDict
 from collections.abc import Iterable
 
 import numpy as np
 from cuae_proto.v1 import predictor_pb2 as pb
-from google.protobuf import json_format
-from google.protobuf.message import Message
-from PIL import Image
 
 from model.trajectory.serving import (
     AGENT_TYPE_INDEX,
@@ -26,21 +21,13 @@ from model.trajectory.serving import (
     MapPolylines,
     SampleConfig,
 )
+from service.convert.messages import model_to_proto, timing_to_proto
+from service.convert.wire import modes_wire
 from service.errors import InvalidRequest
-from service.requests import (
-    AgentFuture,
-    Header,
-    ImageReconstructRequest,
-    ImageResponse,
-    ImageSampleRequest,
-    TrajectoryRequest,
-    TrajectoryResponse,
-)
+from service.requests import AgentFuture, Header, TrajectoryRequest, TrajectoryResponse
 from service.settings import Settings
 
 GRID_TOLERANCE = 0.25  # a state's t_s may be off the model's time grid by this fraction of dt_s
-IMAGE_SIZE = 64
-MAX_IMAGE_SIDE = 4096  # pixels; larger images are refused before decoding the pixels
 # planners that send the same inline map every cycle: validated and segment-indexed once (LRU by content)
 INLINE_MAP_CACHE = 32
 _INLINE_MAPS: OrderedDict[tuple, MapPolylines] = OrderedDict()
@@ -79,9 +66,6 @@ def _grid_index(t_s: float, dt_s: float, field: str) -> int:
     if abs(t_s - k * dt_s) > GRID_TOLERANCE * dt_s:
         raise InvalidRequest(field, f"{t_s} s is not on the model's {dt_s} s time grid")
     return int(k)
-
-
-# ---------------------------------------------------------------- scenes
 
 
 def _agent_from_proto(agent: pb.Agent, where: str, cfg: SampleConfig, limits: Settings) -> AgentHistory:
@@ -308,91 +292,13 @@ def _header_to_proto(h: Header) -> pb.Header:
     return pb.Header(stamp_ns=h.stamp_ns, frame_id=h.frame_id, seq=h.seq)
 
 
-# Response modes are written straight in the protobuf wire format by numpy (one structured array per agent)
-# instead of as M x T TrajectoryPoint objects: building ~200 point messages in Python was the largest per-target
-# cost of the response and competed with the compute thread for the GIL. The layout below is checked against the
-# descriptors at import, so a proto change that breaks it fails loudly rather than writing wrong bytes.
-POINT_FIELDS = ("t_s", "x_m", "y_m", "heading_rad", "cov_xx_m2", "cov_xy_m2", "cov_yy_m2")
-_WIRE_FIXED64, _WIRE_LEN = 1, 2
-_POINT_BYTES = len(POINT_FIELDS) * 9  # per field: 1 key byte + 8 bytes little-endian double
-# one repeated `points` element of a Mode: key, length, then the fields
-_POINT_DTYPE = np.dtype([("key", "u1"), ("len", "u1")]
-                        + [(n, t) for f in POINT_FIELDS for n, t in ((f"k_{f}", "u1"), (f, "<f8"))])
-
-
-def _check_wire_layout() -> None:
-    point = pb.TrajectoryPoint.DESCRIPTOR
-    for number, name in enumerate(POINT_FIELDS, start=1):
-        fd = point.fields_by_name[name]
-        if fd.number != number or fd.type != fd.TYPE_DOUBLE:
-            raise RuntimeError(f"TrajectoryPoint.{name} is not double field {number}; update service/convert.py")
-    prob, points = pb.Mode.DESCRIPTOR.fields_by_name["probability"], pb.Mode.DESCRIPTOR.fields_by_name["points"]
-    if (prob.number, prob.type, points.number) != (1, prob.TYPE_DOUBLE, 2):
-        raise RuntimeError("Mode is not (double probability = 1, repeated points = 2); update service/convert.py")
-    for msg in (pb.AgentPrediction, pb.AgentReconstruction):
-        if msg.DESCRIPTOR.fields_by_name["modes"].number != 2:
-            raise RuntimeError(f"{msg.DESCRIPTOR.name}.modes is not field 2; update service/convert.py")
-    if _POINT_BYTES >= 128 or _POINT_DTYPE.itemsize != _POINT_BYTES + 2:
-        raise RuntimeError("TrajectoryPoint no longer fits a one-byte length")
-
-
-_check_wire_layout()
-
-
-def _key(number: int, wire_type: int) -> int:
-    return (number << 3) | wire_type
-
-
-def _varint(n: int) -> bytes:
-    out = bytearray()
-    while True:
-        byte, n = n & 0x7F, n >> 7
-        out.append(byte | 0x80 if n else byte)
-        if not n:
-            return bytes(out)
-
-
-def _modes_wire(agent, dt_s: float) -> bytes:
-    """The `repeated Mode modes = 2` field of an AgentPrediction/AgentReconstruction, as wire bytes.
-
-    Parsing these bytes gives exactly the message that pb.Mode(probability=..., points=[pb.TrajectoryPoint(...)])
-    builds (tests/unit/service/test_convert.py checks equality against that construction).
-    """
-    M, T = agent.xy_m.shape[:2]
-    pts = np.empty((M, T), _POINT_DTYPE)
-    pts["key"], pts["len"] = _key(2, _WIRE_LEN), _POINT_BYTES
-    for number, name in enumerate(POINT_FIELDS, start=1):
-        pts[f"k_{name}"] = _key(number, _WIRE_FIXED64)
-    pts["t_s"] = (np.arange(T) + 1) * dt_s  # (T,) broadcast over modes
-    pts["x_m"], pts["y_m"] = agent.xy_m[..., 0], agent.xy_m[..., 1]
-    pts["heading_rad"] = agent.yaw_rad
-    pts["cov_xx_m2"], pts["cov_xy_m2"], pts["cov_yy_m2"] = (agent.cov_m2[..., 0, 0], agent.cov_m2[..., 0, 1],
-                                                            agent.cov_m2[..., 1, 1])
-    prob = np.asarray(agent.prob, "<f8")
-    mode_len = 9 + T * _POINT_DTYPE.itemsize
-    head = bytes([_key(2, _WIRE_LEN)]) + _varint(mode_len) + bytes([_key(1, _WIRE_FIXED64)])
-    parts = []
-    for m in range(M):
-        parts += [head, prob[m].tobytes(), pts[m].tobytes()]
-    return b"".join(parts)
-
-
-def _model_to_proto(model: dict[str, str]) -> pb.ModelVersion:
-    return pb.ModelVersion(**{k: model.get(k, "") for k in ("name", "version", "bundle_hash", "variant")})
-
-
-def _timing_to_proto(t) -> pb.ServerTiming:
-    return pb.ServerTiming(queue_us=t.queue_us, compute_us=t.compute_us, total_us=t.total_us,
-                           batch_size=t.batch_size, bucket=t.bucket)
-
-
 def trajectory_response_to_proto(resp: TrajectoryResponse) -> pb.PredictTrajectoriesResponse:
     out = pb.PredictTrajectoriesResponse(
         header=_header_to_proto(resp.header), scene_id=resp.scene_id, method=resp.method,
-        model=_model_to_proto(resp.model), timing=_timing_to_proto(resp.timing), time_step_s=resp.dt_s,
+        model=model_to_proto(resp.model), timing=timing_to_proto(resp.timing), time_step_s=resp.dt_s,
     )
     for a in resp.agents:
-        out.agents.add(agent_id=a.agent_id).MergeFromString(_modes_wire(a, resp.dt_s))
+        out.agents.add(agent_id=a.agent_id).MergeFromString(modes_wire(a, resp.dt_s))
     return out
 
 
@@ -404,119 +310,9 @@ def reconstruct_response_to_proto(resp: TrajectoryResponse) -> pb.ReconstructTra
     out = pb.ReconstructTrajectoriesResponse(
         header=_header_to_proto(resp.header), scene_id=resp.scene_id,
         mean_metrics=_metrics_to_proto(resp.mean_metrics or {}), method=resp.method,
-        model=_model_to_proto(resp.model), timing=_timing_to_proto(resp.timing),
+        model=model_to_proto(resp.model), timing=timing_to_proto(resp.timing),
     )
     for a in resp.agents:
         out.agents.add(agent_id=a.agent_id, metrics=_metrics_to_proto(a.metrics or {})).MergeFromString(
-            _modes_wire(a, resp.dt_s))
+            modes_wire(a, resp.dt_s))
     return out
-
-
-def model_info_to_proto(info: dict) -> pb.ModelInfo:
-    msg = pb.ModelInfo(
-        domain=info["domain"], loaded=info["loaded"], model=_model_to_proto(info["model"]), device=info["device"],
-        latent_method=info.get("latent_method", ""), inference=info.get("inference", ""),
-        num_modes=info.get("num_modes", 0), history_frames=info.get("history_frames", 0),
-        future_frames=info.get("future_frames", 0), dt_s=info.get("dt_s", 0.0),
-        map_ids=info.get("map_ids", []), agent_types=info.get("agent_types", []), map_types=info.get("map_types", []),
-        attribute_names=info.get("attribute_names", []), image_methods=info.get("image_methods", []),
-        limits=pb.InputLimits(**info["limits"]), buckets=info.get("buckets", []),
-        max_batch_size=info.get("max_batch_size", 0), determinism=info.get("determinism", ""),
-    )
-    msg.versions.update(info.get("versions", {}))
-    return msg
-
-
-# ---------------------------------------------------------------- images
-
-
-def _flags(msg: Message, names_field: str, flags_field: str, attribute_names: list[str], oneof: str) -> np.ndarray:
-    which = msg.WhichOneof(oneof)
-    if which is None:
-        raise InvalidRequest(oneof, f"set either {names_field} or {flags_field}")
-    out = np.zeros(len(attribute_names), np.float32)
-    if which == names_field:
-        index = {n: i for i, n in enumerate(attribute_names)}
-        for i, name in enumerate(getattr(msg, names_field).names):
-            if name not in index:
-                raise InvalidRequest(f"{names_field}.names[{i}]", f"unknown attribute {name!r}")
-            out[index[name]] = 1.0
-        return out
-    flags = list(getattr(msg, flags_field).flags)
-    if len(flags) != len(attribute_names):
-        raise InvalidRequest(f"{flags_field}.flags", f"{len(flags)} values, expected {len(attribute_names)}")
-    for i, v in enumerate(flags):
-        if v not in (0.0, 1.0):
-            raise InvalidRequest(f"{flags_field}.flags[{i}]", f"must be 0 or 1, got {v}")
-    return np.asarray(flags, np.float32)
-
-
-def image_sample_request_from_proto(request: pb.PredictImagesRequest, attribute_names: list[str],
-                                    methods: list[str], limits: Settings) -> ImageSampleRequest:
-    flags = _flags(request, "names", "flags", attribute_names, "attributes")
-    if not 1 <= request.num_samples <= limits.max_samples:
-        raise InvalidRequest("num_samples", f"{request.num_samples}; must be 1 to {limits.max_samples}")
-    method = request.method or None
-    if method is not None and method not in methods:
-        raise InvalidRequest("method", f"unknown method {method!r}; one of {methods}")
-    return ImageSampleRequest(flags, int(request.num_samples), method, int(request.seed))
-
-
-def decode_image(data: bytes, limits: Settings, field: str = "image") -> np.ndarray:
-    """PNG/JPEG bytes -> (3, 64, 64) float32 in [0, 1]; refuses empty, oversized and undecodable data."""
-    if not data:
-        raise InvalidRequest(field, "empty")
-    if len(data) > limits.max_image_bytes:
-        raise InvalidRequest(field, f"{len(data)} bytes exceed the limit {limits.max_image_bytes}")
-    try:
-        with Image.open(io.BytesIO(data)) as img:
-            if img.format not in ("PNG", "JPEG"):
-                raise InvalidRequest(field, f"format {img.format} is not PNG or JPEG")
-            if max(img.size) > MAX_IMAGE_SIDE:
-                raise InvalidRequest(field, f"{img.size[0]}x{img.size[1]} pixels exceed {MAX_IMAGE_SIDE}")
-            rgb = img.convert("RGB").resize((IMAGE_SIZE, IMAGE_SIZE), Image.Resampling.BILINEAR)
-    except InvalidRequest:
-        raise
-    except Exception as exc:  # PIL raises many types on corrupt data
-        raise InvalidRequest(field, f"undecodable image ({type(exc).__name__}: {exc})") from exc
-    return np.asarray(rgb, np.float32).transpose(2, 0, 1) / 255.0
-
-
-def image_reconstruct_request_from_proto(request: pb.ReconstructImagesRequest, attribute_names: list[str],
-                                         limits: Settings) -> ImageReconstructRequest:
-    flags = _flags(request, "names", "flags", attribute_names, "attributes")
-    return ImageReconstructRequest(decode_image(request.image, limits), flags)
-
-
-def encode_png(image_chw: np.ndarray) -> bytes:
-    """(3, H, W) uint8 -> PNG bytes (deterministic)."""
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image_chw.transpose(1, 2, 0))).save(buf, format="PNG")
-    return buf.getvalue()
-
-
-def image_response_to_proto(resp: ImageResponse) -> pb.PredictImagesResponse:
-    return pb.PredictImagesResponse(
-        images_png=[encode_png(im) for im in resp.images], method=resp.method, model=_model_to_proto(resp.model),
-        timing=_timing_to_proto(resp.timing), flags=[float(f) for f in resp.flags],
-    )
-
-
-def image_reconstruct_response_to_proto(resp: ImageResponse) -> pb.ReconstructImagesResponse:
-    return pb.ReconstructImagesResponse(image_png=encode_png(resp.images[0]), method=resp.method,
-                                        model=_model_to_proto(resp.model), timing=_timing_to_proto(resp.timing))
-
-
-# ---------------------------------------------------------------- JSON (REST)
-
-
-def proto_from_json(data: dict, message_type: type[Message]) -> Message:
-    """Parse a JSON dict (proto field names) into `message_type`; errors name the field."""
-    try:
-        return json_format.ParseDict(data, message_type(), ignore_unknown_fields=False)
-    except json_format.ParseError as exc:
-        raise InvalidRequest("body", str(exc)) from exc
-
-
-def proto_to_json(msg: Message) -> dict:
-    return json_format.MessageToDict(msg, preserving_proto_field_name=True, always_print_fields_with_no_presence=True)

@@ -16,6 +16,7 @@ from model.data.batch import SampleConfig
 from model.data.scene import build_samples
 from model.trajectory.serving import to_world_frame
 from service import convert
+from service.convert import trajectory as traj_convert
 from service.errors import InvalidRequest
 from service.requests import AgentModes, Header, Timing, TrajectoryResponse
 from service.settings import Settings
@@ -105,7 +106,7 @@ def test_world_frame_rotates_positions_yaws_and_covariances():
 
 
 def _modes_by_construction(a: AgentModes, dt_s: float) -> list[pb.Mode]:
-    """The plain protobuf construction that convert._modes_wire must reproduce exactly."""
+    """The plain protobuf construction that service.convert.wire.modes_wire must reproduce exactly."""
     M, T = a.xy_m.shape[:2]
     return [pb.Mode(probability=float(a.prob[m]), points=[
         pb.TrajectoryPoint(t_s=(k + 1) * dt_s, x_m=float(a.xy_m[m, k, 0]), y_m=float(a.xy_m[m, k, 1]),
@@ -137,16 +138,16 @@ def test_vectorised_agents_equal_the_agent_by_agent_path():
     req = predict(agent("a", n=12), agent("b", "pedestrian", n=3, x0=5), agent("c", n=7, x0=-8))
     del req.scene.agents[0].states[4]
     req.scene.agents[2].states[2].heading_rad = 0.7
-    fast = convert._valid_agents_at_once(req.scene.agents, CFG, LIMITS)
+    fast = traj_convert._valid_agents_at_once(req.scene.agents, CFG, LIMITS)
     assert fast is not None
     for i, (got, pa) in enumerate(zip(fast, req.scene.agents, strict=True)):
-        ref = convert._agent_from_proto(pa, f"scene.agents[{i}]", CFG, LIMITS)
+        ref = traj_convert._agent_from_proto(pa, f"scene.agents[{i}]", CFG, LIMITS)
         assert (got.track_id, got.agent_type, got.length_m, got.width_m) == (ref.track_id, ref.agent_type,
                                                                               ref.length_m, ref.width_m)
         for name in ("xy_m", "yaw_rad", "vel_mps", "mask"):
             assert getattr(got, name).tobytes() == getattr(ref, name).tobytes(), name
     req.scene.agents[1].states.add(t_s=-0.1)  # a duplicate frame: the fast path declines, the slow one names it
-    assert convert._valid_agents_at_once(req.scene.agents, CFG, LIMITS) is None
+    assert traj_convert._valid_agents_at_once(req.scene.agents, CFG, LIMITS) is None
 
 
 def _png(size=(64, 64)) -> bytes:
@@ -225,7 +226,7 @@ def scenes(draw) -> pb.Scene:
     return scene
 
 
-MAPS = {"m": convert._map_from_proto(pb.MapContext(inline_map=pb.InlineMap(polylines=[
+MAPS = {"m": traj_convert._map_from_proto(pb.MapContext(inline_map=pb.InlineMap(polylines=[
     pb.Polyline(type="solid", points=[pb.Point2(x_m=-20, y_m=0), pb.Point2(x_m=20, y_m=0)])])), {}, LIMITS)}
 
 
