@@ -2,7 +2,7 @@
 
     python -m benchmarks.table1 [--cache /work/cache/interaction_s10] [--quick | --full]
 
-Every row (model.trajectory.config.PAPER_TABLE1) is trained on the same fixed seeded subset of the cache's train
+Every row (benchmarks.paper_figures.PAPER_TABLE1) is trained on the same fixed seeded subset of the cache's train
 split (split by recording file, see the cache manifest) with the same epochs, batch size and learning rate; CXP rows
 then get their mixture fitted on a seeded subset of the train split (--cxp-samples); every row and a
 constant-velocity baseline are evaluated on the same fixed seeded subset of the validation recordings.
@@ -168,7 +168,7 @@ def markdown(results: dict[str, Any]) -> str:
         "winNLL 3s | P(winner) | ECE |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    from model.trajectory.config import PAPER_TABLE1
+    from benchmarks.paper_figures import PAPER_TABLE1
 
     ordered = [results["rows"][v] for v, _, _ in PAPER_TABLE1 if v in results["rows"]]
     for row in [*ordered, *([results["baseline"]] if "baseline" in results else [])]:
@@ -231,8 +231,8 @@ def store_row(path: Path, results: dict[str, Any], variant: str, row: dict[str, 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
+    from benchmarks.paper_figures import PAPER_TABLE1
     from model.data.cache import open_split
-    from model.trajectory.config import PAPER_TABLE1
 
     budget = budget_of(args)
     if args.quick and args.runs == DEFAULT_RUNS:

@@ -48,8 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", nargs="*")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    from benchmarks.paper_figures import PAPER_TABLE1
     from model.trajectory.bundle import init_model
-    from model.trajectory.config import PAPER_TABLE1, get_variant
+    from model.trajectory.config import get_variant
     from model.trajectory.inference import predict_modes
     from model.trajectory.losses import compute_loss
 

@@ -1,6 +1,7 @@
 import pytest
 
-from model.trajectory.config import PAPER_TABLE1, VARIANTS, ModelConfig, get_variant
+from benchmarks.paper_figures import PAPER_TABLE1
+from model.trajectory.config import VARIANTS, ModelConfig, get_variant
 
 
 @pytest.mark.parametrize("name", sorted(VARIANTS))
