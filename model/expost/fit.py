@@ -1,4 +1,6 @@
-"""Ex-post mixtures (paper Sec. III-B.2): EM fit of a Gaussian mixture to latent encodings, and its conditioning.
+"""Ex-post mixtures (paper Sec. III-B.2), the fit: EM of a Gaussian mixture to latent encodings, XP / CXP datasets.
+
+Conditioning of a fitted mixture: model.expost.condition; files: model.expost.io; `model.expost` re-exports all.
 
 XP fits the mixture to posterior encodings z_post; CXP fits it to concatenated pairs [z_post; z_prior] and, at
 inference, conditions the joint mixture on a prior latent (the *last* Dc dims by default):
@@ -24,21 +26,13 @@ is tiny relative to their distance from the data mean). Runs on any device the d
 
 from __future__ import annotations
 
-import json
-import math
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import torch
-from safetensors.torch import load_file, save_file
 
 from model.clustering import kmeans
 from model.distributions import LOG_2PI, GaussianMixture
-
-FORMAT = "cuae-expost-gmm"
-FORMAT_VERSION = 1
 
 
 @dataclass
@@ -351,174 +345,3 @@ def cxp_pairs(
     else:
         raise ValueError(f"pairing must be 'permutations', 'index' or 'hungarian'; got {pairing!r}")
     return torch.cat([z_post, matched], dim=-1).reshape(B * K, 2 * D)
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# conditioning
-
-
-def _cond_index(D: int, Dc: int, cond_dims: str | Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
-    if isinstance(cond_dims, str):
-        if cond_dims == "last":
-            cond = torch.arange(D - Dc, D)
-        elif cond_dims == "first":
-            cond = torch.arange(Dc)
-        else:
-            raise ValueError(f"cond_dims must be 'last', 'first' or a list of dims; got {cond_dims!r}")
-    else:
-        cond = torch.as_tensor(list(cond_dims), dtype=torch.long)
-        if cond.numel() != Dc or len(set(cond.tolist())) != Dc or not bool(((cond >= 0) & (cond < D)).all()):
-            raise ValueError(f"cond_dims must list {Dc} distinct dims in [0, {D}); got {list(cond_dims)}")
-    mask = torch.ones(D, dtype=torch.bool)
-    mask[cond] = False
-    return torch.arange(D)[mask], cond
-
-
-def marginal_mixture(gmm: FittedGMM, dims: torch.Tensor) -> GaussianMixture:
-    """The mixture of the marginal over `dims` (same weights, sub-blocks of means and covariances)."""
-    dims = dims.to(gmm.means.device)
-    cov = gmm.covs[:, dims][:, :, dims]
-    return GaussianMixture(gmm.weights.log(), gmm.means[:, dims], _safe_cholesky(cov))
-
-
-def condition_gmm(gmm: FittedGMM, cond: torch.Tensor, cond_dims: str | Sequence[int] = "last") -> GaussianMixture:
-    """Condition the joint mixture on values of the `cond_dims` block (module docstring for the formulas).
-
-    Args:
-        gmm: joint mixture over D dims.
-        cond: (B, Dc) values of the conditioning block (the prior latent).
-        cond_dims: "last" (authors: [z_post ; z_prior]), "first", or explicit dims.
-    Returns:
-        GaussianMixture over the other D - Dc dims, batch (B,): log_weights (B, C), means (B, C, D1),
-        scale_tril (B, C, D1, D1), float64.
-    """
-    if cond.dim() != 2:
-        raise ValueError(f"cond must be (B, Dc); got {tuple(cond.shape)}")
-    D, Dc = gmm.dim, cond.shape[1]
-    if not 0 < Dc < D:
-        raise ValueError(f"cond has {Dc} dims; the mixture has {D} (need 0 < Dc < D)")
-    keep, cdims = _cond_index(D, Dc, cond_dims)
-    dev = gmm.means.device
-    keep, cdims = keep.to(dev), cdims.to(dev)
-    S = gmm.covs
-    S11 = S[:, keep][:, :, keep]
-    S12 = S[:, keep][:, :, cdims]
-    S22 = S[:, cdims][:, :, cdims]
-    mu1, mu2 = gmm.means[:, keep], gmm.means[:, cdims]
-    L22 = _safe_cholesky(S22)  # (C, Dc, Dc)
-    gain_t = torch.cholesky_solve(S12.transpose(-1, -2), L22)  # (C, Dc, D1) = S22^-1 S21
-    diff = cond.to(dev, torch.float64).unsqueeze(1) - mu2  # (B, C, Dc)
-    means = mu1 + torch.einsum("cij,bci->bcj", gain_t, diff)  # (B, C, D1)
-    cov = S11 - S12 @ gain_t  # (C, D1, D1)
-    L1 = _safe_cholesky(cov)
-    y = torch.linalg.solve_triangular(L22.expand(diff.shape[0], -1, -1, -1), diff.unsqueeze(-1), upper=False)
-    log_det22 = torch.log(torch.diagonal(L22, dim1=-2, dim2=-1)).sum(-1)  # (C,)
-    log_marg = -0.5 * y.squeeze(-1).pow(2).sum(-1) - log_det22 - 0.5 * Dc * LOG_2PI  # (B, C)
-    log_w = gmm.weights.log() + log_marg
-    B = cond.shape[0]
-    return GaussianMixture(log_w, means, L1.expand(B, *L1.shape))
-
-
-def select_condition_point(
-    gmm: FittedGMM, points: torch.Tensor, mode: str = "max", cond_dims: str | Sequence[int] = "last"
-) -> torch.Tensor:
-    """The candidate (B, Dc) of points (B, K, Dc) with the highest ("max", paper) or lowest ("min", authors')
-    marginal density p(z_2) under the joint mixture's conditioning block."""
-    if points.dim() != 3:
-        raise ValueError(f"points must be (B, K, Dc); got {tuple(points.shape)}")
-    if mode not in ("max", "min"):
-        raise ValueError(f"mode must be 'max' or 'min'; got {mode!r}")
-    _, cdims = _cond_index(gmm.dim, points.shape[-1], cond_dims)
-    marg = marginal_mixture(gmm, cdims)
-    logp = marg.log_prob(points.to(gmm.means.device, torch.float64))  # (B, K)
-    idx = logp.argmax(-1) if mode == "max" else logp.argmin(-1)
-    return points.gather(1, idx.to(points.device).view(-1, 1, 1).expand(-1, 1, points.shape[-1])).squeeze(1)
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# persistence (safetensors + JSON)
-
-
-def _paths(path: str | Path) -> tuple[Path, Path]:
-    p = Path(path)
-    if p.is_dir() or str(path).endswith("/"):
-        return p / "mixture.safetensors", p / "mixture.json"
-    if p.suffix in (".safetensors", ".json"):
-        p = p.with_suffix("")
-    return p.with_name(p.name + ".safetensors"), p.with_name(p.name + ".json")
-
-
-def save_mixture(path: str | Path, gmm: FittedGMM, meta: dict[str, Any] | None = None) -> tuple[Path, Path]:
-    """Write PATH.safetensors (weights, means, covs float64) and PATH.json (format, shapes, fit, meta, versions).
-
-    `path` is a path without extension, or a directory (then DIR/mixture.*). Returns the two paths written.
-    """
-    st_path, js_path = _paths(path)
-    st_path.parent.mkdir(parents=True, exist_ok=True)
-    tensors = {
-        "weights": gmm.weights.detach().to("cpu", torch.float64).contiguous(),
-        "means": gmm.means.detach().to("cpu", torch.float64).contiguous(),
-        "covs": gmm.covs.detach().to("cpu", torch.float64).contiguous(),
-    }
-    save_file(tensors, str(st_path))
-    info = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "n_components": gmm.n_components,
-        "dim": gmm.dim,
-        "loglik_history": [float(v) for v in gmm.loglik_history],
-        "converged": bool(gmm.converged),
-        "n_iter": int(gmm.n_iter),
-        "meta": meta or {},
-        "versions": {"torch": torch.__version__},
-    }
-    js_path.write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
-    return st_path, js_path
-
-
-def load_mixture(path: str | Path) -> tuple[FittedGMM, dict[str, Any]]:
-    """Read a mixture written by `save_mixture`; refuses (ValueError naming the file) on any mismatch."""
-    st_path, js_path = _paths(path)
-    for p in (st_path, js_path):
-        if not p.is_file():
-            raise ValueError(f"{p}: mixture file not found")
-    try:
-        info = json.loads(js_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{js_path}: not valid JSON (line {exc.lineno}): {exc.msg}") from exc
-    if info.get("format") != FORMAT or info.get("format_version") != FORMAT_VERSION:
-        raise ValueError(
-            f"{js_path}: format {info.get('format')!r} v{info.get('format_version')!r}, expected {FORMAT!r} "
-            f"v{FORMAT_VERSION}"
-        )
-    tensors = load_file(str(st_path))
-    missing = {"weights", "means", "covs"} - set(tensors)
-    if missing:
-        raise ValueError(f"{st_path}: missing tensors {sorted(missing)}")
-    C, D = info.get("n_components"), info.get("dim")
-    w, mu, cov = tensors["weights"], tensors["means"], tensors["covs"]
-    if w.shape != (C,) or mu.shape != (C, D) or cov.shape != (C, D, D):
-        raise ValueError(
-            f"{st_path}: shapes weights {tuple(w.shape)}, means {tuple(mu.shape)}, covs {tuple(cov.shape)} do not "
-            f"match n_components={C}, dim={D} in {js_path}"
-        )
-    if not all(bool(torch.isfinite(t).all()) for t in (w, mu, cov)):
-        raise ValueError(f"{st_path}: non-finite parameters")
-    if bool((w < 0).any()) or not math.isclose(float(w.sum()), 1.0, rel_tol=0, abs_tol=1e-6):
-        raise ValueError(f"{st_path}: weights must be non-negative and sum to 1 (sum {float(w.sum()):.6g})")
-    if bool((torch.linalg.cholesky_ex(cov).info > 0).any()):
-        raise ValueError(f"{st_path}: covariances are not positive definite")
-    gmm = FittedGMM(
-        weights=w.to(torch.float64),
-        means=mu.to(torch.float64),
-        covs=cov.to(torch.float64),
-        loglik_history=list(info.get("loglik_history", [])),
-        converged=bool(info.get("converged", False)),
-        n_iter=int(info.get("n_iter", 0)),
-    )
-    return gmm, info.get("meta", {})
-
-
-def config_dict(cfg: EMConfig) -> dict[str, Any]:
-    """EMConfig as a JSON-ready dict (to store in the mixture's meta)."""
-    return asdict(cfg)

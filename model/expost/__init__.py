@@ -1,0 +1,13 @@
+"""Ex-post mixtures (paper Sec. III-B.2): fit (EM, XP / CXP datasets), condition (CXP conditioning), io (files).
+
+`from model.expost import ...` keeps working for every public name of the three modules.
+"""
+
+from model.expost.condition import condition_gmm, marginal_mixture, select_condition_point
+from model.expost.fit import EMConfig, FittedGMM, cxp_pairs, fit_gmm, initial_gmm, xp_dataset
+from model.expost.io import FORMAT, FORMAT_VERSION, config_dict, load_mixture, save_mixture
+
+__all__ = [
+    "FORMAT", "FORMAT_VERSION", "EMConfig", "FittedGMM", "condition_gmm", "config_dict", "cxp_pairs", "fit_gmm",
+    "initial_gmm", "load_mixture", "marginal_mixture", "save_mixture", "select_condition_point", "xp_dataset",
+]
