@@ -23,6 +23,7 @@ from model.checkpoint import (
     load_bundle_files,
     save_bundle_files,
 )
+from model.expost import load_mixture, save_mixture
 from model.trajectory.config import ModelConfig, get_variant
 from model.trajectory.cvae import TrajectoryCVAE
 from model.trajectory.init import init_parameters
@@ -56,8 +57,6 @@ def save_bundle(
         norm.write_text(json.dumps(NORMALISATION_SPEC, indent=2, sort_keys=True))
         extra_files[NORMALISATION] = norm
         if mixture is not None:
-            from model.expost import save_mixture
-
             mix_dir = tmp_dir / "mix"
             mix_dir.mkdir()
             save_mixture(mix_dir / MIXTURE_STEM, mixture, {"variant": cfg.name})
@@ -83,8 +82,6 @@ def save_bundle(
 
 
 def _load_mixture(root: Path, files: dict[str, Path]) -> Any:
-    from model.expost import load_mixture
-
     if not any(name.startswith(MIXTURE_STEM) for name in files):
         raise BundleError(f"{root}: CXP model without a fitted mixture (run `cuae fit-mixture --bundle {root}`)")
     try:

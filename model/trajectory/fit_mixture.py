@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from model.expost import EMConfig, fit_gmm
 from model.trajectory.bundle import load_model, save_bundle
 from model.trajectory.inference import latent_pairs
 from model.trajectory.train import Dataset, training_indices
@@ -54,8 +55,6 @@ def fit_bundle_mixture(
     on_iter: Callable[[int, float], None] | None = None,
 ) -> dict[str, Any]:
     """Fit and store the mixture of a CXP bundle; returns a summary (pairs, components, log-likelihood history)."""
-    from model.expost import EMConfig, fit_gmm
-
     model, _, manifest, _ = load_model(bundle, require_mixture=False)
     cfg = model.cfg
     if cfg.inference.method != "cxp":
