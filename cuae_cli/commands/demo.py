@@ -26,7 +26,7 @@ from typing import Any
 
 from cuae_cli.common import UsageError, emit_json
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]  # cuae_cli/commands/demo.py -> the repository root
 DEFAULT_CELEBA = REPO.parent / "shared" / "data" / "celeba"
 
 
