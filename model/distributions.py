@@ -2,9 +2,9 @@
 
 - `kl_diag_gaussians`, `diag_gaussian_log_prob`: closed forms for diagonal Gaussians given (mu, logvar).
 - `GaussianMixture`: batched mixture with full (lower-triangular factor) covariances; diagonal via `.diagonal`.
-- `gmm_kl_terms`: the paper's mixture KL (Eq. 7): component KL plus KL of the weights.
-- `gmm_reconstruction_terms`: the paper's GMM reconstruction loss (Eq. 8): NLL of the winner component's centroid
-  with its covariance, plus KL of the weights to the one-hot winner.
+- `gmm_kl_terms`: the paper's mixture KL (Eq. 5, L_KL-GMM): component KL plus KL of the weights.
+- `gmm_reconstruction_terms`: the paper's GMM reconstruction loss (Eq. 6, L_REC-GMM): NLL of the winner component's
+  centroid with its covariance, plus KL of the weights to the one-hot winner.
 - `gaussian_nll_2d`: per-step 2-D Gaussian NLL by a closed-form 2x2 Cholesky (stable, batched).
 """
 
@@ -176,7 +176,7 @@ def gmm_kl_terms(
     winner: torch.Tensor | None,
     detach_posterior_weights: bool = False,
 ) -> dict[str, torch.Tensor]:
-    """The paper's mixture KL (Eq. 7) between a diagonal posterior GMM and a diagonal prior GMM.
+    """The paper's mixture KL (Eq. 5) between a diagonal posterior GMM and a diagonal prior GMM.
 
     Components are paired by index. As the authors (reference 2.4, term 3), only the winner component's KL counts
     when `winner` (B,) is given; `winner=None` gives the paper's literal sum over all C components.
@@ -219,7 +219,7 @@ def gmm_reconstruction_terms(
     clip_m: float = 20.0,
     authors_direction: bool = False,
 ) -> dict[str, torch.Tensor]:
-    """The paper's GMM reconstruction loss (Eq. 8) per sample.
+    """The paper's GMM reconstruction loss (Eq. 6) per sample.
 
     nll_winner = mean over the T steps of -log N(gt_t; centroid_c*,t, cov_c*,t) for the winner c*;
     kl_onehot = KL(w_post || w_y), w_y the one-hot winner "screened" as w + eps (1/C - w) so that it is finite.
