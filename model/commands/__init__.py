@@ -1,1 +1,0 @@
-"""`cuae train|fit-mixture|evaluate` subcommand modules (configure(parser) / run(args) -> int)."""
