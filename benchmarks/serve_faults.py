@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import base64
 import io
 import json
 import os
@@ -516,8 +515,10 @@ async def hostile(ready: dict[str, int], server_pid: int, quick: bool) -> dict[s
             return str(r.status_code), len(r.content)
 
         bomb = png_bytes(Image.new("L", (4096, 4096)), optimize=True)
-        bomb_req = pb.ReconstructImagesRequest(image=bomb, names=pb.AttributeNames(names=["Smiling"])).SerializeToString()
-        await case("png_bomb_4096x4096", lambda k: grpc_call(image_rec, bomb_req), repeats=2 if quick else 5, clients=4)
+        bomb_req = pb.ReconstructImagesRequest(image=bomb, names=pb.AttributeNames(names=["Smiling"]))
+        bomb_bytes = bomb_req.SerializeToString()
+        await case("png_bomb_4096x4096", lambda k: grpc_call(image_rec, bomb_bytes), repeats=2 if quick else 5,
+                   clients=4)
 
         agent = scene_json["agents"][0]
         n_agents, huge_mb, name_mb = (2_000, 17, 5) if quick else (20_000, 33, 20)
@@ -528,7 +529,7 @@ async def hostile(ready: dict[str, int], server_pid: int, quick: bool) -> dict[s
 
         huge = b'{"scene": {"scene_id": "' + b"x" * (huge_mb << 20) + b'", "agents": []}}'
         await case(f"rest_{huge_mb}mb_body", lambda k: post("/v1/trajectory/predict", huge))
-        del huge
+        huge = b""  # free it
 
         long_name = {"scene": {**scene_json, "target_ids": ["y" * (name_mb << 20)]}}
         await case(f"rest_{name_mb}mb_name", lambda k: post("/v1/trajectory/predict", json.dumps(long_name).encode()))
@@ -556,7 +557,7 @@ async def hostile(ready: dict[str, int], server_pid: int, quick: bool) -> dict[s
         map_mb = len(maps[0]) / 1e6
         await case("distinct_inline_maps", lambda k: grpc_call(traj_pred, maps[k]), repeats=n_maps)
         cases["distinct_inline_maps"]["request_mb"] = map_mb
-        del maps
+        maps = []  # free them
 
     probe.stop()
     await probe_task

@@ -14,7 +14,7 @@ x-service: &service
   image: cuae-serve:latest
   volumes:
     - ${CUAE_BUNDLES_DIR:-../bundles}:/bundles:ro
-  stop_grace_period: 20s  # above CUAE_GRACE_S: SIGTERM drains before SIGKILL
+  stop_grace_period: 20s  # above CUAE_DRAIN_DELAY_S + CUAE_GRACE_S: SIGTERM drains before SIGKILL
   restart: unless-stopped
 
 services:

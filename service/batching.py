@@ -5,7 +5,10 @@ the smallest (neighbours, segments) shape bucket that holds every valid slot of 
 (never drops a valid slot) and concatenates the requests of one bucket; `split_outputs` cuts the ModePrediction back
 per request. Masks make padding irrelevant, so a target gives the same output alone or inside any batch.
 
-Shell: `MicroBatcher.submit` enqueues work under a bounded budget (Overloaded beyond it); one loop task takes the
+Shell: `MicroBatcher.submit` enqueues work under a bounded budget (Overloaded beyond it) and refuses at once work
+whose deadline lies before its estimated end (`estimated_finish_s`: the running forward's rest, the forwards queued
+ahead and its own, each a + b * units fitted to recent forwards; DeadlineUnmeetable, counted as dropped
+"deadline_unmeetable"); one loop task takes the
 first item, gathers more until `max_batch_size` units or `max_wait_ms` after that item's enqueue time, drops expired
 and cancelled items before compute (counted), groups by key (bucket) and runs each group on the single compute
 executor, so the model is only ever touched by one thread. A failing group is retried item by item, so one bad
@@ -27,7 +30,7 @@ import numpy as np
 from model.trajectory.serving import ARRAY_FIELDS, TrajectoryBatch
 from model.types import ModePrediction
 from service import metrics
-from service.errors import DeadlineExpired, ModelNotReady, Overloaded, RequestCancelled
+from service.errors import DeadlineExpired, DeadlineUnmeetable, ModelNotReady, Overloaded, RequestCancelled
 
 log = logging.getLogger(__name__)
 
@@ -185,6 +188,9 @@ class MicroBatcher:
         self._carry: _Pending | None = None
         self._queued_units = 0
         self._busy = False
+        self._busy_since = 0.0
+        self._running_s = 0.0  # the estimated length of the running forward
+        self._fit = (0.0, 0.0, 0.0, 0.0, 0.0)  # forgotten sums n, units, seconds, units^2, units*seconds
         self._task: asyncio.Task | None = None
         self._accepting = False
         self._idle = asyncio.Event()
@@ -193,6 +199,47 @@ class MicroBatcher:
     @property
     def queued_units(self) -> int:
         return self._queued_units
+
+    def forward_s(self, units: int) -> float | None:
+        """Estimated seconds of one forward of `units`: a + b * units, least squares over the recent forwards
+        (exponentially forgotten); None before any forward was timed."""
+        n, sx, sy, sxx, sxy = self._fit
+        if n <= 0:
+            return None
+        det = n * sxx - sx * sx
+        if det <= 1e-9 * max(1.0, n * sxx):  # one batch size seen so far: proportional to the mean
+            return sy / n
+        b = (n * sxy - sx * sy) / det
+        a = (sy - b * sx) / n
+        return max(0.0, a) + max(0.0, b) * units
+
+    def _learn(self, units: int, seconds: float, forget: float = 0.95) -> None:
+        n, sx, sy, sxx, sxy = (v * forget for v in self._fit)
+        self._fit = (n + 1, sx + units, sy + seconds, sxx + units * units, sxy + units * seconds)
+
+    def estimated_finish_s(self, units: int = 1) -> float | None:
+        """When `units` more submitted now would be computed: the running forward's rest, then the queued units
+        ahead in full forwards, then the forward holding these units (None before any forward was timed)."""
+        per_forward = self.cfg.max_batch_size if self.cfg.enabled else 1
+        full = self.forward_s(per_forward)
+        if full is None:
+            return None
+        now = self._clock()
+        running = max(0.0, self._running_s - (now - self._busy_since)) if self._busy else 0.0
+        ahead, rest = divmod(self._queued_units, per_forward)
+        last = self.forward_s(min(per_forward, rest + units)) or 0.0
+        return now + running + ahead * full + last
+
+    def refuse_unmeetable(self, deadline_s: float | None, units: int = 1) -> None:
+        """Raise DeadlineUnmeetable (counted) when `deadline_s` lies before the estimated end of the work."""
+        if deadline_s is None:
+            return
+        finish = self.estimated_finish_s(units)
+        if finish is not None and finish > deadline_s:
+            metrics.DROPPED_TOTAL.labels(self.name, "deadline_unmeetable").inc()
+            now = self._clock()
+            raise DeadlineUnmeetable(f"{self.name}: the deadline is {(deadline_s - now) * 1e3:.0f} ms away, the "
+                                     f"forward would end in about {(finish - now) * 1e3:.0f} ms")
 
     def start(self) -> None:
         if self._task is None:
@@ -211,6 +258,7 @@ class MicroBatcher:
         if self._queued_units + size > self.cfg.max_queue_size:
             metrics.REJECTED_TOTAL.labels(self.name, "queue_full").inc()
             raise Overloaded(f"{self.name}: queue full ({self._queued_units} of {self.cfg.max_queue_size} units)")
+        self.refuse_unmeetable(deadline_s, size)
         future = asyncio.get_running_loop().create_future()
         item = _Pending(key, payload, size, future, self._clock(), deadline_s, is_cancelled)
         self._queued_units += size
@@ -313,7 +361,8 @@ class MicroBatcher:
         loop = asyncio.get_running_loop()
         while True:
             batch = await self._gather()
-            self._busy = True
+            self._busy, self._busy_since = True, self._clock()
+            self._running_s = self.forward_s(sum(i.size for i in batch)) or 0.0
             try:
                 alive = self._admit(batch)
                 groups: dict[Hashable, list[_Pending]] = {}
@@ -346,6 +395,7 @@ class MicroBatcher:
             results = [exc]
         compute_s = self._clock() - start
         units = sum(i.size for i in items)
+        self._learn(units, compute_s)
         metrics.BATCH_SIZE.labels(self.name).observe(units)
         metrics.COMPUTE_SECONDS.labels(self.name, str(key)).observe(compute_s)
         metrics.INFERENCE_COUNT.labels(self.name).inc(units)

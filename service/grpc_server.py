@@ -1,9 +1,16 @@
 """The gRPC transport: thin servicers over the Predictor, health, reflection, limits, keepalive, TLS, drain.
 
-Each RPC handler is a few lines: convert (service.convert), await the predictor, convert back. `_handle` maps
-service errors to status codes once (service.errors) and records the latency/outcome metrics. Health answers
-NOT_SERVING until every bucket is warmed up, and again from the moment SIGTERM arrives: then in-flight work is
-drained for up to `grace_s` before the server stops.
+Requests arrive as raw bytes (no deserializer is registered) and each handler does, in order: take an admission
+slot (Predictor.admission: RESOURCE_EXHAUSTED beyond the in-flight bound, before a byte is parsed), refuse a
+deadline that cannot be met, then parse + validate + convert off the event loop (Predictor.offload, a thread
+pool), await the predictor, and serialize the response off the loop too. Bytes that are not the request message
+are INVALID_ARGUMENT naming `request`, counted like any other answer, with no traceback (issue 11).
+`_handle` maps service errors to status codes once (service.errors) and records the latency/outcome metrics.
+
+Health answers NOT_SERVING until every bucket is warmed up. On SIGTERM (`stop`): NOT_SERVING on Check and Watch at
+once while serving on for `drain_delay_s` (load balancers move away), then the listener closes (new RPCs are
+refused: UNAVAILABLE, which clients retry elsewhere), requests in flight finish (up to `grace_s`), and then the
+server stops at once, cancelling what is left open (health Watch streams) instead of waiting the full grace.
 """
 
 from __future__ import annotations
@@ -11,26 +18,34 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any
 
 import grpc
 from cuae_proto.v1 import predictor_pb2 as pb
-from cuae_proto.v1 import predictor_pb2_grpc as pb_grpc
+from google.protobuf.message import DecodeError, Message
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
 from service import convert, metrics
-from service.errors import ModelNotReady, ServiceError, grpc_code
+from service.errors import InvalidRequest, ModelNotReady, ServiceError, grpc_code
 from service.predictor import Predictor
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
 
-SERVICE_NAMES = (
-    pb.DESCRIPTOR.services_by_name["TrajectoryPredictor"].full_name,
-    pb.DESCRIPTOR.services_by_name["ImagePredictor"].full_name,
-)
+TRAJECTORY = pb.DESCRIPTOR.services_by_name["TrajectoryPredictor"]
+IMAGE = pb.DESCRIPTOR.services_by_name["ImagePredictor"]
+SERVICE_NAMES = (TRAJECTORY.full_name, IMAGE.full_name)
+
+
+def parse_request(data: bytes, message_type: type[Message]) -> Message:
+    """Raw request bytes -> the request message; anything else is InvalidRequest naming `request`."""
+    try:
+        return message_type.FromString(data)
+    except (DecodeError, ValueError) as exc:  # upb raises DecodeError (ValueError for some invalid UTF-8)
+        raise InvalidRequest("request", f"not a valid {message_type.DESCRIPTOR.full_name} "
+                                        f"({len(data)} bytes): {exc}") from exc
 
 
 def _deadline_s(context: grpc.aio.ServicerContext) -> float | None:
@@ -68,68 +83,113 @@ async def _handle(method: str, context: grpc.aio.ServicerContext, call: Callable
         metrics.REQUEST_LATENCY_SECONDS.labels("grpc", method, code).observe(time.monotonic() - received)
 
 
-class TrajectoryServicer(pb_grpc.TrajectoryPredictorServicer):
+class _Servicer:
+    """Shared steps of every RPC: admission, early deadline check, off-loop parse/convert/serialize."""
+
+    domain = ""
+
     def __init__(self, predictor: Predictor):
         self.p = predictor
+
+    async def _rpc(self, method: str, context, data: bytes, message_type: type[Message],
+                   to_request: Callable[[Message], Any], run: Callable[[Any, float, Any], Awaitable[Any]],
+                   to_proto: Callable[[Any], Message]) -> bytes:
+        async def call(received: float) -> bytes:
+            self.p.admission.enter(self.domain)
+            try:
+                self.p.check_deadline(self.domain, _deadline_s(context))
+                req = await self.p.offload(lambda: to_request(parse_request(data, message_type)))
+                resp = await run(req, received, context)
+                return await self.p.offload(lambda: to_proto(resp).SerializeToString())
+            finally:
+                self.p.admission.leave()
+
+        return await _handle(f"{self.domain}.{method}", context, call)
+
+
+class TrajectoryServicer(_Servicer):
+    domain = "trajectory"
 
     def _cfg(self):
         return self.p.trajectory_sample_config()
 
-    async def _predict(self, request: pb.PredictTrajectoriesRequest, context, received: float):
-        req = convert.trajectory_request_from_proto(request, self._cfg(), self.p.maps, self.p.settings)
-        resp = await self.p.predict_trajectories(req, received, _deadline_s(context), _cancelled(context))
-        return convert.trajectory_response_to_proto(resp)
+    def _predict_request(self, msg):
+        return convert.trajectory_request_from_proto(msg, self._cfg(), self.p.maps, self.p.settings)
 
-    async def Predict(self, request, context):
-        return await _handle("trajectory.Predict", context, lambda t: self._predict(request, context, t))
+    async def _run_predict(self, req, received: float, context):
+        return await self.p.predict_trajectories(req, received, _deadline_s(context), _cancelled(context))
 
-    async def PredictStream(self, request_iterator, context):
-        async for request in request_iterator:
-            yield await _handle("trajectory.PredictStream", context, lambda t, r=request: self._predict(r, context, t))
+    async def Predict(self, data: bytes, context) -> bytes:
+        return await self._rpc("Predict", context, data, pb.PredictTrajectoriesRequest, self._predict_request,
+                               self._run_predict, convert.trajectory_response_to_proto)
 
-    async def Reconstruct(self, request, context):
-        async def call(received: float):
-            req = convert.reconstruct_request_from_proto(request, self._cfg(), self.p.maps, self.p.settings)
-            resp = await self.p.reconstruct_trajectories(req, received, _deadline_s(context), _cancelled(context))
-            return convert.reconstruct_response_to_proto(resp)
+    async def PredictStream(self, request_iterator: AsyncIterator[bytes], context) -> AsyncIterator[bytes]:
+        async for data in request_iterator:
+            yield await self._rpc("PredictStream", context, data, pb.PredictTrajectoriesRequest,
+                                  self._predict_request, self._run_predict, convert.trajectory_response_to_proto)
 
-        return await _handle("trajectory.Reconstruct", context, call)
+    async def Reconstruct(self, data: bytes, context) -> bytes:
+        async def run(req, received: float, ctx):
+            return await self.p.reconstruct_trajectories(req, received, _deadline_s(ctx), _cancelled(ctx))
 
-    async def GetModelInfo(self, request, context):
-        async def call(_: float):
-            return convert.model_info_to_proto(self.p.trajectory_info())
+        return await self._rpc(
+            "Reconstruct", context, data, pb.ReconstructTrajectoriesRequest,
+            lambda msg: convert.reconstruct_request_from_proto(msg, self._cfg(), self.p.maps, self.p.settings),
+            run, convert.reconstruct_response_to_proto)
 
-        return await _handle("trajectory.GetModelInfo", context, call)
+    async def GetModelInfo(self, data: bytes, context) -> bytes:
+        async def run(_req, _received: float, _ctx):
+            return self.p.trajectory_info()
+
+        return await self._rpc("GetModelInfo", context, data, pb.GetModelInfoRequest, lambda msg: msg, run,
+                               convert.model_info_to_proto)
 
 
-class ImageServicer(pb_grpc.ImagePredictorServicer):
-    def __init__(self, predictor: Predictor):
-        self.p = predictor
+class ImageServicer(_Servicer):
+    domain = "image"
 
-    async def Predict(self, request, context):
-        async def call(received: float):
-            names = self.p.image_attribute_names()
-            req = convert.image_sample_request_from_proto(request, names,
-                                                          self.p.image_info()["image_methods"], self.p.settings)
-            resp = await self.p.sample_images(req, received, _deadline_s(context), _cancelled(context))
-            return convert.image_response_to_proto(resp)
+    async def Predict(self, data: bytes, context) -> bytes:
+        def to_request(msg):
+            return convert.image_sample_request_from_proto(msg, self.p.image_attribute_names(),
+                                                           self.p.image_info()["image_methods"], self.p.settings)
 
-        return await _handle("image.Predict", context, call)
+        async def run(req, received: float, ctx):
+            return await self.p.sample_images(req, received, _deadline_s(ctx), _cancelled(ctx))
 
-    async def Reconstruct(self, request, context):
-        async def call(received: float):
-            names = self.p.image_attribute_names()
-            req = convert.image_reconstruct_request_from_proto(request, names, self.p.settings)
-            resp = await self.p.reconstruct_image(req, received, _deadline_s(context), _cancelled(context))
-            return convert.image_reconstruct_response_to_proto(resp)
+        return await self._rpc("Predict", context, data, pb.PredictImagesRequest, to_request, run,
+                               convert.image_response_to_proto)
 
-        return await _handle("image.Reconstruct", context, call)
+    async def Reconstruct(self, data: bytes, context) -> bytes:
+        def to_request(msg):
+            return convert.image_reconstruct_request_from_proto(msg, self.p.image_attribute_names(),
+                                                                self.p.settings)
 
-    async def GetModelInfo(self, request, context):
-        async def call(_: float):
-            return convert.model_info_to_proto(self.p.image_info())
+        async def run(req, received: float, ctx):
+            return await self.p.reconstruct_image(req, received, _deadline_s(ctx), _cancelled(ctx))
 
-        return await _handle("image.GetModelInfo", context, call)
+        return await self._rpc("Reconstruct", context, data, pb.ReconstructImagesRequest, to_request, run,
+                               convert.image_reconstruct_response_to_proto)
+
+    async def GetModelInfo(self, data: bytes, context) -> bytes:
+        async def run(_req, _received: float, _ctx):
+            return self.p.image_info()
+
+        return await self._rpc("GetModelInfo", context, data, pb.GetModelInfoRequest, lambda msg: msg, run,
+                               convert.model_info_to_proto)
+
+
+def raw_handler(service, servicer: _Servicer) -> grpc.GenericRpcHandler:
+    """Method handlers for every method of `service` (a ServiceDescriptor) with bytes in and bytes out."""
+    handlers = {}
+    for method in service.methods:
+        behaviour = getattr(servicer, method.name)
+        if method.client_streaming and method.server_streaming:
+            handlers[method.name] = grpc.stream_stream_rpc_method_handler(behaviour)
+        elif not (method.client_streaming or method.server_streaming):
+            handlers[method.name] = grpc.unary_unary_rpc_method_handler(behaviour)
+        else:
+            raise RuntimeError(f"{service.full_name}/{method.name}: streaming kind not handled; update grpc_server")
+    return grpc.method_handlers_generic_handler(service.full_name, handlers)
 
 
 def server_options(settings: Settings) -> list[tuple[str, int]]:
@@ -160,8 +220,8 @@ class GrpcServer:
         self.predictor = predictor
         self.settings = settings
         self.server = grpc.aio.server(options=server_options(settings))
-        pb_grpc.add_TrajectoryPredictorServicer_to_server(TrajectoryServicer(predictor), self.server)
-        pb_grpc.add_ImagePredictorServicer_to_server(ImageServicer(predictor), self.server)
+        self.server.add_generic_rpc_handlers((raw_handler(TRAJECTORY, TrajectoryServicer(predictor)),
+                                              raw_handler(IMAGE, ImageServicer(predictor))))
         self.health = health.aio.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         reflection.enable_server_reflection((*SERVICE_NAMES, health.SERVICE_NAME, reflection.SERVICE_NAME),
@@ -184,15 +244,25 @@ class GrpcServer:
             await self.predictor.start()
         await self._set_all(health_pb2.HealthCheckResponse.SERVING)
 
-    async def stop(self, grace_s: float | None = None) -> None:
-        """NOT_SERVING, refuse new RPCs, let in-flight ones finish (up to grace_s), then stop the predictor."""
+    async def stop(self, grace_s: float | None = None, drain_delay_s: float | None = None) -> None:
+        """NOT_SERVING, serve on for the drain delay, refuse new RPCs, finish in-flight ones, stop (see the module)."""
         grace = self.settings.grace_s if grace_s is None else grace_s
-        await self.health.enter_graceful_shutdown()
-        await self.server.stop(grace)
+        delay = self.settings.drain_delay_s if drain_delay_s is None else drain_delay_s
+        await self.health.enter_graceful_shutdown()  # NOT_SERVING on Check, and sent to every open Watch
+        log.info("NOT_SERVING; serving on for %.1f s, then draining for up to %.1f s", delay, grace)
+        await asyncio.sleep(delay)
+        closing = asyncio.create_task(self.server.stop(grace))  # closes the listener, new RPCs are refused
+        drained = await self.predictor.admission.wait_idle(grace)
+        if not drained:
+            log.warning("%d requests still in flight after %.1f s; cancelling them",
+                        self.predictor.admission.inflight, grace)
+        await self.server.stop(0)  # cancel what is left open (health Watch streams) now, not after the grace
+        await closing
         await self.predictor.stop()
+        log.info("stopped: in-flight requests %s", "finished" if drained else "cancelled")
 
     async def wait(self) -> None:
         await self.server.wait_for_termination()
 
 
-__all__ = ["GrpcServer", "ModelNotReady", "server_options"]
+__all__ = ["GrpcServer", "ModelNotReady", "parse_request", "server_options"]

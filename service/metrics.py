@@ -31,8 +31,15 @@ PADDING_FRACTION = Histogram(
 )
 QUEUE_DEPTH = Gauge("cuae_queue_depth", "Queued targets (or images) waiting for a forward", ["model"])
 INFLIGHT = Gauge("cuae_inflight_requests", "Requests being handled", ["transport"])
-DROPPED_TOTAL = Counter("cuae_dropped_total", "Work dropped before compute", ["model", "reason"])  # expired|cancelled
-REJECTED_TOTAL = Counter("cuae_rejected_total", "Requests rejected at admission", ["model", "reason"])  # queue_full
+# expired | cancelled | deadline_unmeetable
+DROPPED_TOTAL = Counter("cuae_dropped_total", "Work dropped before compute", ["model", "reason"])
+# queue_full | inflight_full
+REJECTED_TOTAL = Counter("cuae_rejected_total", "Requests rejected at admission", ["model", "reason"])
 INFERENCE_COUNT = Counter("cuae_inference_count_total", "Targets (or images) computed", ["model"])
 EXECUTION_COUNT = Counter("cuae_execution_count_total", "Forwards executed", ["model"])
 MODEL_INFO = Info("cuae_model", "Loaded bundle per domain: name, version, bundle_hash, device", ["domain"])
+LOOP_LAG_SECONDS = Histogram(
+    "cuae_event_loop_lag_seconds", "How much later than asked the serving event loop woke a 10 ms timer",
+    buckets=(0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.075, 0.1, 0.25, 0.5, 1.0, 2.5),
+)
+LOOP_LAG_MAX_SECONDS = Gauge("cuae_event_loop_lag_max_seconds", "The longest event-loop lag since start")

@@ -31,6 +31,7 @@ from model.trajectory.serving import (
 )
 from model.types import ModePrediction
 from service import metrics
+from service.admission import Admission
 from service.batching import (
     BatcherConfig,
     BatchStats,
@@ -43,6 +44,7 @@ from service.batching import (
     stack_requests,
 )
 from service.errors import InvalidRequest, ModelNotLoaded, ModelNotReady
+from service.loop_monitor import LoopMonitor
 from service.requests import (
     ImageReconstructRequest,
     ImageResponse,
@@ -116,6 +118,10 @@ class Predictor:
         self.device = device
         self.ready = False
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cuae-compute")
+        # parsing, validation, feature building and response writing: off the event loop (issue 11)
+        self._prepare = ThreadPoolExecutor(max_workers=settings.conversion_threads, thread_name_prefix="cuae-convert")
+        self.admission = Admission(settings.max_inflight_requests)  # shared by both transports of this process
+        self.loop_monitor = LoopMonitor()
         cfg = BatcherConfig(settings.max_batch_size, settings.max_wait_ms, settings.max_queue_size, settings.batching)
         self.buckets: list[Bucket] = []
         if trajectory_model is not None:
@@ -154,6 +160,7 @@ class Predictor:
                     {"name": m["name"], "version": m["version"], "bundle_hash": m["bundle_hash"],
                      "device": self.device}
                 )
+        self.loop_monitor.start()
         self.ready = True
         log.info("warm-up of %d buckets done in %.2f s; ready", len(self.buckets), time.monotonic() - started)
 
@@ -167,7 +174,18 @@ class Predictor:
         self.ready = False
         await self.trajectory_batcher.stop()
         await self.image_batcher.stop()
+        await self.loop_monitor.stop()
         self._executor.shutdown(wait=True, cancel_futures=True)
+        self._prepare.shutdown(wait=True, cancel_futures=True)
+
+    async def offload(self, fn: Callable[[], Any]) -> Any:
+        """Run `fn()` on the conversion threads (never on the event loop) and return its value."""
+        return await asyncio.get_running_loop().run_in_executor(self._prepare, fn)
+
+    def check_deadline(self, domain: str, deadline_s: float | None) -> None:
+        """Refuse at the front door a deadline that even one unit of work could not meet (DeadlineUnmeetable)."""
+        batcher = self.trajectory_batcher if domain == "trajectory" else self.image_batcher
+        batcher.refuse_unmeetable(deadline_s, 1)
 
     def _warm_up(self) -> None:
         if self.trajectory_model is not None:
@@ -277,12 +295,12 @@ class Predictor:
                             is_cancelled: Callable[[], bool] | None) -> TrajectoryResponse:
         model = self._trajectory()
         self._require_ready()
-        arrays = self.build_arrays(req)
+        arrays = await self.offload(lambda: self.build_arrays(req))
         bucket = choose_bucket(arrays, self.buckets)
         key = f"{op}:{bucket.name}"
         pred, stats = await self.trajectory_batcher.submit(key, arrays, len(req.target_ids), deadline_s,
                                                            is_cancelled)
-        agents = scene_modes(arrays, pred, req.target_ids, with_metrics=op == "reconstruct")
+        agents = await self.offload(lambda: scene_modes(arrays, pred, req.target_ids, with_metrics=op == "reconstruct"))
         mean = None
         if op == "reconstruct":
             mean = {k: float(np.nanmean([a.metrics[k] for a in agents])) for k in ("min_ade_m", "min_fde_m", "nll")}

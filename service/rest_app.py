@@ -1,7 +1,10 @@
 """The REST demo: FastAPI routes mirroring the gRPC contract, health/readiness, /metrics and the web page.
 
-Every route is a thin adapter: a pydantic body (schemas.py) -> the proto message (json_format) -> service.convert ->
-the shared Predictor (the same in-process batcher gRPC uses) -> proto -> JSON. Errors map through service.errors.
+Every route is a thin adapter: an admission slot (the process's in-flight bound, shared with gRPC) -> the body,
+read up to `max_body_bytes` (413 beyond, before parsing) -> off the event loop (Predictor.offload): JSON, the counts
+checked against the limits before full validation (schemas.check_counts), the strict pydantic body (schemas.py), the
+proto message (json_format), service.convert -> the shared Predictor (the same in-process batcher gRPC uses) ->
+proto -> JSON, off the loop again. Errors map through service.errors; echoed values are cut (issue 11).
 When the settings enable gRPC too, the gRPC server lives inside this app's lifespan (one process, one batcher).
 """
 
@@ -9,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -20,10 +24,11 @@ from fastapi import FastAPI, Header, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from pydantic import BaseModel, ValidationError
 
 from model.trajectory.serving import MAP_TYPES
 from service import convert, metrics
-from service.errors import InvalidRequest, ServiceError, http_status
+from service.errors import SHOWN_CHARS, InvalidRequest, PayloadTooLarge, ServiceError, http_status, shown
 from service.page import PAGE_HTML
 from service.predictor import Predictor
 from service.schemas import (
@@ -32,10 +37,53 @@ from service.schemas import (
     ReconstructImagesIn,
     ReconstructTrajectoriesIn,
     body_dict,
+    check_counts,
 )
 
 log = logging.getLogger(__name__)
 DRAW_RADIUS_M = 60.0  # map polylines returned with a demo scene: within this distance of an agent
+MAX_ERRORS_SHOWN = 10  # validation errors listed in a 422 body
+
+
+async def read_body(request: Request, limit_bytes: int) -> bytes:
+    """The request body, refusing (PayloadTooLarge, 413) beyond `limit_bytes` before reading or while streaming."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit_bytes:
+        raise PayloadTooLarge(f"body of {int(declared)} bytes exceeds the limit of {limit_bytes} bytes")
+    chunks, total = [], 0
+    async for chunk in request.stream():
+        total += len(chunk)
+        if total > limit_bytes:
+            raise PayloadTooLarge(f"body exceeds the limit of {limit_bytes} bytes")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def parse_body(data: bytes, schema: type[BaseModel], message_type: type, limits) -> Any:
+    """Body bytes -> the proto message: JSON, counts before full validation, the strict schema, json_format."""
+    try:
+        doc = json.loads(data)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InvalidRequest("body", f"not JSON ({type(exc).__name__}: {shown(str(exc))})") from exc
+    check_counts(doc, limits)
+    try:
+        body = schema.model_validate(doc)
+    except ValidationError as exc:
+        raise RequestValidationError([{**e, "loc": ("body", *e.get("loc", ()))} for e in exc.errors()]) from exc
+    return convert.proto_from_json(body_dict(body), message_type)
+
+
+def timeout_ms(value: str | None) -> float | None:
+    """The optional `x-timeout-ms` header: a finite number of milliseconds > 0, else InvalidRequest."""
+    if value is None:
+        return None
+    try:
+        ms = float(value)
+    except ValueError:
+        raise InvalidRequest("x-timeout-ms", f"{shown(value)} is not a number of milliseconds") from None
+    if not math.isfinite(ms) or ms <= 0:
+        raise InvalidRequest("x-timeout-ms", f"must be a finite number of milliseconds > 0, got {shown(value)}")
+    return ms
 
 
 def load_demo_scenes(path: Path | None) -> list[dict[str, Any]]:
@@ -103,10 +151,13 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError):
         # without the offending input: it may hold NaN, which JSON cannot carry
-        errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
-                  for e in exc.errors()]
+        errors = [{"loc": [x[:SHOWN_CHARS] if isinstance(x, str) else x for x in e.get("loc", ())],
+                   "msg": str(e.get("msg", ""))[:200], "type": e.get("type", "")} for e in exc.errors()]
         field = ".".join(str(x) for x in errors[0]["loc"][1:]) if errors else "body"
-        return JSONResponse({"detail": errors, "field": field}, status_code=422)
+        body: dict[str, Any] = {"detail": errors[:MAX_ERRORS_SHOWN], "field": field}
+        if len(errors) > MAX_ERRORS_SHOWN:
+            body["errors_not_shown"] = len(errors) - MAX_ERRORS_SHOWN
+        return JSONResponse(body, status_code=422)
 
     @app.middleware("http")
     async def _observe(request: Request, call_next):
@@ -124,8 +175,25 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
             metrics.REQUESTS_TOTAL.labels("rest", name, code).inc()
             metrics.REQUEST_LATENCY_SECONDS.labels("rest", name, code).observe(time.monotonic() - started)
 
-    def deadline(timeout_ms: float | None) -> float | None:
-        return None if timeout_ms is None else time.monotonic() + timeout_ms / 1000.0
+    def deadline(header: str | None) -> float | None:
+        ms = timeout_ms(header)
+        return None if ms is None else time.monotonic() + ms / 1000.0
+
+    async def handle(domain: str, request: Request, header: str | None, schema: type[BaseModel], message_type,
+                     to_request, run, to_proto) -> dict:
+        """Admission, limits, parse + convert off the loop, predict, convert back off the loop."""
+        received = time.monotonic()
+        predictor.admission.enter(domain)
+        try:
+            deadline_s = deadline(header)
+            predictor.check_deadline(domain, deadline_s)
+            data = await read_body(request, predictor.settings.max_body_bytes)
+            req = await predictor.offload(lambda: to_request(parse_body(data, schema, message_type,
+                                                                        predictor.settings)))
+            resp = await run(req, received, deadline_s)
+            return await predictor.offload(lambda: convert.proto_to_json(to_proto(resp)))
+        finally:
+            predictor.admission.leave()
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     async def page() -> str:
@@ -149,49 +217,51 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
     async def trajectory_info() -> dict:
         return convert.proto_to_json(convert.model_info_to_proto(predictor.trajectory_info()))
 
-    @app.post("/v1/trajectory/predict")
-    async def trajectory_predict(body: PredictTrajectoriesIn,
-                                 x_timeout_ms: float | None = Header(default=None)) -> dict:
-        received = time.monotonic()
-        msg = convert.proto_from_json(body_dict(body), pb.PredictTrajectoriesRequest)
-        req = convert.trajectory_request_from_proto(msg, predictor.trajectory_sample_config(), predictor.maps,
-                                                    predictor.settings)
-        resp = await predictor.predict_trajectories(req, received, deadline(x_timeout_ms))
-        return convert.proto_to_json(convert.trajectory_response_to_proto(resp))
+    def body_schema(schema: type[BaseModel]) -> dict:
+        """OpenAPI: the body is read by the route itself (limits first), so its schema is declared here."""
+        return {"requestBody": {"required": True, "content": {"application/json": {
+            "schema": schema.model_json_schema()}}}}
 
-    @app.post("/v1/trajectory/reconstruct")
-    async def trajectory_reconstruct(body: ReconstructTrajectoriesIn,
-                                     x_timeout_ms: float | None = Header(default=None)) -> dict:
-        received = time.monotonic()
-        msg = convert.proto_from_json(body_dict(body), pb.ReconstructTrajectoriesRequest)
-        req = convert.reconstruct_request_from_proto(msg, predictor.trajectory_sample_config(), predictor.maps,
+    def traj_request(msg):
+        return convert.trajectory_request_from_proto(msg, predictor.trajectory_sample_config(), predictor.maps,
                                                      predictor.settings)
-        resp = await predictor.reconstruct_trajectories(req, received, deadline(x_timeout_ms))
-        return convert.proto_to_json(convert.reconstruct_response_to_proto(resp))
+
+    @app.post("/v1/trajectory/predict", openapi_extra=body_schema(PredictTrajectoriesIn))
+    async def trajectory_predict(request: Request, x_timeout_ms: str | None = Header(default=None)) -> dict:
+        return await handle("trajectory", request, x_timeout_ms, PredictTrajectoriesIn, pb.PredictTrajectoriesRequest,
+                            traj_request, predictor.predict_trajectories, convert.trajectory_response_to_proto)
+
+    @app.post("/v1/trajectory/reconstruct", openapi_extra=body_schema(ReconstructTrajectoriesIn))
+    async def trajectory_reconstruct(request: Request, x_timeout_ms: str | None = Header(default=None)) -> dict:
+        def to_request(msg):
+            return convert.reconstruct_request_from_proto(msg, predictor.trajectory_sample_config(), predictor.maps,
+                                                          predictor.settings)
+
+        return await handle("trajectory", request, x_timeout_ms, ReconstructTrajectoriesIn,
+                            pb.ReconstructTrajectoriesRequest, to_request, predictor.reconstruct_trajectories,
+                            convert.reconstruct_response_to_proto)
 
     @app.get("/v1/image/info")
     async def image_info() -> dict:
         return convert.proto_to_json(convert.model_info_to_proto(predictor.image_info()))
 
-    @app.post("/v1/image/predict")
-    async def image_predict(body: PredictImagesIn, x_timeout_ms: float | None = Header(default=None)) -> dict:
-        received = time.monotonic()
-        names = predictor.image_attribute_names()
-        msg = convert.proto_from_json(body_dict(body), pb.PredictImagesRequest)
-        req = convert.image_sample_request_from_proto(msg, names,
-                                                      predictor.image_info()["image_methods"], predictor.settings)
-        resp = await predictor.sample_images(req, received, deadline(x_timeout_ms))
-        return convert.proto_to_json(convert.image_response_to_proto(resp))
+    @app.post("/v1/image/predict", openapi_extra=body_schema(PredictImagesIn))
+    async def image_predict(request: Request, x_timeout_ms: str | None = Header(default=None)) -> dict:
+        def to_request(msg):
+            return convert.image_sample_request_from_proto(msg, predictor.image_attribute_names(),
+                                                           predictor.image_info()["image_methods"], predictor.settings)
 
-    @app.post("/v1/image/reconstruct")
-    async def image_reconstruct(body: ReconstructImagesIn,
-                                x_timeout_ms: float | None = Header(default=None)) -> dict:
-        received = time.monotonic()
-        names = predictor.image_attribute_names()
-        msg = convert.proto_from_json(body_dict(body), pb.ReconstructImagesRequest)
-        req = convert.image_reconstruct_request_from_proto(msg, names, predictor.settings)
-        resp = await predictor.reconstruct_image(req, received, deadline(x_timeout_ms))
-        return convert.proto_to_json(convert.image_reconstruct_response_to_proto(resp))
+        return await handle("image", request, x_timeout_ms, PredictImagesIn, pb.PredictImagesRequest, to_request,
+                            predictor.sample_images, convert.image_response_to_proto)
+
+    @app.post("/v1/image/reconstruct", openapi_extra=body_schema(ReconstructImagesIn))
+    async def image_reconstruct(request: Request, x_timeout_ms: str | None = Header(default=None)) -> dict:
+        def to_request(msg):
+            return convert.image_reconstruct_request_from_proto(msg, predictor.image_attribute_names(),
+                                                                predictor.settings)
+
+        return await handle("image", request, x_timeout_ms, ReconstructImagesIn, pb.ReconstructImagesRequest,
+                            to_request, predictor.reconstruct_image, convert.image_reconstruct_response_to_proto)
 
     @app.get("/v1/demo/scenes")
     async def demo_scenes_list() -> list[dict]:

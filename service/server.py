@@ -64,7 +64,10 @@ async def serve(settings: Settings, on_ready: Callable[..., None]) -> int:
     await grpc_server.start()
     on_ready(**ports)
     await stop.wait()
-    logging.getLogger(__name__).info("signal received: draining for up to %.1f s", settings.grace_s)
+    log = logging.getLogger(__name__)
+    log.info("signal received: NOT_SERVING, serving on for %.1f s, then draining for up to %.1f s",
+             settings.drain_delay_s, settings.grace_s)
     await grpc_server.stop()
     metrics_server.shutdown()
+    log.info("metrics server stopped; exiting")
     return 0

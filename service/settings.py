@@ -41,7 +41,13 @@ class Settings(BaseSettings):
     tls_cert: Path | None = None  # PEM server certificate chain (TLS when set with tls_key)
     tls_key: Path | None = None
     tls_client_ca: Path | None = None  # PEM CA: when set, clients must present a certificate it signed (mTLS)
-    grace_s: float = Field(default=10.0, ge=0)  # SIGTERM: NOT_SERVING, drain in-flight work for up to this long
+    drain_delay_s: float = Field(default=2.0, ge=0)  # SIGTERM: NOT_SERVING but serving on this long (LBs move away)
+    grace_s: float = Field(default=10.0, ge=0)  # then: new RPCs refused, in-flight work drained for up to this long
+    max_body_bytes: int = Field(default=4 * 1024 * 1024, ge=1024)  # REST request bodies (413 beyond)
+
+    # admission (before any parsing) and the threads that parse and convert off the event loop
+    max_inflight_requests: int = Field(default=128, ge=1)  # per process, both transports; beyond: RESOURCE_EXHAUSTED
+    conversion_threads: int = Field(default=2, ge=1)
 
     # batching
     batching: bool = True  # False: every request runs alone (the benchmark's baseline)
@@ -59,6 +65,8 @@ class Settings(BaseSettings):
     max_points_per_polyline: int = Field(default=2000, ge=2)
     max_samples: int = Field(default=16, ge=1)  # images per request
     max_image_bytes: int = Field(default=4 * 1024 * 1024, ge=1024)
+    max_image_pixels: int = Field(default=1024 * 1024, ge=64 * 64)  # width x height, checked before decoding
+    inline_map_cache_bytes: int = Field(default=64 * 1024 * 1024, ge=0)  # validated inline maps kept (LRU)
 
     @field_validator("neighbour_buckets", "polyline_buckets")
     @classmethod

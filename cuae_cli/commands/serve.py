@@ -3,7 +3,8 @@
 Flags override `CUAE_*` environment variables (service.settings). When the servers listen and every bucket is warmed
 up, one JSON line `{"event": "ready", "grpc_port": ..., "metrics_port": ..., "rest_port": ...}` goes to stdout
 (port 0 picks free ports; orchestration such as `cuae demo` reads that line). SIGTERM or SIGINT: NOT_SERVING,
-drain in-flight work for up to --grace-s, stop, exit 0. The serving itself is service.server.serve.
+serve on for --drain-delay-s, then refuse new requests, finish in-flight ones for up to --grace-s, stop, exit 0.
+The serving itself is service.server.serve.
 """
 
 from __future__ import annotations
@@ -34,7 +35,12 @@ _FLAGS: list[tuple[str, str, dict[str, Any]]] = [
     ("--max-wait-ms", "max_wait_ms", {"type": float}),
     ("--max-queue-size", "max_queue_size", {"type": int}),
     ("--max-message-bytes", "max_message_bytes", {"type": int}),
-    ("--grace-s", "grace_s", {"type": float}),
+    ("--drain-delay-s", "drain_delay_s", {"type": float,
+                                          "help": "SIGTERM: report NOT_SERVING but serve on this long"}),
+    ("--grace-s", "grace_s", {"type": float, "help": "then finish in-flight requests for up to this long"}),
+    ("--max-inflight-requests", "max_inflight_requests", {"type": int,
+                                                          "help": "beyond it RESOURCE_EXHAUSTED / 429 at once"}),
+    ("--max-body-bytes", "max_body_bytes", {"type": int, "help": "REST bodies beyond it: 413"}),
     ("--tls-cert", "tls_cert", {"type": Path}),
     ("--tls-key", "tls_key", {"type": Path}),
     ("--tls-client-ca", "tls_client_ca", {"type": Path, "help": "require client certificates (mutual TLS)"}),

@@ -10,12 +10,12 @@ from google.protobuf.message import Message
 from PIL import Image
 
 from service.convert.messages import model_to_proto, timing_to_proto
-from service.errors import InvalidRequest
+from service.errors import InvalidRequest, shown
 from service.requests import ImageReconstructRequest, ImageResponse, ImageSampleRequest
 from service.settings import Settings
 
 IMAGE_SIZE = 64
-MAX_IMAGE_SIDE = 4096  # pixels; larger images are refused before decoding the pixels
+IMAGE_FORMATS = ["PNG", "JPEG"]  # the only formats PIL is asked to probe
 
 
 def _flags(msg: Message, names_field: str, flags_field: str, attribute_names: list[str], oneof: str) -> np.ndarray:
@@ -27,7 +27,7 @@ def _flags(msg: Message, names_field: str, flags_field: str, attribute_names: li
         index = {n: i for i, n in enumerate(attribute_names)}
         for i, name in enumerate(getattr(msg, names_field).names):
             if name not in index:
-                raise InvalidRequest(f"{names_field}.names[{i}]", f"unknown attribute {name!r}")
+                raise InvalidRequest(f"{names_field}.names[{i}]", f"unknown attribute {shown(name)}")
             out[index[name]] = 1.0
         return out
     flags = list(getattr(msg, flags_field).flags)
@@ -46,7 +46,7 @@ def image_sample_request_from_proto(request: pb.PredictImagesRequest, attribute_
         raise InvalidRequest("num_samples", f"{request.num_samples}; must be 1 to {limits.max_samples}")
     method = request.method or None
     if method is not None and method not in methods:
-        raise InvalidRequest("method", f"unknown method {method!r}; one of {methods}")
+        raise InvalidRequest("method", f"unknown method {shown(method)}; one of {methods}")
     return ImageSampleRequest(flags, int(request.num_samples), method, int(request.seed))
 
 
@@ -57,11 +57,15 @@ def decode_image(data: bytes, limits: Settings, field: str = "image") -> np.ndar
     if len(data) > limits.max_image_bytes:
         raise InvalidRequest(field, f"{len(data)} bytes exceed the limit {limits.max_image_bytes}")
     try:
-        with Image.open(io.BytesIO(data)) as img:
-            if img.format not in ("PNG", "JPEG"):
-                raise InvalidRequest(field, f"format {img.format} is not PNG or JPEG")
-            if max(img.size) > MAX_IMAGE_SIDE:
-                raise InvalidRequest(field, f"{img.size[0]}x{img.size[1]} pixels exceed {MAX_IMAGE_SIDE}")
+        img = Image.open(io.BytesIO(data), formats=IMAGE_FORMATS)
+    except Exception as exc:  # UnidentifiedImageError when it is neither PNG nor JPEG, or broken
+        raise InvalidRequest(field, f"undecodable image: not a PNG or JPEG ({type(exc).__name__})") from exc
+    try:
+        with img:
+            width, height = img.size  # from the header: nothing is decoded yet
+            if width * height > limits.max_image_pixels:
+                raise InvalidRequest(field, f"{width}x{height} pixels exceed the limit of {limits.max_image_pixels} "
+                                            "pixels")
             rgb = img.convert("RGB").resize((IMAGE_SIZE, IMAGE_SIZE), Image.Resampling.BILINEAR)
     except InvalidRequest:
         raise

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections import OrderedDict
 from collections.abc import Iterable
 
 import numpy as np
@@ -21,16 +20,16 @@ from model.trajectory.serving import (
     MapPolylines,
     SampleConfig,
 )
+from service.convert.inline_maps import InlineMapCache
 from service.convert.messages import model_to_proto, timing_to_proto
 from service.convert.wire import modes_wire
-from service.errors import InvalidRequest
+from service.errors import InvalidRequest, shown
 from service.requests import AgentFuture, Header, TrajectoryRequest, TrajectoryResponse
 from service.settings import Settings
 
 GRID_TOLERANCE = 0.25  # a state's t_s may be off the model's time grid by this fraction of dt_s
 # planners that send the same inline map every cycle: validated and segment-indexed once (LRU by content)
-INLINE_MAP_CACHE = 32
-_INLINE_MAPS: OrderedDict[tuple, MapPolylines] = OrderedDict()
+_INLINE_MAPS = InlineMapCache(Settings().inline_map_cache_bytes)  # resized to the settings in _map_from_proto
 # physical ranges (beyond them a number is a unit or encoding error, and would overflow the features)
 RANGES = {"t_s": 1e4, "x_m": 1e7, "y_m": 1e7, "heading_rad": 1e3, "speed_mps": 150.0, "length_m": 50.0,
           "width_m": 50.0}
@@ -73,7 +72,7 @@ def _agent_from_proto(agent: pb.Agent, where: str, cfg: SampleConfig, limits: Se
     if not agent.agent_id:
         raise InvalidRequest(f"{where}.agent_id", "missing")
     if agent.agent_type not in AGENT_TYPE_INDEX:
-        raise InvalidRequest(f"{where}.agent_type", f"unknown type {agent.agent_type!r}; one of "
+        raise InvalidRequest(f"{where}.agent_type", f"unknown type {shown(agent.agent_type)}; one of "
                                                     f"{sorted(AGENT_TYPE_INDEX)}")
     for name in ("length_m", "width_m"):
         value = _finite(getattr(agent, name), f"{where}.{name}")
@@ -101,7 +100,7 @@ def _agent_from_proto(agent: pb.Agent, where: str, cfg: SampleConfig, limits: Se
     for j in keep.tolist():
         if slot[j] in seen:
             raise InvalidRequest(f"{where}.states[{j}].t_s",
-                                 f"two states of agent {agent.agent_id!r} at t_s = {vals[j, 0]} s")
+                                 f"two states of agent {shown(agent.agent_id)} at t_s = {vals[j, 0]} s")
         seen[slot[j]] = j
     xy, yaw, vel = np.zeros((H, 2)), np.zeros(H), np.zeros((H, 2))
     mask = np.zeros(H, bool)
@@ -117,18 +116,16 @@ def _map_from_proto(ctx: pb.MapContext, maps: dict[str, MapPolylines], limits: S
         return None
     if source == "map_id":
         if ctx.map_id not in maps:
-            raise InvalidRequest("scene.map.map_id", f"unknown map {ctx.map_id!r}; loaded: {sorted(maps)}")
+            raise InvalidRequest("scene.map.map_id", f"unknown map {shown(ctx.map_id)}; loaded: {sorted(maps)}")
         return maps[ctx.map_id]
     key = (hashlib.blake2b(ctx.inline_map.SerializeToString(deterministic=True), digest_size=16).digest(),
            limits.max_polylines, limits.max_points_per_polyline)
+    _INLINE_MAPS.max_bytes = limits.inline_map_cache_bytes
     cached = _INLINE_MAPS.get(key)
     if cached is not None:
-        _INLINE_MAPS.move_to_end(key)
         return cached
     polylines = _inline_map(ctx.inline_map, limits)
-    _INLINE_MAPS[key] = polylines
-    if len(_INLINE_MAPS) > INLINE_MAP_CACHE:
-        _INLINE_MAPS.popitem(last=False)
+    _INLINE_MAPS.put(key, polylines)
     return polylines
 
 
@@ -141,7 +138,7 @@ def _inline_map(inline: pb.InlineMap, limits: Settings) -> MapPolylines:
     for i, line in enumerate(lines):
         where = f"scene.map.inline_map.polylines[{i}]"
         if line.type not in MAP_TYPES:
-            raise InvalidRequest(f"{where}.type", f"unknown type {line.type!r}; one of {list(MAP_TYPES)}")
+            raise InvalidRequest(f"{where}.type", f"unknown type {shown(line.type)}; one of {list(MAP_TYPES)}")
         if not 2 <= len(line.points) <= limits.max_points_per_polyline:
             raise InvalidRequest(f"{where}.points", f"{len(line.points)} points; need 2 to "
                                                     f"{limits.max_points_per_polyline}")
@@ -205,7 +202,7 @@ def _scene_agents(scene: pb.Scene, cfg: SampleConfig, limits: Settings) -> list[
     for i, agent in enumerate(scene.agents):
         history = _agent_from_proto(agent, f"scene.agents[{i}]", cfg, limits)
         if history.track_id in seen:
-            raise InvalidRequest(f"scene.agents[{i}].agent_id", f"duplicate id {history.track_id!r}")
+            raise InvalidRequest(f"scene.agents[{i}].agent_id", f"duplicate id {shown(history.track_id)}")
         seen.add(history.track_id)
         agents.append(history)
     return agents
@@ -222,9 +219,9 @@ def _targets(scene: pb.Scene, agents: list[AgentHistory], limits: Settings, defa
         raise InvalidRequest("scene.target_ids", "duplicate target ids")
     for i, t in enumerate(targets):
         if t not in by_id:
-            raise InvalidRequest(f"scene.target_ids[{i}]", f"{t!r} is not among the agents")
+            raise InvalidRequest(f"scene.target_ids[{i}]", f"{shown(t)} is not among the agents")
         if not by_id[t].mask[-1]:
-            raise InvalidRequest(f"scene.target_ids[{i}]", f"{t!r} has no state at t_s = 0")
+            raise InvalidRequest(f"scene.target_ids[{i}]", f"{shown(t)} has no state at t_s = 0")
     return targets
 
 
@@ -275,15 +272,15 @@ def reconstruct_request_from_proto(request: pb.ReconstructTrajectoriesRequest, c
     futures: dict[str, AgentFuture] = {}
     for i, fut in enumerate(request.futures):
         if fut.agent_id in futures:
-            raise InvalidRequest(f"futures[{i}].agent_id", f"duplicate future for {fut.agent_id!r}")
+            raise InvalidRequest(f"futures[{i}].agent_id", f"duplicate future for {shown(fut.agent_id)}")
         futures[fut.agent_id] = _future_from_proto(fut, f"futures[{i}]", cfg)
     targets = _targets(scene, agents, limits, list(futures))
     for t in targets:
         if t not in futures:
-            raise InvalidRequest("futures", f"no future for target {t!r}")
+            raise InvalidRequest("futures", f"no future for target {shown(t)}")
     extra = [a for a in futures if a not in targets]
     if extra:
-        raise InvalidRequest("futures", f"future for {extra[0]!r}, which is not a target")
+        raise InvalidRequest("futures", f"future for {shown(extra[0])}, which is not a target")
     return TrajectoryRequest(_header(scene.header), scene.scene_id, agents, targets,
                              _map_from_proto(scene.map, maps, limits), futures)
 

@@ -114,7 +114,7 @@ class ServerThread:
 
     def close(self) -> None:
         try:
-            self.run(self.server.stop(0.5))
+            self.run(self.server.stop(0.5, drain_delay_s=0.0))
         except Exception:
             pass
         if self.metrics_port is not None:

@@ -74,7 +74,7 @@ def test_corrupt_protobuf_is_invalid_argument_counted_without_traceback(server, 
             call(b"\xff\xff\xff", timeout=10)
     assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT, err.value.details()
     assert err.value.details().startswith("request: ")
-    assert _counted(method, "INVALID_ARGUMENT") == before + 1
+    _wait_for(lambda: _counted(method, "INVALID_ARGUMENT") == before + 1)  # counted as the answer leaves
     assert not [r for r in caplog.records if r.exc_info or "Traceback" in r.getMessage()]
 
 
@@ -165,8 +165,8 @@ def test_conversion_runs_off_the_event_loop(server, monkeypatch):
 
 
 def test_inline_map_cache_is_bounded_in_bytes():
-    from service.settings import Settings
     from service.convert.inline_maps import InlineMapCache
+    from service.settings import Settings
 
     cache = InlineMapCache(max_bytes=10_000)
     import numpy as np

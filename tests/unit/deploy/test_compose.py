@@ -61,7 +61,7 @@ def test_grpc_service_matches_settings(compose, monkeypatch):
     assert published(svc) == {s.grpc_port, s.metrics_port}
     assert f"127.0.0.1:{s.grpc_port}" in " ".join(svc["healthcheck"]["test"]) and "SERVING" in str(svc["healthcheck"])
     assert str(s.trajectory_bundle).startswith("/bundles/") and all(str(m).startswith("/bundles/") for m in s.maps)
-    assert _seconds(svc["stop_grace_period"]) > s.grace_s
+    assert _seconds(svc["stop_grace_period"]) > s.drain_delay_s + s.grace_s
 
 
 def test_rest_service_matches_settings(compose, monkeypatch):
@@ -70,7 +70,7 @@ def test_rest_service_matches_settings(compose, monkeypatch):
     assert s.enable_rest and not s.enable_grpc and s.host == "0.0.0.0"
     assert published(svc) == {s.rest_port}
     assert f"127.0.0.1:{s.rest_port}/readyz" in " ".join(svc["healthcheck"]["test"])
-    assert _seconds(svc["stop_grace_period"]) > s.grace_s
+    assert _seconds(svc["stop_grace_period"]) > s.drain_delay_s + s.grace_s
     assert str(s.demo_scenes) == "/bundles/demo_scenes.json"  # where `cuae demo` writes them under bundles/
 
 

@@ -160,8 +160,8 @@ def test_images_and_attributes():
     req = pb.ReconstructImagesRequest(image=_png((100, 80)), names=pb.AttributeNames(names=["attr3"]))
     out = convert.image_reconstruct_request_from_proto(req, ATTRS, LIMITS)
     assert out.image.shape == (3, 64, 64) and out.image[0].max() == 1.0 and out.flags[3] == 1 and out.flags.sum() == 1
-    with pytest.raises(InvalidRequest, match="exceed 4096"):
-        convert.decode_image(_png((5000, 10)), LIMITS)
+    with pytest.raises(InvalidRequest, match="1100x1000 pixels exceed the limit of 1048576 pixels"):
+        convert.decode_image(_png((1100, 1000)), LIMITS)  # refused from the header, before decoding
     with pytest.raises(InvalidRequest, match="undecodable"):
         convert.decode_image(_png()[:40], LIMITS)
     with pytest.raises(InvalidRequest) as err:
