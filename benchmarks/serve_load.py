@@ -17,6 +17,11 @@ figures move with the load, so the run also reports `served_vs_adjacent_bare_at_
 bare passes right before and after the batching-on server) and, per response, the client latency minus the
 server-reported compute time (`overhead_ms_p50`: transport, conversion, feature building and queueing), which does
 not depend on how fast the forward happened to be. Weights are random-init (speed does not depend on training).
+With the PyTriton venv present (`bash benchmarks/triton_setup.sh`; `--no-triton` skips it), NVIDIA Triton (PyTriton
+0.7, dynamic batching up to 64, the project's own conversion and model in its bound function: benchmarks/triton_side.py)
+serves the same bundle and requests next to a cuae server, interleaved per client count (1, 8, 64; its load client
+is tritonclient's asyncio gRPC in its own process): `vs_triton.<clients>.throughput_ratio` (cuae over Triton),
+`p99_ratio`, and whether the first response's modes are bit-identical.
 """
 
 from __future__ import annotations
@@ -120,6 +125,85 @@ def start_server(bundle: Path, threads: int, batching: bool) -> tuple[subprocess
         raise RuntimeError(f"server did not start: {line!r}") from exc
 
 
+TRITON_VENV = REPO / ".venv-triton"  # bash benchmarks/triton_setup.sh
+
+
+def start_triton(bundle: Path, threads: int, timeout_s: float = 300.0) -> tuple[subprocess.Popen, int]:
+    """benchmarks/triton_side.py serve under the PyTriton venv; Triton's own log shares stdout, so the ready line
+    is looked for among its lines."""
+    import select
+
+    cmd = [str(TRITON_VENV / "bin" / "python"), str(REPO / "benchmarks" / "triton_side.py"), "serve", "--bundle",
+           str(bundle), "--threads", str(threads)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")])}
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        line = proc.stdout.readline() if ready else ""
+        if line.startswith('{"event": "ready"'):
+            return proc, int(json.loads(line)["grpc_port"])
+        if not line and proc.poll() is not None:
+            break
+    proc.kill()
+    raise RuntimeError("Triton did not start (run `bash benchmarks/triton_setup.sh` first)")
+
+
+def triton_load(port: int, requests_file: Path, clients: int, duration_s: float) -> dict:
+    cmd = [str(TRITON_VENV / "bin" / "python"), str(REPO / "benchmarks" / "triton_side.py"), "load", "--port",
+           str(port), "--clients", str(clients), "--duration-s", str(duration_s), "--requests", str(requests_file)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")])}
+    out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env, timeout=duration_s + 600)
+    if out.returncode != 0:
+        raise RuntimeError(f"Triton load failed: {out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+async def cuae_closed(port: int, scenes, clients: int, duration_s: float) -> tuple[dict, bytes]:
+    """serve_load's closed loop against a cuae server, plus the response to the first request (for the bit check)."""
+    import grpc
+    from cuae_proto.v1 import predictor_pb2 as pb
+    from cuae_proto.v1 import predictor_pb2_grpc as pb_grpc
+
+    requests = [pb.PredictTrajectoriesRequest(scene=s) for s in scenes]
+    async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+        stub = pb_grpc.TrajectoryPredictorStub(channel)
+        first = await stub.Predict(requests[0], timeout=300)
+        for r in requests[1:4]:
+            await stub.Predict(r, timeout=300)
+        return await closed_loop(stub, requests, clients, duration_s), first.SerializeToString()
+
+
+def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s: float, tmp: Path) -> dict:
+    """cuae and Triton side by side on the same bundle and requests, interleaved per client count."""
+    from cuae_proto.v1 import predictor_pb2 as pb
+
+    from benchmarks.triton_side import write_requests
+
+    requests_file = tmp / "triton_requests.bin"
+    write_requests(requests_file, [pb.PredictTrajectoriesRequest(scene=s).SerializeToString() for s in scenes])
+    proc_c, port_c = start_server(bundle, threads, batching=True)
+    proc_t, port_t = start_triton(bundle, threads)
+    out: dict = {}
+    try:
+        for c in clients:
+            cuae, first = asyncio.run(cuae_closed(port_c, scenes, c, duration_s))
+            tri = triton_load(port_t, requests_file, c, duration_s)
+            first_t = pb.PredictTrajectoriesResponse.FromString(bytes.fromhex(tri.pop("first_response_hex")))
+            first_c = pb.PredictTrajectoriesResponse.FromString(first)
+            same = [a.SerializeToString() for a in first_c.agents] == [a.SerializeToString() for a in first_t.agents]
+            out[str(c)] = {"cuae": cuae, "triton": tri, "outputs_bit_identical": same,
+                           "throughput_ratio": cuae["targets_per_s"] / tri["targets_per_s"],
+                           "p99_ratio": cuae["p99_ms"] / tri["p99_ms"]}
+            print(f"  C={c:3d}: cuae {cuae['targets_per_s']:7.1f} vs Triton {tri['targets_per_s']:7.1f} targets/s "
+                  f"(x{out[str(c)]['throughput_ratio']:.2f}); p99 {cuae['p99_ms']:.0f} vs {tri['p99_ms']:.0f} ms; "
+                  f"bit-identical {same}", flush=True)
+    finally:
+        stop_server(proc_c)
+        stop_server(proc_t)
+    return out
+
+
 def stop_server(proc: subprocess.Popen) -> None:
     proc.send_signal(signal.SIGTERM)
     try:
@@ -205,6 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--name", default="serve_load", help="results file name (benchmarks/results/NAME.json)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the server and the bare forward")
     parser.add_argument("--duration-s", type=float, default=None, help="seconds per load setting")
+    parser.add_argument("--no-triton", dest="triton", action="store_false",
+                        help="skip the side-by-side with NVIDIA Triton (PyTriton venv: benchmarks/triton_setup.sh)")
     args = parser.parse_args(argv)
     import torch
 
@@ -235,6 +321,11 @@ def main(argv: list[str] | None = None) -> int:
         # the CPU may be shared: measure the bare forward again after the load runs and keep, per batch size, the
         # fastest of the three passes (the strictest reference for served_vs_bare)
         bare_after = bare_forward(bundle, scenes, sizes, min_s=1.0 if args.quick else 4.0)
+        triton = None
+        if args.triton and (TRITON_VENV / "bin" / "python").exists():
+            print("served vs Triton (interleaved per client count):", flush=True)
+            triton = vs_triton(bundle, scenes, args.threads, [1, 8] if args.quick else [1, 8, 64], duration,
+                               Path(tmp))
     passes = (bare_before, bare_between, bare_after)
     bare = {b: min((p[b] for p in passes), key=lambda r: r["ms_per_batch"]) for b in bare_before}
     # the CPU is shared: the bare passes right before and right after the batching-on server saw the same load
@@ -257,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
         "single_overhead_ms_p50": results["batching_on"]["closed_loop"]["1"]["overhead_ms_p50"],
         "p50_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p50_ms"],
         "p99_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p99_ms"],
+        "vs_triton": triton,
         "targets": {"served_vs_bare_at_64": ">= 0.85", "batching_gain_at_64": ">= 1.0 (CPU), >= 5 (GPU)",
                     "single_p50_ms": "<= 1.2 * bare_single_ms + 1"},
     }
