@@ -114,6 +114,16 @@ def grpc_requests_counted(samples: dict) -> float:
                if name == "cuae_requests_total" and dict(labels).get("transport") == "grpc")
 
 
+def counter_deltas(before: dict, after: dict, names: tuple[str, ...]) -> dict[str, float]:
+    """How much each labelled sample of the counters `names` grew between two scrapes."""
+    out = {}
+    for (name, labels), value in after.items():
+        if name in names:
+            key = name + "{" + ",".join(f"{k}={v}" for k, v in labels) + "}"
+            out[key] = value - before.get((name, labels), 0.0)
+    return {k: v for k, v in out.items() if v}
+
+
 def loop_lag_max_s(samples: dict) -> float | None:
     return samples.get(("cuae_event_loop_lag_max_seconds", ()))
 
@@ -493,8 +503,11 @@ async def hostile(ready: dict[str, int], server_pid: int, quick: bool) -> dict[s
                        "wall_s": time.perf_counter() - before, "probe_max_ms": pct_ms(lat, 100),
                        "probe_p50_ms": pct_ms(lat, 50), "probes": len(lat), "rss_before_mb": rss0,
                        "rss_after_mb": rss_mb(server_pid)}
+        lag = loop_lag_max_s(scrape(ready["metrics_port"]))  # the server's worst lag so far (it only grows)
+        cases[name]["server_lag_max_so_far_ms"] = None if lag is None else lag * 1e3
         probe.case = "idle"
-        print(f"  {name}: {cases[name]['results']} probe max {cases[name]['probe_max_ms']} ms", flush=True)
+        print(f"  {name}: {cases[name]['results']} probe max {cases[name]['probe_max_ms']} ms, server lag max so far "
+              f"{cases[name]['server_lag_max_so_far_ms']} ms", flush=True)
 
     await asyncio.sleep(0.3)  # idle baseline
     async with grpc.aio.insecure_channel(target, options=[("grpc.max_send_message_length", 64 << 20),
@@ -704,8 +717,17 @@ async def run_all(args, bundles, log_dir: Path) -> dict[str, Any]:
     out: dict[str, Any] = {}
     main_log = log_dir / "main.log"
     proc, ready = start_server(bundles, main_log, "--max-queue-size", "4096", rest=True)
-    target = f"127.0.0.1:{ready['grpc_port']}"
     try:
+        await run_phases(args, bundles, log_dir, proc, ready, main_log, out)
+    finally:
+        out["main_server_exit_code"] = stop_server(proc)
+        out["tracebacks_in_server_log"] = tracebacks(main_log)
+    return out
+
+
+async def run_phases(args, bundles, log_dir: Path, proc, ready, main_log: Path, out: dict[str, Any]) -> None:
+    target = f"127.0.0.1:{ready['grpc_port']}"
+    if "loop" in args.phases:
         print("loop (hostile cases):", flush=True)
         lag0 = loop_lag_max_s(scrape(ready["metrics_port"]))
         out["loop"] = await hostile(ready, proc.pid, args.quick)
@@ -715,6 +737,7 @@ async def run_all(args, bundles, log_dir: Path) -> dict[str, Any]:
         out["loop"]["source"] = "server event-loop lag monitor" if lag is not None else "client health-Check probe"
         out["loop"]["max_stall_ms"] = out["loop"]["server_lag_max_ms"] if lag is not None \
             else out["loop"]["probe_max_ms"]
+    if "fuzz" in args.phases:
         print(f"fuzz ({args.fuzz} requests):", flush=True)
         counted0 = grpc_requests_counted(scrape(ready["metrics_port"]))
         tb0 = tracebacks(main_log)
@@ -726,21 +749,36 @@ async def run_all(args, bundles, log_dir: Path) -> dict[str, Any]:
                                     - out["fuzz"]["counted_by_server"])
         out["fuzz"]["tracebacks_in_server_log"] = tracebacks(main_log) - tb0
         print(f"  {out['fuzz']['by_code']} ({out['fuzz']['per_s']:.0f}/s)", flush=True)
-        print("overload:", flush=True)
-        out["overload"] = await overload(target, args.overload_s, args.deadline_ms / 1e3)
+    if "overload" in args.phases:
+        print(f"overload ({args.overload_variant}):", flush=True)
+        server, over_ready = None, ready
+        if args.overload_variant != "tiny":  # a model whose compute dominates, as in production
+            from model.trajectory.bundle import make_random_bundle
+
+            bundle = make_random_bundle(log_dir / "overload_bundle", variant=args.overload_variant, seed=0)
+            server, over_ready = start_server((bundle, None), log_dir / "overload.log", "--max-queue-size", "4096",
+                                              timeout_s=600)
+        try:
+            before = scrape(over_ready["metrics_port"])
+            out["overload"] = await overload(f"127.0.0.1:{over_ready['grpc_port']}", args.overload_s,
+                                             args.deadline_ms / 1e3)
+            out["overload"]["server_counts"] = counter_deltas(before, scrape(over_ready["metrics_port"]),
+                                                              ("cuae_rejected_total", "cuae_dropped_total"))
+            out["overload"]["variant"] = args.overload_variant
+        finally:
+            if server is not None:
+                stop_server(server)
         print(f"  capacity {out['overload']['capacity']['ok_per_s']:.1f}/s, at 4x {out['overload']['at_4x']}",
               flush=True)
+    if "drain" in args.phases:
         print("drain:", flush=True)
         delay = args.drain_delay_s if supports_flag("--drain-delay-s") else None
         out["drain"] = await drain(bundles, target, log_dir, args.drain_rounds, 16, args.drain_load_s, delay)
+    if "soak" in args.phases:
         print(f"soak ({args.soak_s} s):", flush=True)
         out["soak"] = await soak(target, proc.pid, args.soak_s)
         out["soak"]["note"] = ("shorter than the issue's 30-minute soak" if args.soak_s < 1800 else "")
         print(f"  {out['soak']}", flush=True)
-    finally:
-        out["main_server_exit_code"] = stop_server(proc)
-        out["tracebacks_in_server_log"] = tracebacks(main_log)
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -748,14 +786,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="short settings (about a minute)")
     parser.add_argument("--fuzz", type=int, default=None, help="fuzzed requests (default 100,000; 600 quick)")
     parser.add_argument("--overload-s", type=float, default=None, help="seconds per overload setting")
-    parser.add_argument("--deadline-ms", type=float, default=50.0, help="deadline of each overload request")
+    parser.add_argument("--deadline-ms", type=float, default=50.0, help="the short overload deadline (the issue's)")
+    parser.add_argument("--overload-variant", default=None,
+                        help="model of the overload server (default cuae_clusters; tiny with --quick)")
     parser.add_argument("--drain-rounds", type=int, default=None)
     parser.add_argument("--drain-load-s", type=float, default=None, help="load before SIGTERM, per round")
     parser.add_argument("--drain-delay-s", type=float, default=1.0, help="the server's NOT_SERVING delay")
     parser.add_argument("--soak-s", type=float, default=None, help="soak duration (the issue asks for 1800)")
+    parser.add_argument("--phases", default="loop,fuzz,overload,drain,soak",
+                        help="comma-separated subset of loop,fuzz,overload,drain,soak")
     parser.add_argument("--name", default="serve_faults", help="results file name (benchmarks/results/NAME.json)")
     args = parser.parse_args(argv)
+    args.phases = set(args.phases.split(","))
     args.fuzz = args.fuzz or (600 if args.quick else 100_000)
+    args.overload_variant = args.overload_variant or ("tiny" if args.quick else "cuae_clusters")
     args.overload_s = args.overload_s or (2.0 if args.quick else 15.0)
     args.drain_rounds = args.drain_rounds or (1 if args.quick else 4)
     args.drain_load_s = args.drain_load_s or (1.0 if args.quick else 2.0)
@@ -771,7 +815,11 @@ def main(argv: list[str] | None = None) -> int:
                    make_random_image_bundle(root / "img", seed=0))
         load_before = os.getloadavg()
         result = asyncio.run(run_all(args, bundles, root))
-    fz, ov, lp, dr, sk = (result[k] for k in ("fuzz", "overload", "loop", "drain", "soak"))
+    fz, ov, lp, dr, sk = (result.get(k) for k in ("fuzz", "overload", "loop", "drain", "soak"))
+    if None in (fz, ov, lp, dr, sk):  # a subset of the phases: no verdict
+        write_result(args.name, {**result, "phases": sorted(args.phases), "quick": args.quick,
+                                 "load_average_after": list(os.getloadavg()), "environment": environment()})
+        return 0
     result["met"] = {
         "fuzz_unknown_0": fz["unknown"] == 0, "fuzz_internal_0": fz["internal"] == 0,
         "fuzz_all_counted": fz["uncounted"] == 0, "fuzz_no_tracebacks": fz["tracebacks_in_server_log"] == 0,

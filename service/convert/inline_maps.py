@@ -1,7 +1,8 @@
 """The inline-map cache: planners send the same inline map every cycle, so it is validated once, by content.
 
-Bounded in bytes (the arrays it holds), not in entries: 40 distinct 15 MB maps in an entry-bounded LRU took the
-process from 620 to 1,162 MB (issue 11). Thread-safe, since conversion runs in a thread pool.
+Bounded in bytes (the point arrays, the segment index each map caches, and a per-entry overhead), not in entries:
+40 distinct 15 MB maps in an entry-bounded LRU took the process from 620 to 1,162 MB (issue 11). Thread-safe,
+since conversion runs in a thread pool.
 """
 
 from __future__ import annotations
@@ -9,13 +10,26 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Hashable
+from typing import Any
+
+import numpy as np
 
 from model.trajectory.serving import MapPolylines
 
 
-def map_nbytes(polylines: MapPolylines) -> int:
-    """Bytes held by the arrays of `polylines` (points, plus 8 per type)."""
-    return sum(int(p.nbytes) for p in polylines.polylines) + 8 * len(polylines.types)
+ENTRY_OVERHEAD_BYTES = 4096  # Python objects of one entry (key, MapPolylines, index, KD-tree nodes), roughly
+POLYLINE_OVERHEAD_BYTES = 200  # one numpy array object per polyline
+
+
+def map_nbytes(polylines: MapPolylines, index: Any = None) -> int:
+    """Bytes held by one cached map: its point arrays, the arrays of its segment index (the KD-tree counted as
+    twice its centres) and the Python objects around them."""
+    size = ENTRY_OVERHEAD_BYTES + sum(int(p.nbytes) + POLYLINE_OVERHEAD_BYTES for p in polylines.polylines)
+    size += 8 * len(polylines.types)
+    if index is not None:
+        arrays = [v for v in vars(index).values() if isinstance(v, np.ndarray)]
+        size += sum(int(a.nbytes) for a in arrays) + 2 * int(getattr(index, "centres", np.zeros(0)).nbytes)
+    return size
 
 
 class InlineMapCache:
@@ -38,8 +52,9 @@ class InlineMapCache:
             self._entries.move_to_end(key)
             return entry[0]
 
-    def put(self, key: Hashable, polylines: MapPolylines) -> None:
-        size = map_nbytes(polylines)
+    def put(self, key: Hashable, polylines: MapPolylines, index: Any = None) -> None:
+        """Keep `polylines` (and the segment `index` it caches) under `key`, evicting the least recently used."""
+        size = map_nbytes(polylines, index)
         if size > self.max_bytes:
             return  # larger than the whole cache: validated again next time
         with self._lock:

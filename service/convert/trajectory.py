@@ -110,7 +110,8 @@ def _agent_from_proto(agent: pb.Agent, where: str, cfg: SampleConfig, limits: Se
     return AgentHistory(agent.agent_id, agent.agent_type, xy, yaw, vel, mask, agent.length_m, agent.width_m)
 
 
-def _map_from_proto(ctx: pb.MapContext, maps: dict[str, MapPolylines], limits: Settings) -> MapPolylines | None:
+def _map_from_proto(ctx: pb.MapContext, maps: dict[str, MapPolylines], limits: Settings,
+                    cfg: SampleConfig) -> MapPolylines | None:
     source = ctx.WhichOneof("source")
     if source is None:
         return None
@@ -125,7 +126,9 @@ def _map_from_proto(ctx: pb.MapContext, maps: dict[str, MapPolylines], limits: S
     if cached is not None:
         return cached
     polylines = _inline_map(ctx.inline_map, limits)
-    _INLINE_MAPS.put(key, polylines)
+    # segment-indexed now (off the loop, where the request is converted), so the cache counts the index's bytes too
+    index = polylines.index(cfg.segment_length_m, cfg.segment_points)
+    _INLINE_MAPS.put(key, polylines, index)
     return polylines
 
 
@@ -239,7 +242,7 @@ def trajectory_request_from_proto(request: pb.PredictTrajectoriesRequest, cfg: S
     vehicles = [a.track_id for a in agents if a.agent_type in VEHICLE_TYPES and a.mask[-1]][: limits.max_targets]
     targets = _targets(scene, agents, limits, vehicles)
     return TrajectoryRequest(_header(scene.header), scene.scene_id, agents, targets,
-                             _map_from_proto(scene.map, maps, limits))
+                             _map_from_proto(scene.map, maps, limits, cfg))
 
 
 def _future_from_proto(future: pb.AgentFuture, where: str, cfg: SampleConfig) -> AgentFuture:
@@ -282,7 +285,7 @@ def reconstruct_request_from_proto(request: pb.ReconstructTrajectoriesRequest, c
     if extra:
         raise InvalidRequest("futures", f"future for {shown(extra[0])}, which is not a target")
     return TrajectoryRequest(_header(scene.header), scene.scene_id, agents, targets,
-                             _map_from_proto(scene.map, maps, limits), futures)
+                             _map_from_proto(scene.map, maps, limits, cfg), futures)
 
 
 def _header_to_proto(h: Header) -> pb.Header:

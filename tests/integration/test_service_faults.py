@@ -165,18 +165,22 @@ def test_conversion_runs_off_the_event_loop(server, monkeypatch):
 
 
 def test_inline_map_cache_is_bounded_in_bytes():
-    from service.convert.inline_maps import InlineMapCache
-    from service.settings import Settings
-
-    cache = InlineMapCache(max_bytes=10_000)
     import numpy as np
 
     from model.data.scene import MapPolylines
+    from service.convert.inline_maps import InlineMapCache, map_nbytes
+    from service.settings import Settings
 
-    for i in range(20):
-        cache.put(bytes([i]), MapPolylines([np.zeros((100, 2))], [0]))  # 1,600 bytes each
-    assert cache.nbytes <= 10_000 and len(cache) == 6
-    assert cache.get(bytes([19])) is not None and cache.get(bytes([0])) is None
+    maps = [MapPolylines([np.column_stack([np.linspace(0, 50, 100), np.full(100, float(i))])], [0]) for i in range(20)]
+    per_entry = map_nbytes(maps[0])
+    assert per_entry > maps[0].polylines[0].nbytes  # objects around the arrays count too
+    cache = InlineMapCache(max_bytes=10 * per_entry)
+    for i, m in enumerate(maps):
+        cache.put(bytes([i]), m)
+    assert cache.nbytes <= 10 * per_entry and len(cache) == 10
+    assert cache.get(bytes([19])) is maps[19] and cache.get(bytes([0])) is None
+    index = maps[0].index(1.0, 10)  # the segment index a map caches is counted as well
+    assert map_nbytes(maps[0], index) > per_entry + index.xy.nbytes
     assert Settings().inline_map_cache_bytes > 0
 
 

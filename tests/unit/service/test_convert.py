@@ -227,7 +227,7 @@ def scenes(draw) -> pb.Scene:
 
 
 MAPS = {"m": traj_convert._map_from_proto(pb.MapContext(inline_map=pb.InlineMap(polylines=[
-    pb.Polyline(type="solid", points=[pb.Point2(x_m=-20, y_m=0), pb.Point2(x_m=20, y_m=0)])])), {}, LIMITS)}
+    pb.Polyline(type="solid", points=[pb.Point2(x_m=-20, y_m=0), pb.Point2(x_m=20, y_m=0)])])), {}, LIMITS, CFG)}
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
