@@ -288,10 +288,12 @@ def mutate(path: str, data: bytes, rng: np.random.Generator) -> tuple[str, bytes
 # ---------------------------------------------------------------- phase: fuzz
 
 
-async def fuzz(target: str, n: int, seed: int, concurrency: int = 16,
-               max_message_bytes: int = 16 * 1024 * 1024) -> dict[str, Any]:
+async def fuzz(target: str, n: int, seed: int, concurrency: int = 16) -> dict[str, Any]:
     import grpc
 
+    from service.settings import Settings
+
+    max_message_bytes = Settings().max_message_bytes
     seeds = seed_requests()
     paths = sorted(seeds)
     rng = np.random.default_rng(seed)
@@ -561,7 +563,10 @@ async def hostile(ready: dict[str, int], server_pid: int, quick: bool) -> dict[s
 
         # distinct inline maps (a planner bug or an attacker): conversion cost and the cache's memory
         base = make_scene(9)
-        base.map.inline_map.CopyFrom(big_inline_map(1.0 if quick else 15.0))
+        from service.settings import Settings
+
+        limit_mb = Settings().max_message_bytes / 1e6  # the largest request the server admits
+        base.map.inline_map.CopyFrom(big_inline_map(min(1.0, 0.85 * limit_mb) if quick else 0.85 * limit_mb))
         n_maps = 3 if quick else 12
         maps = []
         for i in range(n_maps):
@@ -741,7 +746,9 @@ async def run_phases(args, bundles, log_dir: Path, proc, ready, main_log: Path, 
         print(f"fuzz ({args.fuzz} requests):", flush=True)
         counted0 = grpc_requests_counted(scrape(ready["metrics_port"]))
         tb0 = tracebacks(main_log)
+        rss0 = rss_mb(proc.pid)
         out["fuzz"] = await fuzz(target, args.fuzz, seed=11)
+        out["fuzz"]["server_rss_before_mb"], out["fuzz"]["server_rss_after_mb"] = rss0, rss_mb(proc.pid)
         await asyncio.sleep(0.2)
         out["fuzz"]["counted_by_server"] = grpc_requests_counted(scrape(ready["metrics_port"])) - counted0
         # requests beyond the message limit never reach a handler (gRPC answers RESOURCE_EXHAUSTED itself)

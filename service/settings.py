@@ -34,7 +34,7 @@ class Settings(BaseSettings):
     rest_port: int = Field(default=8080, ge=0, le=65535)
     enable_grpc: bool = True
     enable_rest: bool = False
-    max_message_bytes: int = Field(default=16 * 1024 * 1024, ge=1024)
+    max_message_bytes: int = Field(default=4 * 1024 * 1024, ge=1024)  # parsing holds the GIL: 15 MB stalled 180 ms
     keepalive_time_ms: int = Field(default=60_000, ge=1000)  # server pings idle clients this often
     keepalive_timeout_ms: int = Field(default=20_000, ge=100)
     min_client_ping_interval_ms: int = Field(default=10_000, ge=0)  # clients may ping this often without GOAWAY

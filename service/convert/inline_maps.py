@@ -16,7 +16,6 @@ import numpy as np
 
 from model.trajectory.serving import MapPolylines
 
-
 ENTRY_OVERHEAD_BYTES = 4096  # Python objects of one entry (key, MapPolylines, index, KD-tree nodes), roughly
 POLYLINE_OVERHEAD_BYTES = 200  # one numpy array object per polyline
 
