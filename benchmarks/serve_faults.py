@@ -1,25 +1,28 @@
 """The service under hostile input, overload, shutdown and a soak, probed as clients over loopback.
 
-`python -m benchmarks.serve_faults [--quick] [--fuzz N] [--soak-s S] [--name serve_faults]`
+`python -m benchmarks.serve_faults [--quick] [--fuzz N] [--soak-s S] [--phases loop,fuzz,...] [--name serve_faults]`
 
 Servers are real `cuae serve` subprocesses on the tiny demo bundles (random-init weights): a main one with gRPC and
 REST in one process (one event loop), and, for the drain probe, short-lived gRPC-only ones. Phases, in order:
- - loop: while hostile requests run (a 4096x4096 all-zero PNG, a 13 MB JSON with 20,000 agents, a 33 MB body,
-   distinct multi-MB inline maps, a 20,000-character target id, a string for a number, a NaN deadline), a probe
+ - loop: while hostile requests run (a 4096x4096 all-zero PNG, a 29 MB JSON with 20,000 agents, a 33 MB body, a
+   20 MB name, distinct inline maps just under the message limit, a 20,000-character target id, a string for a
+   number, a NaN deadline), a probe
    calls health Check every 10 ms; `loop.max_stall_ms` is the server's own event-loop lag monitor
    (`cuae_event_loop_lag_max_seconds`) when the server exports it, else the probe's worst Check latency;
  - fuzz: N requests over the five RPCs (trajectory Predict/Reconstruct/GetModelInfo, image Predict/Reconstruct)
    made from valid requests by bit flips, truncations, random bytes and extreme values, sent as raw bytes; counts
    per status code, `fuzz.unknown` and `fuzz.internal` must be 0, and every request must be counted by the server
    (`cuae_requests_total`) with no traceback in its log;
- - overload: the saturated capacity (closed loop, OK/s), then open-loop Poisson arrivals at 4x that rate with a
-   deadline per request; `overload.goodput_ratio` = OK/s under overload over the capacity (target >= 0.8), with
-   the p99 of the admitted (OK) requests;
+ - overload: on a gRPC-only server with a compute-dominated model (cuae_clusters, random-init; tiny with --quick):
+   the saturated capacity (32 closed-loop clients, OK/s), then open-loop Poisson arrivals at 4x that rate, with a
+   deadline that requests at capacity meet (2 x their p99) and again with the issue's 50 ms;
+   `overload.goodput_ratio` = OK/s at 4x over the capacity (target >= 0.8), with the p99 of the admitted (OK)
+   requests and the server's own rejected/dropped counts;
  - drain: clients load a gRPC-only server, SIGTERM it; clients act like a load balancer (a health Watch moves new
    requests to the main server on NOT_SERVING, UNAVAILABLE is retried there); `drain.lost` counts requests that
    ended in any other error (target 0), with the times from SIGTERM to NOT_SERVING, the last answer and the exit;
  - soak: 8 closed-loop clients for --soak-s seconds: errors and the server's RSS growth.
-The CPU is shared with the client: absolute rates move with the machine's load (`load_average_1m` is recorded).
+The CPU is shared with the client: absolute rates move with the machine's load (recorded before and after).
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ IMAGE = "/cuae_proto.v1.ImagePredictor/"
 
 
 def start_server(bundles: tuple[Path, Path | None], log_path: Path, *args: str, rest: bool = False,
-                 timeout_s: float = 120.0) -> tuple[subprocess.Popen, dict[str, int]]:
+                 timeout_s: float = 600.0) -> tuple[subprocess.Popen, dict[str, int]]:
     """A `cuae serve` subprocess; returns it and its ready line (ports)."""
     cmd = [sys.executable, "-m", "cuae_cli.main", "serve", "--trajectory-bundle", str(bundles[0]),
            "--grpc-port", "0", "--metrics-port", "0", "--torch-threads", "1", "--log-level", "WARNING", *args]
