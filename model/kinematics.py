@@ -69,6 +69,32 @@ def rollout(
     return traj[..., :2], traj[..., YAW], traj[..., SPEED]
 
 
+def rollout_parallel(
+    actions: torch.Tensor, speed0_mps: torch.Tensor, length_m: torch.Tensor, dt_s: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """`rollout` without the per-step loop: the same Euler recursion written as three running sums.
+
+    Speed only depends on the accelerations, yaw on speed and steering, position on speed, yaw and steering, so
+    v_k = v_0 + sum_{j<k} a_j dt, yaw_k = sum_{j<k} v_j sin(beta_j) / lr dt, xy_{k+1} = xy_k + v_k dt (cos, sin)(yaw_k +
+    beta_k). Each running sum is a cumsum over the same increments, added in the same order as the loop, so the
+    forward values agree with `rollout` to rounding; the backward is a reversed cumsum instead of a chain of T steps.
+    Same arguments and returns as `rollout`.
+    """
+    lead = actions.shape[:-2]
+    length = length_m.expand(lead).clamp(min=0.5)
+    accel, steer = actions[..., ACCEL], actions[..., STEER]  # (..., T)
+    beta = slip_angle(steer)
+    lr = (0.5 * length)[..., None]
+    v0 = speed0_mps.expand(lead).to(actions.dtype)[..., None]  # (..., 1)
+    speed_after = torch.cumsum(torch.cat([v0, accel * dt_s], -1), -1)  # (..., T+1): v_0 .. v_T
+    v = speed_after[..., :-1]  # speed before action k
+    yaw_after = torch.cumsum(torch.cat([torch.zeros_like(v0), v * torch.sin(beta) / lr * dt_s], -1), -1)
+    heading = yaw_after[..., :-1] + beta  # (..., T)
+    x = torch.cumsum(v * torch.cos(heading) * dt_s, -1)
+    y = torch.cumsum(v * torch.sin(heading) * dt_s, -1)
+    return torch.stack([x, y], -1), yaw_after[..., 1:], speed_after[..., 1:]
+
+
 def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2 * np.pi) - np.pi
 

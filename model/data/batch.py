@@ -154,6 +154,56 @@ class TrajectoryBatch:
         return TrajectoryBatch(**tensors, meta=dict(meta or {}))
 
 
+_SAME_LAYOUT = ("history_frames", "future_frames", "dt_s", "segment_points", "segment_length_m")
+_NEIGH_FIELDS = ("neigh_xy", "neigh_yaw", "neigh_vel", "neigh_size", "neigh_type", "neigh_mask")
+_MAP_FIELDS = ("map_xy", "map_type", "map_mask")
+
+
+def check_restrictable(stored: SampleConfig, wanted: SampleConfig) -> None:
+    """Raise ValueError naming the field when samples cut with `stored` cannot be narrowed to `wanted`."""
+    for name in _SAME_LAYOUT:
+        if getattr(stored, name) != getattr(wanted, name):
+            raise ValueError(f"sample config: {name} is {getattr(stored, name)} in the data, "
+                             f"{getattr(wanted, name)} in the model; rebuild the cache")
+    for name in ("max_neighbours", "neighbour_radius_m", "map_radius_m", "max_segments"):
+        if getattr(wanted, name) > getattr(stored, name):
+            raise ValueError(f"sample config: the model wants {name}={getattr(wanted, name)}, the data has only "
+                             f"{getattr(stored, name)}; rebuild the cache with the larger value")
+
+
+def restrict_arrays(arrays: dict[str, np.ndarray], stored: SampleConfig, wanted: SampleConfig) -> dict[str, np.ndarray]:
+    """Narrow stacked sample arrays cut with `stored` to the neighbours and map segments `wanted` keeps.
+
+    Neighbours are stored nearest first (distance at their last observed frame) and segments nearest first (their
+    closest valid point), so the ones within the smaller radii and counts are a prefix: the result equals what the
+    sample builder gives with `wanted` directly (up to float32 rounding of distances at the radius).
+    The arrays may already be cut to wanted's counts along the neighbour / segment axis.
+    """
+    check_restrictable(stored, wanted)
+    out = dict(arrays)
+    N, P = wanted.max_neighbours, wanted.max_segments
+    for name in _NEIGH_FIELDS:
+        out[name] = np.array(arrays[name][:, :N])
+    for name in _MAP_FIELDS:
+        out[name] = np.array(arrays[name][:, :P])
+    if wanted.neighbour_radius_m < stored.neighbour_radius_m:
+        mask = out["neigh_mask"]  # (B, N, H)
+        last = mask.shape[-1] - 1 - np.argmax(mask[..., ::-1], axis=-1)  # (B, N) last present frame
+        ref = np.take_along_axis(out["neigh_xy"], last[..., None, None], axis=2)[:, :, 0]  # (B, N, 2)
+        far = (np.linalg.norm(ref, axis=-1) > wanted.neighbour_radius_m) | ~mask.any(-1)  # (B, N)
+        _clear(out, _NEIGH_FIELDS, far)
+    if wanted.map_radius_m < stored.map_radius_m:
+        dist = np.where(out["map_mask"], np.linalg.norm(out["map_xy"], axis=-1), np.inf).min(-1)  # (B, P)
+        _clear(out, _MAP_FIELDS, dist > wanted.map_radius_m)
+    return out
+
+
+def _clear(arrays: dict[str, np.ndarray], names: tuple[str, ...], drop: np.ndarray) -> None:
+    """Zero the entries `drop` (B, K) of every field in `names` (masks False): padding, as the builder leaves it."""
+    for name in names:
+        arrays[name][drop] = 0
+
+
 def empty_arrays(cfg: SampleConfig, batch: int) -> dict[str, np.ndarray]:
     """Zero-filled arrays (masks False) for `batch` samples, ready to be filled in place."""
     return {name: np.zeros((batch, *shape), dtype=dtype) for name, (shape, dtype) in field_specs(cfg).items()}

@@ -16,7 +16,7 @@ import os
 import re
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import lru_cache
 from multiprocessing import get_context
 from pathlib import Path
@@ -24,7 +24,14 @@ from pathlib import Path
 import numpy as np
 
 from model.checkpoint import file_sha256
-from model.data.batch import ARRAY_FIELDS, SampleConfig, TrajectoryBatch, field_specs
+from model.data.batch import (
+    ARRAY_FIELDS,
+    SampleConfig,
+    TrajectoryBatch,
+    check_restrictable,
+    field_specs,
+    restrict_arrays,
+)
 from model.data.features import future_features
 from model.data.interaction import (
     TrackError,
@@ -41,6 +48,9 @@ from model.data.split import SplitConfig, assign_splits
 
 CACHE_FORMAT = 1
 META_FIELDS = ("track_id", "frame_id", "case_id")
+# fields whose second axis is the neighbour or the map-segment axis (narrowed configs gather only its prefix)
+_PREFIX_FIELDS = frozenset({"neigh_xy", "neigh_yaw", "neigh_vel", "neigh_size", "neigh_type", "neigh_mask",
+                            "map_xy", "map_type", "map_mask"})
 _TRACK_FILE = re.compile(r"(^vehicle_tracks_\d+\.csv(\.gz)?$)|(_(train|val)\.csv(\.gz)?$)")
 
 
@@ -265,10 +275,13 @@ class _Shard:
 class TrajectoryDataset:
     """The samples of one split, memory-mapped shard by shard; `get_batch` gathers rows into a TrajectoryBatch."""
 
-    def __init__(self, cache_dir: Path, split: str):
+    def __init__(self, cache_dir: Path, split: str, sample: SampleConfig | None = None):
         self.cache_dir = Path(cache_dir)
         self.manifest = _read_manifest(self.cache_dir)
-        self.cfg = SampleConfig(**self.manifest["sample_config"])
+        self.cfg = SampleConfig(**self.manifest["sample_config"])  # how the stored samples were cut
+        if sample is not None:
+            check_restrictable(self.cfg, sample)
+        self.sample = sample  # what get_batch returns: the stored layout narrowed to this config (None: as stored)
         specs = field_specs(self.cfg)
         for name, (shape, dt) in self.manifest["fields"].items():
             if name not in specs or tuple(specs[name][0]) != tuple(shape) or np.dtype(specs[name][1]).name != dt:
@@ -306,7 +319,10 @@ class TrajectoryDataset:
             raise IndexError(f"indices out of range [0, {len(self)})")
         shard = self.shard_of[idx]
         local = idx - self.starts[shard]
-        specs = field_specs(self.cfg)
+        view = self.sample or self.cfg
+        # narrowed configs gather only the kept prefix of the neighbour / segment axes
+        view_counts = replace(self.cfg, max_neighbours=view.max_neighbours, max_segments=view.max_segments)
+        specs = field_specs(view_counts)
         out = {n: np.empty((len(idx), *shape), dtype=dt) for n, (shape, dt) in specs.items()}
         meta_arr = {"track_id": np.empty(len(idx), dtype="U32"), "frame_id": np.empty(len(idx), np.int64),
                     "case_id": np.empty(len(idx), np.int64)}
@@ -314,11 +330,14 @@ class TrajectoryDataset:
             sel = np.flatnonzero(shard == s)
             rows = local[sel]
             for n in ARRAY_FIELDS:
-                out[n][sel] = self.shards[s].arrays[n][rows]
+                stored = self.shards[s].arrays[n]
+                out[n][sel] = stored[:, : out[n].shape[1]][rows] if n in _PREFIX_FIELDS else stored[rows]
             for n in META_FIELDS:
                 meta_arr[n][sel] = self.shards[s].arrays[n][rows]
         meta = {"scenario": self.scenarios[idx].tolist(), "file": self.files[idx].tolist(),
                 **{k: v.tolist() for k, v in meta_arr.items()}}
+        if self.sample is not None:
+            out = restrict_arrays(out, self.cfg, self.sample)
         return out, meta
 
     def get_batch(self, indices: np.ndarray) -> TrajectoryBatch:
@@ -326,6 +345,6 @@ class TrajectoryDataset:
         return TrajectoryBatch.from_numpy(arrays, meta)
 
 
-def open_split(cache_dir, split: str) -> TrajectoryDataset:
-    """Open one split ("train" or "val") of a built cache."""
-    return TrajectoryDataset(Path(cache_dir), split)
+def open_split(cache_dir, split: str, sample: SampleConfig | None = None) -> TrajectoryDataset:
+    """Open one split ("train" or "val") of a built cache; `sample` narrows batches to a model's sample config."""
+    return TrajectoryDataset(Path(cache_dir), split, sample)

@@ -91,6 +91,12 @@ class TrainConfig:
     grad_clip: float = 1.0
     weight_decay: float = 0.0
     max_samples: int = 0  # 0 = whole training split
+    # "milestones" (the paper: MultiStepLR at the 1-based epochs above) | "plateau" (halve the lr when the
+    # validation minADE improves by less than plateau_min_rel on the best; stop at the plateau_patience-th time)
+    schedule: str = "milestones"
+    plateau_min_rel: float = 0.01
+    plateau_patience: int = 3
+    round_samples: int = 0  # > 0: an "epoch" is a round of this many samples drawn without repeats from the split
 
 
 @dataclass(frozen=True)
@@ -264,6 +270,39 @@ PAPER_TABLE1: tuple[tuple[str, str, dict[str, float | None]], ...] = (
     ("gmm_cvae", "GMM-CVAE", dict(minADE=0.101, minFDE=0.301, nll_mix_1s=-0.437, nll_mix_2s=-0.016, nll_mix_3s=1.152)),
     ("gmm_cuae", "GMM-CUAE", dict(minADE=0.097, minFDE=0.283, nll_mix_1s=-0.430, nll_mix_2s=0.053, nll_mix_3s=1.150)),
 )
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The compact backbone (a documented CPU deviation; the paper backbone above stays the default and the GPU choice)
+# ----------------------------------------------------------------------------------------------------------------
+
+# Narrower tokens and a lighter decoder; the 16 nearest neighbours within 50 m and the 48 nearest segments within
+# 30 m instead of 64 / 100 m and 128 / 50 m (on the held-out recordings a sample has 6.7 neighbours within 100 m and
+# 124 segments within 50 m on average, so the map dominates the paper backbone's cost). Latent dimensions and K stay
+# the paper's (K = 65 = 2D + 1 sigma points need D = 32). Trained with batch 128 at lr 2e-4 (the paper's 1e-4 at
+# batch 64, scaled linearly with the batch), halved on validation plateaus, in rounds of 40,000 samples.
+COMPACT_ENCODER = EncoderConfig(d_model=64, heads=4, gat_heads=4, cnn_widths=(16, 32, 64))
+COMPACT_DECODER = DecoderConfig(hidden=(256, 128), gru_hidden=128, gru_layers=1, gru_loops=3)
+COMPACT_SAMPLE = SampleConfig(max_neighbours=16, neighbour_radius_m=50.0, map_radius_m=30.0, max_segments=48)
+COMPACT_TRAIN = TrainConfig(epochs=30, lr=2e-4, milestones=(), batch_size=128, schedule="plateau",
+                            round_samples=40_000)
+
+
+def compact(cfg: ModelConfig) -> ModelConfig:
+    """The `_compact` version of a paper row: same latent space, sampling, loss and inference, smaller backbone."""
+    return cfg.replace(
+        name=f"{cfg.name}_compact",
+        encoder=COMPACT_ENCODER,
+        latent=dataclasses.replace(cfg.latent, hidden=(64, 64)),
+        decoder=COMPACT_DECODER,
+        sample=COMPACT_SAMPLE,
+        train=COMPACT_TRAIN,
+    )
+
+
+TABLE1_ROWS: tuple[str, ...] = ("cvae_k6", "cvae_k65", "cuae_k6", "cuae_k65", "cvae_clusters", "cuae_clusters",
+                                "cxp_cvae_clusters", "cxp_cuae_clusters", "gmm_cvae", "gmm_cuae")
+VARIANTS.update({f"{name}_compact": compact(VARIANTS[name]) for name in TABLE1_ROWS})
 
 
 def get_variant(name: str) -> ModelConfig:

@@ -35,6 +35,17 @@ class TrainOutputs:
     xy: torch.Tensor  # (B, C, K, T, 2) posterior-decoded trajectories
 
 
+def set_fast_path(model: nn.Module, enabled: bool) -> nn.Module:
+    """Switch every block that has one to its fast implementation (same maths and parameters; see blocks.py).
+
+    Training switches it on; the plain implementations stay the test oracles and the serving default.
+    """
+    for module in model.modules():
+        if hasattr(module, "fast"):
+            module.fast = enabled
+    return model
+
+
 class TrajectoryCVAE(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()

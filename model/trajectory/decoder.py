@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from model.kinematics import MAX_ACCEL_MPS2, MAX_STEER_RAD, rollout
+from model.kinematics import MAX_ACCEL_MPS2, MAX_STEER_RAD, rollout, rollout_parallel
 from model.trajectory.config import DecoderConfig
 
 
@@ -59,11 +59,13 @@ class ActionDecoder(nn.Module):
         self.trunk = _Trunk(in_dim, cfg, future_frames)
         self.register_buffer("scale", torch.tensor([MAX_ACCEL_MPS2, MAX_STEER_RAD]), persistent=False)
         self.dt_s = dt_s
+        self.fast = False  # True: the loop-free unroll (model.kinematics.rollout_parallel, same recursion)
 
     def forward(self, x: torch.Tensor, speed_mps: torch.Tensor, length_m: torch.Tensor) -> Decoded:
         """x (R, in), speed_mps (R,), length_m (R,) -> trajectories unrolled by the bicycle model."""
         actions = self.trunk(x) * self.scale  # (R, T, 2)
-        xy, yaw, _ = rollout(actions, speed_mps, length_m, self.dt_s)
+        unroll = rollout_parallel if self.fast else rollout
+        xy, yaw, _ = unroll(actions, speed_mps, length_m, self.dt_s)
         return Decoded(xy, yaw)
 
 

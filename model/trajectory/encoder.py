@@ -39,6 +39,7 @@ class StarGAT(nn.Module):
         nn.init.xavier_uniform_(self.att_src)
         nn.init.xavier_uniform_(self.att_dst)
         self.out_dim = heads * d_head if concat else d_head
+        self.fast = False  # True: attention logits from folded weights, aggregation by einsum (same maths)
 
     def _merge(self, h: torch.Tensor) -> torch.Tensor:  # (..., heads, d_head) -> (..., out_dim)
         return (h.flatten(-2) if self.concat else h.mean(-2)) + self.bias
@@ -47,6 +48,38 @@ class StarGAT(nn.Module):
         self, centre: torch.Tensor, outer: torch.Tensor, mask: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """centre (S, d_in), outer (S, V, d_in), mask (S, V) -> centre (S, out), outer (S, V, out)."""
+        if self.fast:
+            return self.forward_fast(centre, outer, mask)
+        return self.forward_reference(centre, outer, mask)
+
+    def forward_fast(
+        self, centre: torch.Tensor, outer: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The reference's maths without (S, V, heads, d_head) products for the logits and the centre's sum.
+
+        The logit vectors are folded into the projection (a^T (W x) = (a^T W) x), so the source/destination scores
+        are one small matmul each; the centre's weighted sum over its 1 + V neighbours is a batched matmul.
+        """
+        S, V, d_in = outer.shape
+        h, dh = self.heads, self.d_head
+        w = self.lin.weight.view(h, dh, d_in)
+        w_scores = torch.cat([torch.einsum("hdi,hd->hi", w, self.att_src), torch.einsum("hdi,hd->hi", w, self.att_dst)])
+        hc = self.lin(centre).view(S, h, dh)
+        ho = self.lin(outer).view(S, V, h, dh)
+        c_src, c_dst = (centre @ w_scores.t()).split(h, -1)  # (S, h) each
+        o_src, o_dst = (outer @ w_scores.t()).split(h, -1)  # (S, V, h) each
+        e_outer = F.leaky_relu(torch.stack([o_dst + o_src, o_dst + c_src[:, None]], -1), 0.2)  # (S, V, h, 2)
+        a_outer = e_outer.softmax(-1)
+        new_outer = a_outer[..., 0:1] * ho + a_outer[..., 1:2] * hc[:, None]  # (S, V, h, dh)
+        e_self = F.leaky_relu(c_dst + c_src, 0.2)[:, None]  # (S, 1, h)
+        e_out = F.leaky_relu(c_dst[:, None] + o_src, 0.2).masked_fill(~mask[..., None], float("-inf"))  # (S, V, h)
+        a_centre = torch.cat([e_self, e_out], 1).softmax(1)  # (S, 1+V, h)
+        new_centre = a_centre[:, 0, :, None] * hc + torch.einsum("svh,svhd->shd", a_centre[:, 1:], ho)  # (S, h, dh)
+        return self._merge(new_centre), self._merge(new_outer)
+
+    def forward_reference(
+        self, centre: torch.Tensor, outer: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         S, V, _ = outer.shape
         hc = self.lin(centre).view(S, self.heads, self.d_head)  # (S, h, dh)
         ho = self.lin(outer).view(S, V, self.heads, self.d_head)  # (S, V, h, dh)
@@ -76,6 +109,7 @@ class PolylineEncoder(nn.Module):
         self.gat2 = StarGAT(self.gat1.out_dim, d_model, 1, concat=False)
         self.norm2 = nn.LayerNorm(d_model)
         self.d_model = d_model
+        self.fast = False  # True: the arg-max pool (see _masked_max)
 
     def forward(
         self, target: torch.Tensor, map_xy: torch.Tensor, map_type: torch.Tensor, map_mask: torch.Tensor
@@ -99,9 +133,19 @@ class PolylineEncoder(nn.Module):
         centre, outer = F.elu(self.norm1(centre)), F.elu(self.norm1(outer))
         centre, outer = self.gat2(centre, outer, vmask)
         centre, outer = F.elu(self.norm2(centre)), F.elu(self.norm2(outer))
-        pooled = outer.masked_fill(~vmask[..., None], float("-inf")).amax(1)  # (S, d)
+        pooled = _masked_max(outer, vmask, self.fast)  # (S, d)
         tokens = tokens.index_put((b_idx, p_idx), torch.maximum(pooled, centre))
         return tokens, valid
+
+
+def _masked_max(x: torch.Tensor, mask: torch.Tensor, fast: bool) -> torch.Tensor:
+    """Max over the node axis of x (S, V, d) where mask (S, V) holds; every row has a valid node.
+
+    The fast path uses `max` (its backward scatters through the arg-max indices) instead of `amax` (whose backward
+    compares every element with the maximum): the same values, and the same gradient except at exact ties.
+    """
+    filled = x.masked_fill(~mask[..., None], float("-inf"))
+    return filled.max(1).values if fast else filled.amax(1)
 
 
 class InteractionBlock(nn.Module):
@@ -143,20 +187,24 @@ class ContextEncoder(nn.Module):
         self.interaction = InteractionBlock(d, cfg.heads)
         self.d_model = d
 
-    def _neighbours(self, batch: TrajectoryBatch) -> tuple[torch.Tensor, torch.Tensor]:
+    def _history_tokens(self, batch: TrajectoryBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The waypoint CNN over the target's and the valid neighbours' histories in one call.
+
+        -> target (B, d), neighbour tokens (B, N, d) (zeros where padded), neighbour validity (B, N).
+        """
         B, N, H, _ = batch.neigh_xy.shape
         valid = batch.neigh_mask.sum(-1) >= self.cfg.min_neighbour_frames  # (B, N)
+        target_seq = history_channels(batch.hist_xy, batch.hist_mask)  # (B, H, 3)
         tokens = batch.neigh_xy.new_zeros(B, N, self.d_model)
-        if self.cfg.use_neighbours and bool(valid.any()):
-            b_idx, n_idx = valid.nonzero(as_tuple=True)
-            seq = history_channels(batch.neigh_xy[b_idx, n_idx], batch.neigh_mask[b_idx, n_idx])  # (S, H, 3)
-            tokens = tokens.index_put((b_idx, n_idx), self.waypoints(seq))
-        else:
-            valid = torch.zeros_like(valid)
-        return tokens, valid
+        if not (self.cfg.use_neighbours and bool(valid.any())):
+            return self.waypoints(target_seq), tokens, torch.zeros_like(valid)
+        b_idx, n_idx = valid.nonzero(as_tuple=True)
+        neigh_seq = history_channels(batch.neigh_xy[b_idx, n_idx], batch.neigh_mask[b_idx, n_idx])  # (S, H, 3)
+        feats = self.waypoints(torch.cat([target_seq, neigh_seq]))  # (B + S, d): one call, per-row maths
+        return feats[:B], tokens.index_put((b_idx, n_idx), feats[B:]), valid
 
     def forward(self, batch: TrajectoryBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        target = self.waypoints(history_channels(batch.hist_xy, batch.hist_mask))  # (B, d)
+        target, neigh, neigh_valid = self._history_tokens(batch)
         act_mask = (batch.hist_mask[:, 1:] & batch.hist_mask[:, :-1]).to(batch.hist_actions.dtype)[..., None]
         actions = self.past_actions(batch.hist_actions * act_mask)  # (B, d)
         B = target.shape[0]
@@ -166,7 +214,6 @@ class ContextEncoder(nn.Module):
             seg, seg_valid = self.polylines(target, batch.map_xy, batch.map_type, batch.map_mask)
             groups.append(seg)
             valids.append(seg_valid)
-        neigh, neigh_valid = self._neighbours(batch)
         groups.append(neigh)
         valids.append(neigh_valid)
         context = self.interaction(torch.cat(groups, 1), torch.cat(valids, 1))  # (B, d)

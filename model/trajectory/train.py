@@ -14,11 +14,13 @@ takes its shard of every epoch's permutation and rank 0 alone writes files.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -31,7 +33,7 @@ from model.data.batch import TrajectoryBatch
 from model.trajectory import ddp
 from model.trajectory.bundle import init_model, load_model, save_bundle
 from model.trajectory.config import ModelConfig
-from model.trajectory.cvae import TrajectoryCVAE
+from model.trajectory.cvae import TrajectoryCVAE, set_fast_path
 from model.trajectory.losses import compute_loss
 
 TRAIN_STATE = "train_state"
@@ -87,7 +89,6 @@ def effective_config(cfg: ModelConfig, opts: TrainOptions) -> ModelConfig:
         changes["batch_size"] = opts.batch_size
     if opts.max_samples is not None:
         changes["max_samples"] = opts.max_samples
-    import dataclasses
 
     return cfg.replace(train=dataclasses.replace(t, **changes)) if changes else cfg
 
@@ -100,9 +101,41 @@ def training_indices(n_total: int, max_samples: int, seed: int) -> np.ndarray:
     return np.sort(rng.choice(n_total, size=max_samples, replace=False))
 
 
+def epoch_order(indices: np.ndarray, epoch: int, round_samples: int, seed: int) -> np.ndarray:
+    """The training order of one epoch: a fresh seeded permutation of `indices`, or with round_samples > 0 the
+    epoch-th slice of round_samples from a chain of seeded permutations (every sample once before any repeats)."""
+    n = len(indices)
+    if round_samples <= 0:
+        return indices[np.random.default_rng([seed, epoch]).permutation(n)]
+    start, parts = epoch * round_samples, []
+    while sum(len(p) for p in parts) < round_samples:
+        k, offset = divmod(start, n)
+        perm = np.random.default_rng([seed, k]).permutation(n)
+        take = perm[offset : offset + round_samples - sum(len(p) for p in parts)]
+        parts.append(take)
+        start += len(take)
+    return indices[np.concatenate(parts)]
+
+
+def plateau_step(history: list[dict[str, float]], cfg: ModelConfig) -> tuple[bool, bool]:
+    """The "plateau" schedule from the validation history: (halve the lr now, stop now).
+
+    An epoch is stale when its validation minADE is not below (1 - plateau_min_rel) x the best before it; each
+    stale epoch halves the lr, and the plateau_patience-th stale epoch stops the run.
+    """
+    t = cfg.train
+    vals = [row["val_minADE"] for row in history]
+    if t.schedule != "plateau" or len(vals) < 2 or any(math.isnan(v) for v in vals):
+        return False, False
+    stale = [v >= (1.0 - t.plateau_min_rel) * min(vals[:i]) for i, v in enumerate(vals) if i > 0]
+    return stale[-1], stale[-1] and sum(stale) >= t.plateau_patience
+
+
 def make_optimizer(model: torch.nn.Module, cfg: ModelConfig) -> tuple[torch.optim.Optimizer, Any]:
     t = cfg.train
-    opt = torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
+    # fused: one kernel per parameter instead of a dozen small ops (the same update rule)
+    opt = torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay,
+                            fused=next(model.parameters()).device.type in ("cpu", "cuda"))
     # MultiStepLR steps once per epoch; our milestones are 1-based epochs (halve *at* epoch 10 -> after 9 steps)
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[m - 1 for m in t.milestones], gamma=t.gamma)
     return opt, sched
@@ -205,11 +238,7 @@ def train_epoch(
     sums: dict[str, float] = {}
     n_batches = 0
     bar = _progress(math.ceil(len(order) / bs), bar_desc, show)
-    for start in range(0, len(order), bs):
-        idx = order[start : start + bs]
-        if len(idx) < 2:  # BatchNorm needs two samples in training
-            continue
-        batch = ds.get_batch(idx).to(device)
+    for batch in _prefetched(ds, order, bs, device):
         out = model(batch, generator)
         loss, logs = compute_loss(cfg, out, batch.fut_xy, batch.fut_mask)
         opt.zero_grad(set_to_none=True)
@@ -227,6 +256,52 @@ def train_epoch(
     if bar is not None:
         bar.close()
     return {k: v / max(n_batches, 1) for k, v in sums.items()}
+
+
+def _prefetched(ds: Dataset, order: np.ndarray, bs: int, device: torch.device) -> Iterator[TrajectoryBatch]:
+    """The batches of `order` in sequence, each gathered by a worker thread while the previous one trains.
+
+    Batches of fewer than two samples are skipped (BatchNorm needs two in training).
+    """
+    chunks = [order[i : i + bs] for i in range(0, len(order), bs) if len(order[i : i + bs]) >= 2]
+    if not chunks:
+        return
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(ds.get_batch, chunks[0])
+        for nxt in chunks[1:]:
+            batch = pending.result()
+            pending = pool.submit(ds.get_batch, nxt)
+            yield batch.to(device)
+        yield pending.result().to(device)
+
+
+class _Curves:
+    """TensorBoard event files beside log.csv (when the tensorboard package is installed)."""
+
+    def __init__(self, out: Path, enabled: bool) -> None:
+        self.writer = None
+        if enabled:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:  # tensorboard is in the train extra; the CSV log is always written
+                return
+            self.writer = SummaryWriter(str(out / "tb"))
+
+    def add(self, row: dict[str, float], step: int) -> None:
+        if self.writer is not None:
+            for k, v in row.items():
+                if k != "epoch" and isinstance(v, (int, float)) and math.isfinite(v):
+                    self.writer.add_scalar(k, v, step)
+            self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def _stopped(history: list[dict[str, float]], cfg: ModelConfig) -> bool:
+    """The plateau schedule's stop rule has fired on this history."""
+    return plateau_step(history, cfg)[1]
 
 
 def _append_csv(path: Path, row: dict[str, float]) -> None:
@@ -270,11 +345,14 @@ def train(
         start_epoch, best, history = info["epoch"], info.get("best", math.inf), info.get("history", [])
     indices = training_indices(len(train_ds), cfg.train.max_samples, opts.seed)
     gen = torch.Generator(device=device).manual_seed(opts.seed * 1000 + dist.rank)
+    set_fast_path(core, True)  # same maths as the plain modules (tests/unit/trajectory/test_fast_path.py)
+    curves = _Curves(out, is_main)
     t_train, n_seen = 0.0, 0
     wall0 = time.perf_counter()
     for epoch in range(start_epoch, cfg.train.epochs):
-        rng = np.random.default_rng([opts.seed, epoch])
-        order = ddp.shard(indices[rng.permutation(len(indices))], dist)
+        if _stopped(history, cfg):
+            break
+        order = ddp.shard(epoch_order(indices, epoch, cfg.train.round_samples, opts.seed), dist)
         t0 = time.perf_counter()
         logs = train_epoch(model, core, train_ds, order, opt, cfg, gen, device,
                            f"{cfg.name} epoch {epoch + 1}/{cfg.train.epochs}", opts.progress and is_main)
@@ -286,7 +364,13 @@ def train(
             row = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], "val_minADE": val,
                    "epoch_s": time.perf_counter() - t0, **logs}
             history.append(row)
+            halve, _ = plateau_step(history, cfg)
+            if halve:
+                for group in opt.param_groups:
+                    group["lr"] *= 0.5
+            row["stop"] = float(_stopped(history, cfg))
             _append_csv(out / "log.csv", row)
+            curves.add(row, int(epoch + 1) * len(order) * dist.world_size)
             improved = not math.isnan(val) and val < best
             best = val if improved else best
             manifest = {**opts.data_manifest, "train_samples": int(len(indices))}
@@ -300,6 +384,8 @@ def train(
         ddp.barrier(dist)
         if opts.time_budget_s is not None and time.perf_counter() - wall0 > opts.time_budget_s:
             break
+    curves.close()
+    set_fast_path(core, False)
     bundle_dir = out / "bundle"
     if is_main:
         if not last_dir.exists():  # resumed after the last epoch: nothing new was trained

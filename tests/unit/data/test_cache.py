@@ -134,3 +134,32 @@ def test_real_build_of_two_recordings(interaction_root, tmp_path):
     batch = open_split(tmp_path / "c", "val").get_batch(np.arange(64))
     assert batch.map_mask.any(-1).sum(-1).min() > 0  # every real target has map segments around it
     assert float(batch.hist_xy[:, -1].abs().max()) == 0.0 and bool(batch.fut_mask.all())
+
+
+def test_narrowed_batches_equal_samples_built_with_the_narrow_config(mini_root, tmp_path):
+    """A cache cut with the paper's counts and radii, narrowed to a compact config, gives what the sample builder
+    gives with that config directly (the serving path of a compact bundle)."""
+    narrow = SampleConfig(stride=5, max_neighbours=2, neighbour_radius_m=12.0, map_radius_m=8.0, max_segments=5)
+    build_cache(mini_root, tmp_path / "c", CFG, SplitConfig(val_fraction=0.0), workers=1, progress=False)
+    ds = open_split(tmp_path / "c", "train", sample=narrow)
+    arrays, meta = ds.get_arrays(np.arange(len(ds)))
+    rec = read_recording(mini_root / "train" / "DR_Test" / "vehicle_tracks_000.csv")
+    polylines = read_map(mini_root / "maps" / "DR_Test.osm").polylines
+    checked = 0
+    for j in range(0, len(ds), 7):
+        t0, tid = meta["frame_id"][j], meta["track_id"][j]
+        direct = build_samples(scene_at(rec, t0, narrow), [tid], polylines, narrow)
+        for name in ("neigh_xy", "neigh_mask", "neigh_type", "neigh_size", "map_xy", "map_mask", "map_type"):
+            np.testing.assert_allclose(arrays[name][j], direct[name][0], atol=1e-5, err_msg=f"{name} sample {j}")
+        checked += int(direct["neigh_mask"].any() or direct["map_mask"].any())
+    assert checked > 0
+    full, _ = open_split(tmp_path / "c", "train").get_arrays(np.arange(len(ds)))
+    assert full["map_mask"].any(-1).sum() > arrays["map_mask"].any(-1).sum()  # the narrowing removed something
+
+
+def test_narrowing_refuses_a_wider_config(mini_root, tmp_path):
+    build_cache(mini_root, tmp_path / "c", CFG, SplitConfig(val_fraction=0.0), workers=1, progress=False)
+    with pytest.raises(ValueError, match="max_segments"):
+        open_split(tmp_path / "c", "train", sample=SampleConfig(stride=5, max_segments=256))
+    with pytest.raises(ValueError, match="future_frames"):
+        open_split(tmp_path / "c", "train", sample=SampleConfig(stride=5, future_frames=20))

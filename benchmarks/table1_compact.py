@@ -1,0 +1,187 @@
+"""Table I to convergence on this CPU: the `_compact` backbone of every row, trained, fitted and evaluated.
+
+    python -m benchmarks.table1_compact [--stage train|eval|all] [--cache C] [--runs R] [--quick]
+
+Stage `train` (resumable, several processes may share it: each takes the next unclaimed job) trains the jobs in
+`JOBS` order: one model per trained row (the CXP rows reuse the weights of their +clusters row, as the paper: CXP
+is an inference method over a trained model), then extra seeds for the rows of the paper's findings. Every job
+trains `<row>_compact` (model/trajectory/config.py) in rounds of `round_samples` training samples with the plateau
+schedule (halve the lr when the minADE on the selection set improves by less than 1 %, stop at the third time) or
+until its budget of ROUNDS rounds, whichever comes first, and writes its log.csv, TensorBoard events and checkpoints under
+--runs (weights trained on licensed data: outside the repository).
+
+Model selection never sees the reported split: the selection set is 6 seeded *training* recordings held out of
+training (whole files, as the validation split); the table is scored on every sample of the cache's held-out
+validation recordings. Stage `eval` is in benchmarks/table1_report.py's terms: see there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+DEFAULT_CACHE = "/work/cache/interaction_s10"
+DEFAULT_RUNS = "/work/runs/table1_compact"
+SELECTION_FILES = 6
+SELECTION_SAMPLES = 1500
+
+# (trained row, seed), most important first: the K=6 pair, the clusters rows (and through them CXP), K=65, GMM;
+# then the extra seeds of the K=6 finding.
+JOBS: tuple[tuple[str, int], ...] = (
+    ("cuae_k6", 0), ("cvae_k6", 0), ("cuae_clusters", 0), ("cvae_clusters", 0), ("cuae_k65", 0), ("cvae_k65", 0),
+    ("gmm_cuae", 0), ("gmm_cvae", 0),
+    ("cuae_k6", 1), ("cvae_k6", 1), ("cuae_k6", 2), ("cvae_k6", 2),
+)
+# The budget of a job in rounds of --round-samples training samples, the same for both rows of each comparison of
+# the paper's findings (CVAE vs CUAE of one family); the rows that decode 65 or 390 latents per sample get fewer.
+ROUNDS: dict[str, int] = {"cvae_k6": 5, "cuae_k6": 5, "cvae_clusters": 4, "cuae_clusters": 4, "cvae_k65": 4,
+                          "cuae_k65": 4, "gmm_cvae": 3, "gmm_cuae": 3}
+
+
+class IndexedView:
+    """A dataset restricted to `indices` (in that order): len, get_batch and the per-sample file names."""
+
+    def __init__(self, ds: Any, indices: np.ndarray) -> None:
+        self.ds, self.indices = ds, np.asarray(indices, dtype=np.int64)
+        self.files = ds.files[self.indices]
+        self.scenarios = ds.scenarios[self.indices]
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def get_batch(self, indices: np.ndarray):
+        return self.ds.get_batch(self.indices[np.asarray(indices, dtype=np.int64)])
+
+
+def selection_split(files: np.ndarray, n_files: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sample indices of the training recordings and of `n_files` seeded held-out training recordings."""
+    names = np.unique(files)
+    held = set(np.random.default_rng(seed).choice(names, size=min(n_files, len(names) - 1), replace=False))
+    is_held = np.asarray([f in held for f in files])
+    return np.flatnonzero(~is_held), np.flatnonzero(is_held)
+
+
+def open_data(cache: str, sample_cfg, seed: int = 0) -> tuple[IndexedView, IndexedView]:
+    """(training view, selection view): the selection view is a seeded shuffle, so its first n are a random subset."""
+    from model.data.cache import open_split
+
+    ds = open_split(cache, "train", sample=sample_cfg)
+    train_idx, sel_idx = selection_split(ds.files, SELECTION_FILES, seed)
+    sel_idx = sel_idx[np.random.default_rng(seed).permutation(len(sel_idx))]
+    return IndexedView(ds, train_idx), IndexedView(ds, sel_idx)
+
+
+def job_dir(runs: Path, row: str, seed: int) -> Path:
+    return runs / f"{row}_compact_s{seed}"
+
+
+def claim(path: Path) -> bool:
+    """Take a job (a pid file); False when a live process holds it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        try:
+            pid = int(path.read_text())
+            if pid != os.getpid():
+                os.kill(pid, 0)
+                return False
+        except (ProcessLookupError, ValueError):
+            pass
+    path.write_text(str(os.getpid()))
+    return True
+
+
+def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    from model.trajectory.config import get_variant
+    from model.trajectory.train import TrainOptions, train
+
+    cfg = get_variant(f"{row}_compact")
+    rounds = max(1, round(ROUNDS[row] * args.rounds_scale))
+    cfg = cfg.replace(train=dataclasses.replace(cfg.train, epochs=rounds,
+                                                round_samples=args.round_samples or cfg.train.round_samples))
+    train_ds, sel_ds = open_data(args.cache, cfg.sample)
+    out = job_dir(Path(args.runs), row, seed)
+    done = out / "done.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    spent = json.loads((out / "spent.json").read_text())["train_s"] if (out / "spent.json").exists() else 0.0
+    t0 = time.perf_counter()
+    result = train(cfg, train_ds, sel_ds, out, TrainOptions(
+        device="cpu", seed=seed, resume=True, val_samples=args.selection_samples, progress=False,
+        time_budget_s=max(args.job_cap_s - spent, 1.0) if args.job_cap_s else None))
+    spent += time.perf_counter() - t0
+    hist = result.history
+    stopped_by = "plateau rule" if hist and hist[-1].get("stop") else (
+        "round budget" if len(hist) >= cfg.train.epochs else "time cap")
+    summary = {"row": row, "seed": seed, "config": cfg.name, "rounds": len(hist), "train_s": spent,
+               "train_samples_seen": len(hist) * cfg.train.round_samples, "samples_per_s": result.samples_per_s,
+               "stopped_by": stopped_by, "selection_minADE": [h["val_minADE"] for h in hist],
+               "best_bundle": str(result.best_bundle)}
+    (out / "spent.json").write_text(json.dumps({"train_s": spent}))
+    if stopped_by != "time cap" or (args.job_cap_s and spent >= args.job_cap_s):
+        done.write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def stage_train(args: argparse.Namespace) -> list[dict[str, Any]]:
+    runs = Path(args.runs)
+    summaries = []
+    jobs = JOBS[: args.max_jobs] if args.max_jobs else JOBS
+    for row, seed in jobs:
+        out = job_dir(runs, row, seed)
+        if (out / "done.json").exists():
+            summaries.append(json.loads((out / "done.json").read_text()))
+            continue
+        if not claim(out / "claim"):
+            print(f"[table1_compact] {row} seed {seed}: taken by another process", flush=True)
+            continue
+        t0 = time.perf_counter()
+        s = train_job(row, seed, args)
+        print(f"[table1_compact] {row} seed {seed}: {s['rounds']} rounds, {s['train_s']:.0f} s, "
+              f"{s['samples_per_s']:.0f} samples/s, stopped by {s['stopped_by']}, selection minADE "
+              f"{s['selection_minADE'][-1] if s['selection_minADE'] else float('nan'):.3f} "
+              f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        summaries.append(s)
+    return summaries
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--stage", choices=("train", "eval", "all"), default="all")
+    p.add_argument("--cache", default=DEFAULT_CACHE)
+    p.add_argument("--runs", default=DEFAULT_RUNS, help="run directories (outside the repo)")
+    p.add_argument("--job-cap-s", type=float, default=0.0, help="wall-clock training cap per job (0: none)")
+    p.add_argument("--rounds-scale", type=float, default=1.0, help="multiply every job's ROUNDS budget")
+    p.add_argument("--round-samples", type=int, default=20_000, help="training samples per round (0: config's)")
+    p.add_argument("--selection-samples", type=int, default=SELECTION_SAMPLES)
+    p.add_argument("--max-jobs", type=int, default=0, help="only the first N jobs of JOBS (0: all)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--quick", action="store_true", help="a smoke budget (two short jobs, own runs dir)")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    if args.quick:
+        args.runs, args.rounds_scale, args.round_samples, args.max_jobs = DEFAULT_RUNS + "_quick", 0.2, 512, 2
+        args.selection_samples = 128
+    if args.stage in ("train", "all"):
+        summaries = stage_train(args)
+        print(json.dumps({"stage": "train", "jobs": len(summaries)}), flush=True)
+    if args.stage in ("eval", "all"):
+        from benchmarks.table1_report import stage_eval
+
+        return stage_eval(args)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
