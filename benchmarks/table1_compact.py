@@ -6,8 +6,8 @@ Stage `train` (resumable, several processes may share it: each takes the next un
 `JOBS` order: one model per trained row (the CXP rows reuse the weights of their +clusters row, as the paper: CXP
 is an inference method over a trained model), then extra seeds for the rows of the paper's findings. Every job
 trains `<row>_compact` (model/trajectory/config.py) in rounds of `round_samples` training samples with the plateau
-schedule (halve the lr when the minADE on the selection set improves by less than 1 %, stop at the third time) or
-until its budget of ROUNDS rounds, whichever comes first, and writes its log.csv, TensorBoard events and checkpoints under
+schedule (halve the lr when the minADE on the selection set improves by less than 1 %, stop at the third time)
+or until its budget of ROUNDS rounds, whichever comes first, and writes its log.csv, TensorBoard events and checkpoints under
 --runs (weights trained on licensed data: outside the repository).
 
 Model selection never sees the reported split: the selection set is 6 seeded *training* recordings held out of

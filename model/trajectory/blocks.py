@@ -44,7 +44,10 @@ class BNMLP(nn.Module):
 
 
 def _conv3_channels_last(x: torch.Tensor, weight: torch.Tensor, stride: int) -> torch.Tensor:
-    """Conv1d(kernel 3, padding 1, no bias) as one matmul. x (R, L, C_in), weight (C_out, C_in, 3) -> (R, L_out, C_out)."""
+    """Conv1d(kernel 3, padding 1, no bias) as one matmul.
+
+    x (R, L, C_in), weight (C_out, C_in, 3) -> (R, L_out, C_out).
+    """
     R, L, C = x.shape
     L_out = (L - 1) // stride + 1
     padded = F.pad(x, (0, 0, 1, 1))  # (R, L + 2, C)
