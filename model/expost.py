@@ -313,6 +313,61 @@ def xp_dataset(z_post: torch.Tensor) -> torch.Tensor:
     return z_post.reshape(-1, z_post.shape[-1]).detach()
 
 
+PAIRINGS = ("permutations", "independent", "index", "hungarian")
+
+
+def pair_latents(
+    z_post: torch.Tensor,
+    z_prior: torch.Tensor,
+    generator: torch.Generator | None = None,
+    pairing: str = "permutations",
+    n_permutations: int = 1000,
+) -> torch.Tensor:
+    """The prior latents (B, K, D) reordered so that row k pairs with posterior latent k (the CXP coupling).
+
+    One function for every CXP fit (trajectory and image models). pairing:
+    - "permutations" (authors, reference section 3): the best of `n_permutations` random permutations of the prior
+      points, shared across the batch, chosen per element by the summed L2 distance sum_k |z_post,k - z_prior,pi(k)|.
+    - "independent": one uniformly random permutation per element (the product coupling q(z|x,y) p(z|x): within a
+      sample the two draws carry no information about each other, so p(z_post | z_prior) of the fitted mixture
+      keeps the posterior's spread).
+    - "index": point k with point k (for sigma points in a fixed order, the same axis and sign). Within a sample the
+      posterior point is then an affine function of the prior point, which collapses the conditional spread; kept
+      only to measure that.
+    - "hungarian": the optimal assignment (scipy), the limit of "permutations" as n_permutations grows.
+    """
+    if z_post.shape != z_prior.shape or z_post.dim() != 3:
+        shapes = f"{tuple(z_post.shape)}, {tuple(z_prior.shape)}"
+        raise ValueError(f"z_post and z_prior must both be (B, K, D); got {shapes}")
+    if pairing not in PAIRINGS:
+        raise ValueError(f"pairing must be one of {PAIRINGS}; got {pairing!r}")
+    z_post, z_prior = z_post.detach(), z_prior.detach()
+    B, K, D = z_post.shape
+    if pairing == "index":
+        return z_prior
+    if pairing == "hungarian":
+        from scipy.optimize import linear_sum_assignment
+
+        dist = torch.cdist(z_post, z_prior).cpu().numpy()
+        order = torch.stack([torch.as_tensor(linear_sum_assignment(d)[1]) for d in dist])
+    else:
+        if generator is None:
+            raise ValueError(f"pairing {pairing!r} needs an explicit torch.Generator")
+        if pairing == "independent":
+            order = torch.rand(B, K, generator=generator, device=generator.device).argsort(-1)
+        else:
+            if n_permutations < 1:
+                raise ValueError(f"n_permutations must be >= 1; got {n_permutations}")
+            keys = torch.rand(n_permutations, K, generator=generator, device=generator.device)
+            perms = keys.argsort(-1).to(z_post.device)  # (P, K)
+            dist = torch.cdist(z_post, z_prior)  # (B, K, K) post k vs prior j
+            rows = torch.arange(K, device=z_post.device).expand(n_permutations, K)
+            cost = dist[:, rows, perms].sum(-1)  # (B, P)
+            order = perms[cost.argmin(-1)]  # (B, K)
+    order = order.to(z_prior.device)
+    return z_prior.gather(1, order.unsqueeze(-1).expand(B, K, D))
+
+
 def cxp_pairs(
     z_post: torch.Tensor,
     z_prior: torch.Tensor,
@@ -320,37 +375,11 @@ def cxp_pairs(
     pairing: str = "permutations",
     n_permutations: int = 1000,
 ) -> torch.Tensor:
-    """CXP data (B*K, 2D): rows [z_post ; matched z_prior] from (B, K, D) posterior and prior latents.
-
-    pairing: "permutations" (authors: the best of `n_permutations` random permutations of the prior points,
-    shared across the batch, chosen per element by the summed L2 distance), "index" (point k with point k:
-    for sigma points, the same axis and sign) or "hungarian" (the optimal assignment, scipy).
-    """
-    if z_post.shape != z_prior.shape or z_post.dim() != 3:
-        shapes = f"{tuple(z_post.shape)}, {tuple(z_prior.shape)}"
-        raise ValueError(f"z_post and z_prior must both be (B, K, D); got {shapes}")
-    z_post, z_prior = z_post.detach(), z_prior.detach()
+    """CXP data (B*K, 2D): rows [z_post ; matched z_prior] from (B, K, D) posterior and prior latents
+    (`pair_latents` for the pairings)."""
+    matched = pair_latents(z_post, z_prior, generator, pairing, n_permutations)
     B, K, D = z_post.shape
-    if pairing == "index":
-        matched = z_prior
-    elif pairing == "permutations":
-        if generator is None:
-            raise ValueError("pairing 'permutations' needs an explicit torch.Generator")
-        keys = torch.rand(n_permutations, K, generator=generator, device=generator.device)
-        perms = keys.argsort(-1).to(z_post.device)  # (P, K)
-        dist = torch.cdist(z_post, z_prior)  # (B, K, K) post k vs prior j
-        cost = dist[:, torch.arange(K, device=z_post.device).expand(n_permutations, K), perms].sum(-1)  # (B, P)
-        best = perms[cost.argmin(-1)]  # (B, K)
-        matched = z_prior.gather(1, best.unsqueeze(-1).expand(B, K, D))
-    elif pairing == "hungarian":
-        from scipy.optimize import linear_sum_assignment
-
-        dist = torch.cdist(z_post, z_prior).cpu().numpy()
-        cols = torch.stack([torch.as_tensor(linear_sum_assignment(d)[1]) for d in dist]).to(z_post.device)
-        matched = z_prior.gather(1, cols.unsqueeze(-1).expand(B, K, D))
-    else:
-        raise ValueError(f"pairing must be 'permutations', 'index' or 'hungarian'; got {pairing!r}")
-    return torch.cat([z_post, matched], dim=-1).reshape(B * K, 2 * D)
+    return torch.cat([z_post.detach(), matched], dim=-1).reshape(B * K, 2 * D)
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -5,11 +5,13 @@ Paper Sec. III-C / IV-C with C = 10 full-covariance components, fitted by the co
          (the attributes never enter the latent, so XP loses them - the paper's observation).
     CXP  a joint mixture over [z_post ; z_prior] pairs (posterior block first); at inference it is conditioned on the
          attributes' prior encoding (the prior block) and the conditional mixture is sampled.
-Encodings (`collect_encodings`): per training image, `samples_per_image` pairs drawn the way the model samples
-(random draws for the CVAE, random distinct sigma points for the CUAE). A posterior and a prior draw are paired by
-sharing their standardised offset u: z_post = mu_q + sigma_q * u, z_prior = mu_p + sigma_p * u. For diagonal
-Gaussians this is the W2-optimal coupling, which replaces the authors' search over 1000 random permutations; for
-sigma points it pairs points of the same index. The conditioning point is the prior mean (default, "mean"), or the
+Encodings (`collect_encodings`): per training image, `samples_per_image` posterior and prior draws, each drawn the
+way the model samples (random draws for the CVAE, random distinct sigma points for the CUAE) with its own offsets,
+then paired by `model.expost.pair_latents` (the function the trajectory CXP uses): "independent" (default, a random
+permutation per image: the product coupling, which keeps the posterior's spread in the conditional) or the authors'
+"permutations" (best of `n_permutations` random permutations by summed L2 distance). A shared standardised offset
+(the earlier coupling) made z_post an affine function of z_prior within an image and collapsed the conditional.
+The conditioning point is the prior mean (default, "mean"), or the
 prior sigma point of highest ("max", paper) or lowest ("min", authors' code) marginal density under the prior block.
 """
 
@@ -19,7 +21,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from model.expost import EMConfig, FittedGMM, condition_gmm, fit_gmm, select_condition_point
+from model.expost import PAIRINGS, EMConfig, FittedGMM, condition_gmm, fit_gmm, pair_latents, select_condition_point
 from model.image.cvae import ConditionalImageVAE, std_of
 from model.sampling import sample_random, sample_sigma, sigma_points
 
@@ -34,8 +36,14 @@ class ExPostConfig:
     reg_covar: float = 1e-4
     samples_per_image: int = 2
     cond_point: str = "mean"
+    pairing: str = "independent"  # model.expost.pair_latents: "independent" | "permutations" (authors) | ...
+    n_permutations: int = 1000  # candidates of the "permutations" pairing
 
     def __post_init__(self) -> None:
+        if self.pairing not in PAIRINGS:
+            raise ValueError(f"pairing must be one of {PAIRINGS}; got {self.pairing!r}")
+        if self.n_permutations < 1:
+            raise ValueError(f"n_permutations must be >= 1; got {self.n_permutations}")
         if self.cond_point not in COND_POINTS:
             raise ValueError(f"cond_point must be one of {COND_POINTS}; got {self.cond_point!r}")
         if self.samples_per_image < 1:
@@ -48,7 +56,7 @@ class ExPostConfig:
         return asdict(self)
 
 
-def shared_offsets(model: ConditionalImageVAE, B: int, K: int, generator: torch.Generator) -> torch.Tensor:
+def standard_offsets(model: ConditionalImageVAE, B: int, K: int, generator: torch.Generator) -> torch.Tensor:
     """(B, K, D) standardised offsets u: N(0, I) draws (CVAE) or random sigma offsets of N(0, I) (CUAE)."""
     D = model.latent_dim
     zeros, ones = torch.zeros(B, D), torch.ones(B, D)
@@ -75,9 +83,13 @@ def collect_encodings(
         a = attrs[start : start + batch_size].to(device).float()
         mu_q, logvar_q = model.posterior(x, a)
         mu_p, logvar_p = model.prior_params(a)
-        u = shared_offsets(model, x.shape[0], cfg.samples_per_image, generator).to(device)  # (b, S, D)
-        posts.append((mu_q.unsqueeze(1) + std_of(logvar_q).unsqueeze(1) * u).flatten(0, 1).cpu())
-        priors.append((mu_p.unsqueeze(1) + std_of(logvar_p).unsqueeze(1) * u).flatten(0, 1).cpu())
+        u_q = standard_offsets(model, x.shape[0], cfg.samples_per_image, generator).to(device)  # (b, S, D)
+        u_p = standard_offsets(model, x.shape[0], cfg.samples_per_image, generator).to(device)
+        z_q = (mu_q.unsqueeze(1) + std_of(logvar_q).unsqueeze(1) * u_q).cpu()
+        z_p = (mu_p.unsqueeze(1) + std_of(logvar_p).unsqueeze(1) * u_p).cpu()
+        z_p = pair_latents(z_q, z_p, generator, cfg.pairing, cfg.n_permutations)
+        posts.append(z_q.flatten(0, 1))
+        priors.append(z_p.flatten(0, 1))
     return torch.cat(posts), torch.cat(priors)
 
 

@@ -79,6 +79,8 @@ class InferenceConfig:
     cxp_samples: int = 65
     cxp_cut: str = "max"  # prior point to condition on: highest ("max", paper) or lowest ("min", code) density
     cxp_max_pairs: int = 200_000  # cap on collected [posterior; prior] pairs for the EM fit
+    cxp_pairing: str = "independent"  # model.expost.pair_latents: "independent" | "permutations" (authors) | "index"
+    cxp_permutations: int = 1000  # candidates of the authors' "permutations" pairing (best by summed L2 distance)
 
 
 @dataclass(frozen=True)

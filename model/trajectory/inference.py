@@ -182,9 +182,10 @@ def predict_modes(
 def latent_pairs(model: TrajectoryCVAE, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
     """[posterior; prior] latent pairs (B*K, 2D) for the CXP fit (reference section 3).
 
-    Both are sampled the way the model samples in training (sigma points or random draws). Pairing: sigma points
-    by index (posterior point k with prior point k: same axis and sign); random draws by the authors' search over
-    1000 random permutations (model.expost.cxp_pairs).
+    Both are sampled the way the model samples in training (sigma points or random draws) and paired by
+    `model.expost.pair_latents` with `inference.cxp_pairing` (default "independent": a random permutation per sample,
+    the product coupling that keeps the posterior's spread in the conditional; "permutations": the authors' best of
+    `inference.cxp_permutations` random permutations; "index": point k with point k, which collapses the spread).
     """
     from model.expost import cxp_pairs
 
@@ -193,5 +194,5 @@ def latent_pairs(model: TrajectoryCVAE, batch: TrajectoryBatch, generator: torch
     prior = model.prior(cond)
     zq = model.sample_train(post, generator)[:, 0]  # (B, K, D)
     zp = model.sample_train(prior, generator)[:, 0]
-    pairing = "index" if model.cfg.sampling.method == "sigma" else "permutations"
-    return cxp_pairs(zq, zp, generator, pairing=pairing)
+    inf = model.cfg.inference
+    return cxp_pairs(zq, zp, generator, pairing=inf.cxp_pairing, n_permutations=inf.cxp_permutations)

@@ -17,6 +17,7 @@ from model.expost import (
     fit_gmm,
     initial_gmm,
     load_mixture,
+    pair_latents,
     save_mixture,
     select_condition_point,
 )
@@ -149,6 +150,55 @@ def test_cxp_pairs(gen: torch.Generator) -> None:
     perm = cxp_pairs(post, prior, gen, n_permutations=500).view(3, 5, 4)
     assert torch.equal(perm[..., :2], post)
     assert cxp_pairs(post, prior, pairing="index").shape == (15, 4)
+    ind = pair_latents(post, prior, torch.Generator().manual_seed(3), "independent")
+    again = pair_latents(post, prior, torch.Generator().manual_seed(3), "independent")
+    assert torch.equal(ind, again)  # seeded, deterministic
+    # every element's prior points are a permutation of its own prior points
+    assert torch.equal(ind.sort(1).values, prior.sort(1).values)
+    with pytest.raises(ValueError, match="pairing"):
+        pair_latents(post, prior, gen, "nearest")
+    with pytest.raises(ValueError, match="Generator"):
+        pair_latents(post, prior, None, "independent")
+
+
+def _toy_sigma_pairs(pairing: str) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """Toy joint Gaussian latents, D=32: contexts vary little (std 0.45) against a broad prior (std 1.2), the
+    posterior shifts by 0.3 e and has std 0.8-1.2 (its variances sum to about 32.4). All 65 sigma points of each
+    posterior and prior, paired by `pairing`. Returns (pairs (N*65, 64), condition points (n, 32), mean posterior
+    variance sum)."""
+    from model.sampling import sigma_points
+
+    g = torch.Generator().manual_seed(0)
+    N, D = 120, 32
+    s = 0.45 * torch.randn(N, D, generator=g, dtype=torch.float64)
+    e = torch.randn(N, D, generator=g, dtype=torch.float64)
+    sq = 0.8 + 0.4 * torch.rand(N, D, generator=g, dtype=torch.float64)
+    sp = torch.full((N, D), 1.2, dtype=torch.float64)
+    zq, zp = sigma_points(s + 0.3 * e, sq), sigma_points(s, sp)  # (N, 65, D)
+    pairs = cxp_pairs(zq, zp, torch.Generator().manual_seed(1), pairing=pairing)
+    return pairs, zp[:16, 0], float((sq**2).sum(-1).mean())
+
+
+@pytest.mark.parametrize("pairing", ["independent", "index", "permutations"])
+def test_cxp_conditional_draws_keep_the_posterior_spread(pairing: str) -> None:
+    """The trace of the covariance of conditional draws against the posterior's own variances (issue 9, 3.1).
+
+    Index pairing makes the posterior point an affine function of the prior point within a sample, so the
+    conditional collapses (trace ~3.5 against ~32.4); the product coupling ("independent") keeps the spread (~40:
+    the posterior's own variance plus the spread of posterior means among contexts that fit the prior point). The
+    authors' best of 1000 permutations prefers close pairs and sits in between (~26 with one component).
+    """
+    pairs, cond_pts, post_var_sum = _toy_sigma_pairs(pairing)
+    gmm = fit_gmm(pairs, EMConfig(n_components=1, max_iter=3, dtype="float64"), torch.Generator().manual_seed(2))
+    draws = condition_gmm(gmm, cond_pts, "last").sample(2000, torch.Generator().manual_seed(3))  # (n, B, 32)
+    trace = float(draws.var(0).sum(-1).mean())
+    assert 30.0 < post_var_sum < 35.0
+    if pairing == "independent":
+        assert trace >= post_var_sum
+    elif pairing == "index":
+        assert trace < 0.25 * post_var_sum
+    else:
+        assert 0.25 * post_var_sum < trace < post_var_sum
 
 
 def test_save_load_roundtrip_and_refusals(tmp_path, gen: torch.Generator) -> None:

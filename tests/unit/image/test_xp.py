@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from model.expost import FittedGMM
@@ -15,19 +16,40 @@ def tiny(sampling: str) -> ConditionalImageVAE:
     return init_weights(m, torch.Generator().manual_seed(0)).eval()
 
 
-def test_encodings_are_coupled_by_a_shared_offset(gen):
+def _offsets(m, x, a, z_post, z_prior, S):
+    with torch.no_grad():
+        mu_q, lv_q = m.posterior(x.float() / 255, a)
+        mu_p, lv_p = m.prior_params(a)
+    u_q = (z_post.view(x.shape[0], S, -1) - mu_q[:, None]) / std_of(lv_q)[:, None]
+    u_p = (z_prior.view(x.shape[0], S, -1) - mu_p[:, None]) / std_of(lv_p)[:, None]
+    return u_q, u_p
+
+
+def test_encodings_draw_posterior_and_prior_offsets_independently(gen):
+    """Each block is a draw of its own distribution (sigma offsets +-s e_j for the CUAE); the two blocks no longer
+    share one offset (which made z_post affine in z_prior within an image and collapsed the CXP conditional)."""
     for sampling in ("random", "unscented"):
         m = tiny(sampling)
         x = (torch.rand(6, 3, 64, 64, generator=gen) * 255).to(torch.uint8)
         a = (torch.rand(6, 40, generator=gen) > 0.5).float()
-        z_post, z_prior = collect_encodings(m, x, a, ExPostConfig(samples_per_image=3), gen, batch_size=4)
+        cfg = ExPostConfig(samples_per_image=3)
+        z_post, z_prior = collect_encodings(m, x, a, cfg, torch.Generator().manual_seed(5), batch_size=4)
+        again = collect_encodings(m, x, a, cfg, torch.Generator().manual_seed(5), batch_size=4)
+        assert torch.equal(z_post, again[0]) and torch.equal(z_prior, again[1])  # seeded
         assert z_post.shape == z_prior.shape == (18, 4)
-        with torch.no_grad():
-            mu_q, lv_q = m.posterior(x.float() / 255, a)
-            mu_p, lv_p = m.prior_params(a)
-        u_q = (z_post.view(6, 3, 4) - mu_q[:, None]) / std_of(lv_q)[:, None]
-        u_p = (z_prior.view(6, 3, 4) - mu_p[:, None]) / std_of(lv_p)[:, None]
-        assert torch.allclose(u_q, u_p, atol=1e-3)
+        u_q, u_p = _offsets(m, x, a, z_post, z_prior, 3)
+        assert not torch.allclose(u_q, u_p, atol=1e-3)
+        if sampling == "unscented":  # every offset is one sigma offset: one nonzero axis of size s = sqrt(D)
+            for u in (u_q, u_p):
+                nonzero = (u.abs() > 1e-3).sum(-1)
+                assert bool((nonzero <= 1).all())
+                assert torch.allclose(u.abs().amax(-1)[nonzero == 1], torch.tensor(2.0), atol=1e-3)
+
+
+def test_pairing_is_selectable_and_validated():
+    with pytest.raises(ValueError, match="pairing"):
+        ExPostConfig(pairing="shared")
+    assert ExPostConfig().pairing == "independent" and ExPostConfig().n_permutations == 1000
 
 
 def test_cxp_conditions_on_the_prior_block(gen):
