@@ -7,6 +7,8 @@ Conventions (reference implementation section 5, data.md):
 - Miss (INTERPRET): a mode misses if, in the frame aligned with the ground-truth yaw at the last step,
   |lateral error| > 1 m or |longitudinal error| > thr(v); thr = 1 (v < 1.4 m/s), 1 + (v - 1.4)/(11 - 1.4)
   (1.4 <= v <= 11), 2 (v > 11), v = ground-truth speed at the last step. A case misses if all its modes miss.
+  "Last step" is the last VALID future step (`last_valid_state`): its yaw, and its speed from the displacement since
+  the previous valid position (the origin, the agent's position at t0, counts as valid), never index -1 when masked.
 - NLL at 1 s / 2 s / 3 s: step indices 9 / 19 / 29, 2-D Gaussian with the per-step 2x2 covariance.
   winner_nll: NLL of one winner mode; default winner = the min-ADE mode (one winner for all horizons);
     `winner="min_dist"` picks the closest mode at that step, `winner="min_nll"` the authors' min over modes of the NLL.
@@ -44,6 +46,33 @@ def _last_valid_index(mask: torch.Tensor | None, B: int, T: int, device: torch.d
         return torch.full((B,), T - 1, dtype=torch.long, device=device)
     steps = torch.arange(T, device=device).expand(B, T)
     return torch.where(mask, steps, torch.full_like(steps, -1)).max(-1).values.clamp_min(0)
+
+
+def last_valid_state(
+    gt: torch.Tensor, gt_yaw: torch.Tensor, mask: torch.Tensor | None, dt_s: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ground-truth yaw (B,) rad and speed (B,) m/s at the last valid future step (for the miss thresholds).
+
+    gt (B, T, 2) m with the origin at the agent's position at t0, gt_yaw (B, T), mask (B, T) or None (all valid).
+    Speed = |xy[last] - xy[prev]| / (dt_s * (last - prev)), prev = the previous valid step (or the origin, t0).
+    """
+    B, T, _ = gt.shape
+    if gt_yaw.shape != (B, T):
+        raise ValueError(f"gt_yaw must be (B, T) = {(B, T)}; got {tuple(gt_yaw.shape)}")
+    if dt_s <= 0:
+        raise ValueError(f"dt_s must be > 0; got {dt_s}")
+    valid = torch.ones(B, T, dtype=torch.bool, device=gt.device) if mask is None else mask.to(torch.bool)
+    last = _last_valid_index(valid, B, T, gt.device)  # (B,)
+    steps = torch.arange(T, device=gt.device).expand(B, T)
+    before = valid & (steps < last[:, None])
+    prev = torch.where(before, steps, torch.full_like(steps, -1)).max(-1).values  # -1 = the origin
+    xy_ext = torch.cat([torch.zeros_like(gt[:, :1]), gt], 1)  # index i + 1 = future step i
+    p_last = xy_ext.gather(1, (last + 1).view(B, 1, 1).expand(B, 1, 2))[:, 0]
+    p_prev = xy_ext.gather(1, (prev + 1).view(B, 1, 1).expand(B, 1, 2))[:, 0]
+    gap = (last - prev).clamp_min(1).to(gt.dtype)
+    speed = torch.linalg.vector_norm(p_last - p_prev, dim=-1) / (dt_s * gap)
+    yaw = gt_yaw.gather(1, last[:, None])[:, 0]
+    return yaw, speed
 
 
 def displacement(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:

@@ -5,7 +5,7 @@ Per sample: minADE_M, minFDE_M, the INTERPRET miss rate, mixture-NLL and winner-
 samples, overall and per scenario. Mode-weight calibration (the planner needs probabilities): with the
 winner as the "correct" mode, the mean probability given to the winner, the top-1 accuracy (the most likely mode is
 the winner), the multi-class Brier score and the expected calibration error over 10 probability bins.
-Ground-truth speed at the last step = the last future displacement / dt (for the miss threshold).
+Ground-truth yaw and speed for the miss threshold: at the last VALID future step (model.metrics.last_valid_state).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from model.data.batch import TrajectoryBatch
-from model.metrics import ade, trajectory_metrics
+from model.metrics import ade, last_valid_state, trajectory_metrics
 from model.types import ModePrediction
 
 
@@ -69,9 +69,9 @@ def expected_calibration_error(p: np.ndarray, hit: np.ndarray, bins: int = 10) -
 
 def _per_sample(pred: ModePrediction, batch: TrajectoryBatch, dt_s: float) -> dict[str, torch.Tensor]:
     gt = batch.fut_xy
-    speed_last = torch.linalg.vector_norm(gt[:, -1] - gt[:, -2], dim=-1) / dt_s
+    yaw_last, speed_last = last_valid_state(gt, batch.fut_yaw, batch.fut_mask, dt_s)
     out = trajectory_metrics(
-        pred.xy.float(), pred.cov.float(), pred.prob.float(), gt, batch.fut_yaw[:, -1], speed_last, batch.fut_mask
+        pred.xy.float(), pred.cov.float(), pred.prob.float(), gt, yaw_last, speed_last, batch.fut_mask
     )
     out.update(calibration_terms(pred, batch))
     return out

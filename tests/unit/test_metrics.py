@@ -10,6 +10,7 @@ import torch
 from model.metrics import (
     NLL_STEPS,
     ade,
+    last_valid_state,
     min_ade,
     min_fde,
     miss,
@@ -68,6 +69,38 @@ def test_miss_threshold_and_frame() -> None:
     # a case misses only if all modes miss
     two = torch.cat([pred[1:2], gt[1:2].unsqueeze(1)], dim=1)
     assert miss(two, gt[1:2], yaw[1:2], speed[1:2]).tolist() == [False]
+
+
+def test_last_valid_state_skips_masked_steps() -> None:
+    """Yaw and speed of the miss thresholds come from the last VALID step (issue 9, 3.5)."""
+    gt = torch.zeros(3, 5, 2, dtype=torch.float64)
+    gt[:, :, 0] = torch.tensor([1.0, 2.0, 3.0, 4.0, 99.0])  # 10 m/s at dt 0.1; step 4 is garbage
+    yaw = torch.tensor([0.1, 0.2, 0.3, 0.4, 2.5], dtype=torch.float64).expand(3, 5)
+    mask = torch.tensor([[True] * 5, [True] * 4 + [False], [True, False, True, False, False]])
+    y, v = last_valid_state(gt, yaw, mask, 0.1)
+    assert torch.allclose(y, torch.tensor([2.5, 0.4, 0.3], dtype=torch.float64))
+    # row 0: (99 - 4) / 0.1; row 1: (4 - 3) / 0.1; row 2: (3 - 1) / (0.1 * 2) across the masked step 1
+    assert torch.allclose(v, torch.tensor([950.0, 10.0, 10.0], dtype=torch.float64))
+    one = torch.tensor([[True, False, False, False, False]])
+    assert torch.allclose(last_valid_state(gt[:1], yaw[:1], one, 0.1)[1], torch.tensor([10.0], dtype=torch.float64))
+    with pytest.raises(ValueError, match="dt_s"):
+        last_valid_state(gt, yaw, mask, 0.0)
+
+
+def test_miss_with_a_masked_last_step_uses_the_last_valid_speed_and_yaw() -> None:
+    """Masked final step: the threshold must follow the valid speed (10 m/s -> 1.896 m), not the garbage one."""
+    T5 = 5
+    gt = torch.zeros(1, T5, 2, dtype=torch.float64)
+    gt[0, :, 0] = torch.tensor([1.0, 2.0, 3.0, 4.0, 4.05])  # masked last step: 0.5 m/s, heading garbage
+    yaw = torch.tensor([[0.0, 0.0, 0.0, 0.0, math.pi / 2]], dtype=torch.float64)
+    mask = torch.tensor([[True, True, True, True, False]])
+    pred = gt.clone().unsqueeze(1)
+    pred[0, 0, 3, 0] += 1.5  # longitudinal 1.5 m at the last valid step (index 3)
+    y, v = last_valid_state(gt, yaw, mask, 0.1)
+    assert miss(pred, gt, y, v, mask).tolist() == [False]  # thr(10 m/s) = 1.896 > 1.5
+    # what index -1 gave: 0.5 m/s (threshold 1 m) and a 90 degree yaw (the error becomes lateral): a miss
+    v_bad = torch.linalg.vector_norm(gt[:, -1] - gt[:, -2], dim=-1) / 0.1
+    assert miss(pred, gt, yaw[:, -1], v_bad, mask).tolist() == [True]
 
 
 def test_nll_hand_computed() -> None:
