@@ -67,6 +67,10 @@ class LossConfig:
     gmm_component_kl: str = "all"  # "all" (paper eq. mixture KL) | "winner" (authors' code)
     gmm_min_var_m2: float = 0.01  # floor added to decoded component covariances
     gmm_winner_clip_m: float = 20.0
+    # GMM loss variants (issue 9, 3.6; defaults = the behaviour before the switches existed):
+    gmm_weight_kl_detach: bool = False  # KL(Cat(w_post) || Cat(w_prior)) with w_post detached (authors: True)
+    gmm_onehot_kl: str = "weights_to_onehot"  # "weights_to_onehot" KL(w || onehot) | "onehot_to_weights" (authors'
+    #   F.kl_div: KL(onehot || w) averaged over the C components) | "none"; both sides screened by 1e-6
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,12 @@ All reconstruction terms are trajectory-wise NLLs summed over the valid future s
   CVAE) or the minimum ("clusters_wta", CUAE).
 - GMM (Eqs. 7-8): the K decoded samples of each posterior component give a centroid and per-step 2x2 covariance
   (population covariance + gmm_min_var_m2 * I); REC = rec_weight * mean-over-steps NLL of the winner component
-  (closest centroid) + KL(w_post || one-hot winner, screened); KL = sum over components (paper) or the winner only
-  (code) of KL(post_c || prior_c) + KL(w_post || w_prior).
+  (closest centroid) + a one-hot term; KL = sum over components (paper) or the winner only (code, `gmm_component_kl`)
+  of KL(post_c || prior_c) + KL(w_post || w_prior) (w_post detached in the authors' code: `gmm_weight_kl_detach`).
+  One-hot term (`gmm_onehot_kl`, one-hot and weights screened as w + 1e-6 (1/C - w)): "weights_to_onehot"
+  KL(w_post || onehot) (default; about 11 nats at uniform weights, log(1e-6/C) = -15.6 per empty class),
+  "onehot_to_weights" (the authors' F.kl_div(log w, onehot) averaged over the C components:
+  -(1/C) log w_winner up to the screening) or "none".
 KL for Gaussian latents: beta * KL(q || p), beta = 0.001. Everything is averaged over the batch.
 """
 
@@ -112,6 +116,29 @@ def gaussian_losses(
     return {"rec": cfg.loss.rec_weight * rec, "kl": cfg.loss.beta * kl, "kl_raw": kl.detach()}
 
 
+ONEHOT_TERMS = ("weights_to_onehot", "onehot_to_weights", "none")
+SCREEN_EPS = 1e-6
+
+
+def onehot_term(kind: str, log_w: torch.Tensor, winner: torch.Tensor) -> torch.Tensor:
+    """(B,) the GMM loss term that trains the posterior weights toward the winner (module docstring).
+
+    log_w (B, C) posterior log weights (normalised), winner (B,) long.
+    """
+    if kind not in ONEHOT_TERMS:
+        raise ValueError(f"loss.gmm_onehot_kl must be one of {ONEHOT_TERMS}; got {kind!r}")
+    C = log_w.shape[-1]
+    if kind == "none":
+        return torch.zeros_like(log_w[:, 0])
+    onehot = torch.nn.functional.one_hot(winner, C).to(log_w.dtype)
+    log_target = torch.log(onehot + SCREEN_EPS * (1.0 / C - onehot))
+    w = log_w.exp()
+    log_w_screened = torch.log(w + SCREEN_EPS * (1.0 / C - w))
+    if kind == "weights_to_onehot":
+        return categorical_kl(log_w_screened, log_target)
+    return categorical_kl(log_target, log_w_screened) / C
+
+
 def gmm_losses(
     cfg: ModelConfig, out: TrainOutputs, gt: torch.Tensor, mask: torch.Tensor
 ) -> dict[str, torch.Tensor]:
@@ -127,16 +154,14 @@ def gmm_losses(
     step = gaussian_nll_2d(mu_w - gt, cov_w)  # (B, T)
     maskf = mask.to(gt.dtype)
     nll = (step * maskf).sum(-1) / maskf.sum(-1).clamp_min(1.0)
-    eps = 1e-6
-    onehot = torch.nn.functional.one_hot(winner, C).to(gt.dtype)
-    log_target = torch.log(onehot + eps * (1.0 / C - onehot))
-    w = out.posterior.log_w.exp()
-    log_w_screened = torch.log(w + eps * (1.0 / C - w))
-    kl_onehot = categorical_kl(log_w_screened, log_target)
+    kl_onehot = onehot_term(cfg.loss.gmm_onehot_kl, out.posterior.log_w, winner)
     post, prior = out.posterior, out.prior
+    if cfg.loss.gmm_component_kl not in ("all", "winner"):
+        raise ValueError(f"loss.gmm_component_kl must be 'all' or 'winner'; got {cfg.loss.gmm_component_kl!r}")
     kl_terms = gmm_kl_terms(
         post.log_w, post.mu, post.logvar, prior.log_w, prior.mu, prior.logvar,
         winner if cfg.loss.gmm_component_kl == "winner" else None,
+        detach_posterior_weights=bool(cfg.loss.gmm_weight_kl_detach),
     )
     rec = cfg.loss.rec_weight * nll + kl_onehot
     kl = cfg.loss.beta * kl_terms["kl_component"] + kl_terms["kl_weights"]

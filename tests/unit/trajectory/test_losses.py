@@ -148,3 +148,74 @@ def test_cluster_wta_gradient_by_hand():
     assert torch.allclose(wide.grad[0, 0, :3], ref.grad, rtol=1e-4, atol=1e-6)
     assert torch.all(wide.grad[0, 0, 3] == 0)
     assert torch.isfinite(wide.grad).all()
+
+
+def _gmm_case(post_logw=None, prior_logw=None):
+    """Two components, component 0 exact (the winner); posterior means 0 and (1, 0), prior means 0, unit variances:
+    KL(post_0 || prior_0) = 0, KL(post_1 || prior_1) = 0.5."""
+    T, C, K, D = 30, 2, 4, 2
+    xy = torch.zeros(1, C, K, T, 2)
+    xy[0, 1] += 5.0
+    mu = torch.zeros(1, C, D)
+    mu[0, 1, 0] = 1.0
+    lw_q = torch.log(torch.tensor([[0.5, 0.5]])) if post_logw is None else post_logw
+    lw_p = torch.log(torch.tensor([[0.8, 0.2]])) if prior_logw is None else prior_logw
+    post = LatentDist(mu, torch.zeros(1, C, D), lw_q)
+    prior = LatentDist(torch.zeros(1, C, D), torch.zeros(1, C, D), lw_p)
+    out = TrainOutputs(post, prior, torch.zeros(1, C, K, D), xy)
+    return out, torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool)
+
+
+def test_gmm_loss_variants_by_hand():
+    """issue 9, 3.6: component KL over all components or the winner only; the one-hot term's direction or none."""
+    from dataclasses import replace
+
+    from model.trajectory.losses import gmm_losses
+
+    base = get_variant("gmm_cuae")
+    w, wp = np.array([0.5, 0.5]), np.array([0.8, 0.2])
+    kl_w = float((w * np.log(w / wp)).sum())
+    target = np.array([1 - 1e-6 + 1e-6 / 2, 1e-6 / 2])
+    expected_onehot = {
+        "weights_to_onehot": float((w * np.log(w / target)).sum()),
+        "onehot_to_weights": float((target * np.log(target / w)).sum()) / 2,
+        "none": 0.0,
+    }
+    for comp, kl_c in (("all", 0.5), ("winner", 0.0)):
+        for kind, onehot in expected_onehot.items():
+            cfg = base.replace(loss=replace(base.loss, gmm_component_kl=comp, gmm_onehot_kl=kind))
+            out, gt, mask = _gmm_case()
+            terms = gmm_losses(cfg, out, gt, mask)
+            assert math.isclose(float(terms["kl"]), cfg.loss.beta * kl_c + kl_w, rel_tol=1e-5), (comp, kind)
+            assert math.isclose(float(terms["kl_onehot"]), onehot, rel_tol=1e-4, abs_tol=1e-9), (comp, kind)
+            nll = float(terms["nll_winner"])
+            assert math.isclose(float(terms["rec"]), cfg.loss.rec_weight * nll + onehot, rel_tol=1e-4)
+    # the authors' term is about -(1/C) log w_winner = log(2) / 2 here; today's default is about 6.6 nats
+    assert abs(expected_onehot["onehot_to_weights"] - math.log(2) / 2) < 1e-4
+    bad = base.replace(loss=replace(base.loss, gmm_onehot_kl="reverse"))
+    out, gt, mask = _gmm_case()
+    try:
+        gmm_losses(bad, out, gt, mask)
+        raise AssertionError("an unknown gmm_onehot_kl must raise")
+    except ValueError as exc:
+        assert "gmm_onehot_kl" in str(exc)
+
+
+def test_gmm_weight_kl_detach_stops_the_posterior_weight_gradient():
+    from dataclasses import replace
+
+    from model.trajectory.losses import gmm_losses
+
+    base = get_variant("gmm_cuae")
+    assert base.loss.gmm_weight_kl_detach is False and base.loss.gmm_onehot_kl == "weights_to_onehot"
+    for detach in (False, True):
+        cfg = base.replace(loss=replace(base.loss, gmm_weight_kl_detach=detach, gmm_component_kl="winner"))
+        lw_q = torch.log(torch.tensor([[0.5, 0.5]])).requires_grad_(True)
+        lw_p = torch.log(torch.tensor([[0.8, 0.2]])).requires_grad_(True)
+        out, gt, mask = _gmm_case(lw_q, lw_p)
+        g_q, g_p = torch.autograd.grad(gmm_losses(cfg, out, gt, mask)["kl"].sum(), [lw_q, lw_p], allow_unused=True)
+        assert g_p is not None and float(g_p.abs().sum()) > 0  # the prior weights always learn
+        if detach:
+            assert g_q is None or float(g_q.abs().sum()) == 0.0
+        else:
+            assert float(g_q.abs().sum()) > 0
