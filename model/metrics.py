@@ -14,6 +14,12 @@ Conventions (reference implementation section 5, data.md):
     `winner="min_dist"` picks the closest mode at that step, `winner="min_nll"` the authors' min over modes of the NLL.
   mixture_nll: the true mixture NLL -log sum_m p_m N(gt_t; mu_m,t, Sigma_m,t) (log-sum-exp).
   mixture_nll_weighted_average: the authors' sum_m p_m NLL_m (their CXP "mixture NLL"), kept as an option.
+Mode-weight calibration (the weights a planner reads as probabilities): a mode's probability is read as the
+probability that it is the WINNER, the min-ADE mode (one winner per case, so the weights are a categorical forecast
+over M classes and sum to 1 like the outcome does; the same winner as the winner-NLL). `top_mode_terms`: the top
+mode's probability, whether the top mode is the winner ("hit") and the multi-class Brier score sum_m (p_m - 1[m is
+the winner])^2. `top_mode_ece`: sum over 10 equal-width bins of p_top of (bin share) |mean p_top - hit rate|.
+Uniform weights (every mode 1/M, or M = 1) carry no probability: callers report these metrics as n/a (None).
 Masks are optional: `mask` (B, T) bool marks valid ground-truth steps (all valid when None).
 """
 
@@ -21,6 +27,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from model.distributions import gaussian_nll_2d
@@ -207,6 +214,60 @@ def mixture_nll_weighted_average(
     nll = step_nll(pred, cov, gt, step_idx)
     w = _log_prob(prob, pred).exp()
     return torch.where(w > 0, w * nll, torch.zeros_like(nll)).sum(-1)
+
+
+def mode_winner(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """(B,) index of the winner mode: the min-ADE mode (module docstring)."""
+    return ade(pred, gt, mask).argmin(-1)
+
+
+def uniform_weights(prob: torch.Tensor, atol: float = 1e-6) -> torch.Tensor:
+    """(B,) True where a row's weights are all equal (they say nothing about which mode wins; M = 1 included)."""
+    return (prob.amax(-1) - prob.amin(-1)) <= atol * prob.sum(-1).abs().clamp_min(1e-30)
+
+
+def top_mode_terms(
+    pred: torch.Tensor, prob: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None
+) -> dict[str, torch.Tensor]:
+    """Per-sample (B,) top-mode probability, top-mode hit (1.0 if the most probable mode is the winner; ties go to
+    the lowest index), Brier score and the uniform-weights flag. prob (B, M) is renormalised over finite modes."""
+    p = _log_prob(prob, pred).exp()
+    winner = mode_winner(pred, gt, mask)
+    onehot = torch.nn.functional.one_hot(winner, p.shape[1]).to(p.dtype)
+    top = p.argmax(-1)
+    return {
+        "top_prob": p.gather(1, top[:, None])[:, 0],
+        "top_hit": (top == winner).to(p.dtype),
+        "brier": ((p - onehot) ** 2).sum(-1),
+        "uniform": uniform_weights(prob).to(p.dtype),
+    }
+
+
+def calibration_bins(p: np.ndarray, hit: np.ndarray, bins: int = 10) -> dict[str, list]:
+    """Equal-width bins of p in [0, 1]: edges, count, mean p and hit rate per bin (None for empty bins)."""
+    if bins < 1:
+        raise ValueError(f"bins must be >= 1; got {bins}")
+    p, hit = np.asarray(p, dtype=np.float64), np.asarray(hit, dtype=np.float64)
+    if p.shape != hit.shape:
+        raise ValueError(f"p and hit must have one shape; got {p.shape} and {hit.shape}")
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.clip(np.digitize(p, edges[1:-1]), 0, bins - 1)
+    count, mean_p, rate = [], [], []
+    for b in range(bins):
+        sel = which == b
+        count.append(int(sel.sum()))
+        mean_p.append(float(p[sel].mean()) if sel.any() else None)
+        rate.append(float(hit[sel].mean()) if sel.any() else None)
+    return {"edges": [float(e) for e in edges], "count": count, "mean_p": mean_p, "hit_rate": rate}
+
+
+def top_mode_ece(p: np.ndarray, hit: np.ndarray, bins: int = 10) -> float | None:
+    """Expected calibration error of the top mode: sum over bins of (share) |mean p - hit rate|; None if empty."""
+    b = calibration_bins(p, hit, bins)
+    n = sum(b["count"])
+    if n == 0:
+        return None
+    return float(sum(c / n * abs(m - r) for c, m, r in zip(b["count"], b["mean_p"], b["hit_rate"]) if c))
 
 
 def trajectory_metrics(

@@ -24,6 +24,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", help="results JSON path")
+    parser.add_argument("--reliability-png", help="top-mode reliability diagram PNG (default: beside the results "
+                        "JSON as <name>_reliability.png)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--quick", action="store_true", help="evaluate 256 samples")
     parser.add_argument("--no-progress", action="store_true")
@@ -63,15 +65,17 @@ def run(args: argparse.Namespace) -> int:
     default_cache = Path(args.bundle).parent / "cache" if args.bundle else Path("runs/eval_cache")
     ds = open_split(cache_path(args, default_cache), args.split)
     max_samples = args.max_samples or (256 if args.quick else None)
+    out = Path(args.out) if args.out else (Path(args.bundle) / f"eval_{args.split}.json" if args.bundle else None)
+    png = args.reliability_png or (str(out.with_name(out.stem + "_reliability.png")) if out is not None else None)
     try:
         result = evaluate_predictor(predictor, ds, max_samples=max_samples, batch_size=args.batch_size,
-                                    seed=args.seed, progress=not args.no_progress, scenarios=ds.scenarios)
+                                    seed=args.seed, progress=not args.no_progress, scenarios=ds.scenarios,
+                                    reliability_png=png, title=f"{label} ({args.split})")
     except ValueError as exc:
         raise UsageError(f"evaluation of {label}: {exc}") from None
     result["model"] = predictor.info
     result["split"] = args.split
     print(format_report(result, f"{label} on {args.split} ({result['count']} samples)"), flush=True)
-    out = Path(args.out) if args.out else (Path(args.bundle) / f"eval_{args.split}.json" if args.bundle else None)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(result, indent=2, sort_keys=True, default=float))

@@ -2,9 +2,12 @@
 
 Per sample: minADE_M, minFDE_M, the INTERPRET miss rate, mixture-NLL and winner-NLL at 1 s, 2 s, 3 s
 (model.metrics.trajectory_metrics; winner = the min-ADE mode), on the prior path. Reported as the mean over
-samples, overall and per scenario. Mode-weight calibration (the planner needs probabilities): with the
-winner as the "correct" mode, the mean probability given to the winner, the top-1 accuracy (the most likely mode is
-the winner), the multi-class Brier score and the expected calibration error over 10 probability bins.
+samples, overall and per scenario. Mode-weight calibration (the planner needs probabilities; model.metrics): with the
+winner (min-ADE mode) as the "correct" mode, the mean probability given to the winner, the top-1 accuracy (the most
+likely mode is the winner), the multi-class Brier score, the all-modes ECE ("ece": every (p_m, 1[m wins]) pair) and
+the top-mode ECE ("ece_top": the top mode's probability against its hit rate), over 10 probability bins. A row whose
+weights are uniform on every sample (raw samples, M = 1 baselines) gets None ("n/a") for these: its ECE would be 0 by
+construction. `result["calibration"]` holds the reliability bins; `reliability_png` draws them.
 Ground-truth yaw and speed for the miss threshold: at the last VALID future step (model.metrics.last_valid_state).
 """
 
@@ -12,13 +15,21 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import torch
 
 from model.data.batch import TrajectoryBatch
-from model.metrics import ade, last_valid_state, trajectory_metrics
+from model.metrics import (
+    calibration_bins,
+    last_valid_state,
+    mode_winner,
+    top_mode_ece,
+    top_mode_terms,
+    trajectory_metrics,
+)
 from model.types import ModePrediction
 
 
@@ -39,15 +50,23 @@ def eval_indices(n_total: int, max_samples: int | None, seed: int = 0) -> np.nda
     return np.sort(np.random.default_rng(seed).choice(n_total, size=max_samples, replace=False))
 
 
+CALIBRATION_KEYS = ("winner_prob", "top1_is_winner", "brier", "ece", "ece_top")
+
+
 def calibration_terms(pred: ModePrediction, batch: TrajectoryBatch) -> dict[str, torch.Tensor]:
-    """Per-sample winner probability, top-1 hit and Brier score; plus (p, hit) pairs for the ECE."""
-    winner = ade(pred.xy, batch.fut_xy, batch.fut_mask).argmin(-1)  # (B,)
-    prob = pred.prob / pred.prob.sum(-1, keepdim=True)
+    """Per-sample winner probability, top-1 hit, Brier score, top-mode probability and the uniform flag; plus the
+    (p, hit) pairs of every mode for the all-modes ECE (keys starting with "_" are not averaged)."""
+    xy, gt, mask = pred.xy.double(), batch.fut_xy.double(), batch.fut_mask
+    winner = mode_winner(xy, gt, mask)  # (B,)
+    top = top_mode_terms(xy, pred.prob.double(), gt, mask)
+    prob = pred.prob.double() / pred.prob.double().sum(-1, keepdim=True)
     onehot = torch.nn.functional.one_hot(winner, prob.shape[1]).to(prob.dtype)
     return {
         "winner_prob": prob.gather(1, winner[:, None])[:, 0],
-        "top1_is_winner": (prob.argmax(-1) == winner).to(prob.dtype),
-        "brier": ((prob - onehot) ** 2).sum(-1),
+        "top1_is_winner": top["top_hit"],
+        "brier": top["brier"],
+        "_top_prob": top["top_prob"],
+        "_uniform": top["uniform"],
         "_p": prob.flatten(),
         "_hit": onehot.flatten(),
     }
@@ -87,8 +106,13 @@ def evaluate_predictor(
     dt_s: float = 0.1,
     progress: bool = False,
     scenarios: np.ndarray | None = None,
+    reliability_png: str | Path | None = None,
+    title: str = "",
 ) -> dict[str, Any]:
-    """Metrics overall and per scenario (means over samples) plus calibration and timing."""
+    """Metrics overall and per scenario (means over samples) plus calibration and timing.
+
+    reliability_png: where to draw the top-mode reliability diagram of this row (model.viz.reliability), or None.
+    """
     idx = eval_indices(len(ds), max_samples, seed)
     columns: dict[str, list[np.ndarray]] = {}
     names: list[str] = []
@@ -115,24 +139,47 @@ def evaluate_predictor(
     wall = time.perf_counter() - t0
     data = {k: np.concatenate(v) for k, v in columns.items()}
     p, hit = data.pop("_p", np.zeros(0)), data.pop("_hit", np.zeros(0))
+    top_p, uniform = data.pop("_top_prob", np.zeros(0)), data.pop("_uniform", np.zeros(0))
+    top_hit = data["top1_is_winner"] if "top1_is_winner" in data else np.zeros(0)
+    weighted = not bool(np.all(uniform > 0.5))  # the row's weights carry information on some sample
     names_arr = np.asarray(names)
-    overall = {k: float(np.mean(v)) for k, v in data.items()}
+    overall: dict[str, Any] = {k: float(np.mean(v)) for k, v in data.items()}
     overall["ece"] = expected_calibration_error(p, hit)
+    overall["ece_top"] = top_mode_ece(top_p, top_hit)
     per_scenario = {}
     for sc in sorted(set(names)):
         sel = names_arr == sc
-        per_scenario[sc] = {"count": int(sel.sum()), **{k: float(np.mean(v[sel])) for k, v in data.items()}}
+        vals: dict[str, Any] = {k: float(np.mean(v[sel])) for k, v in data.items()}
+        vals["ece_top"] = top_mode_ece(top_p[sel], top_hit[sel])
+        per_scenario[sc] = {"count": int(sel.sum()), **vals}
+    if not weighted:
+        for scope in (overall, *per_scenario.values()):
+            scope.update({k: None for k in CALIBRATION_KEYS if k in scope})
+    bins = calibration_bins(top_p, top_hit)
+    calibration = {"weighted": weighted, "hit": "the top mode is the min-ADE mode", "top_mode_bins": bins,
+                   "uniform_share": float(np.mean(uniform)) if uniform.size else None}
+    if reliability_png is not None:
+        from model.viz.reliability import plot_reliability
+
+        calibration["reliability_png"] = str(plot_reliability(bins, reliability_png, title=title,
+                                                              ece=overall["ece_top"], weighted=weighted))
     return {
         "count": int(len(idx)),
         "overall": overall,
         "per_scenario": per_scenario,
+        "calibration": calibration,
         "predict_s": wall,
         "samples_per_s": len(idx) / wall if wall > 0 else math.nan,
     }
 
 
 METRIC_ORDER = ("minADE", "minFDE", "miss", "nll_mix_1s", "nll_mix_2s", "nll_mix_3s", "nll_win_1s", "nll_win_2s",
-                "nll_win_3s", "winner_prob", "top1_is_winner", "brier", "ece")
+                "nll_win_3s", "nll_cxp_mix_1s", "nll_cxp_mix_2s", "nll_cxp_mix_3s", "winner_prob", "top1_is_winner",
+                "brier", "ece", "ece_top")
+
+
+def _cell(v: Any) -> str:
+    return f"{'n/a':>14}" if v is None else f"{v:>14.4f}"
 
 
 def format_report(result: dict[str, Any], title: str) -> str:
@@ -140,7 +187,7 @@ def format_report(result: dict[str, Any], title: str) -> str:
     keys = [k for k in METRIC_ORDER if k in result["overall"]]
     head = f"{'scope':<28}{'n':>7}" + "".join(f"{k[:13]:>14}" for k in keys)
     lines = [title, head]
-    lines.append(f"{'overall':<28}{result['count']:>7}" + "".join(f"{result['overall'][k]:>14.4f}" for k in keys))
+    lines.append(f"{'overall':<28}{result['count']:>7}" + "".join(_cell(result["overall"][k]) for k in keys))
     for sc, vals in result["per_scenario"].items():
-        lines.append(f"{sc[:27]:<28}{vals['count']:>7}" + "".join(f"{vals.get(k, math.nan):>14.4f}" for k in keys))
+        lines.append(f"{sc[:27]:<28}{vals['count']:>7}" + "".join(_cell(vals.get(k, math.nan)) for k in keys))
     return "\n".join(lines)

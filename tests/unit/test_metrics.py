@@ -148,3 +148,36 @@ def test_bad_shapes_raise() -> None:
     with pytest.raises(ValueError, match="prob"):
         cov = torch.eye(2).expand(1, 2, T, 2, 2)
         mixture_nll(torch.zeros(1, 2, T, 2), cov, torch.ones(1, 3), torch.zeros(1, T, 2), 9)
+
+
+def test_top_mode_terms_by_hand() -> None:
+    from model.metrics import top_mode_terms
+
+    gt = _straight().unsqueeze(0).repeat(2, 1, 1)
+    pred = torch.stack([gt + 3.0, gt, gt + 1.0], 1)  # mode 1 is the min-ADE winner in both rows
+    prob = torch.tensor([[0.2, 0.5, 0.3], [0.6, 0.3, 0.1]], dtype=torch.float64)
+    t = top_mode_terms(pred, prob, gt)
+    assert torch.allclose(t["top_prob"], torch.tensor([0.5, 0.6], dtype=torch.float64))
+    assert t["top_hit"].tolist() == [1.0, 0.0]
+    brier = [0.04 + 0.25 + 0.09, 0.36 + 0.49 + 0.01]
+    assert torch.allclose(t["brier"], torch.tensor(brier, dtype=torch.float64))
+    assert t["uniform"].tolist() == [0.0, 0.0]
+    flat = torch.full((2, 3), 1 / 3, dtype=torch.float64)
+    assert top_mode_terms(pred, flat, gt)["uniform"].tolist() == [1.0, 1.0]
+
+
+def test_top_mode_ece_and_bins_by_hand() -> None:
+    import numpy as np
+
+    from model.metrics import calibration_bins, top_mode_ece
+
+    p = np.array([0.95, 0.95, 0.95, 0.95, 0.55, 0.55])
+    hit = np.array([1.0, 1.0, 1.0, 0.0, 1.0, 0.0])
+    # bin [0.9, 1]: 4/6 of the cases, |0.95 - 0.75| = 0.2; bin [0.5, 0.6): 2/6, |0.55 - 0.5| = 0.05
+    assert math.isclose(top_mode_ece(p, hit), 4 / 6 * 0.2 + 2 / 6 * 0.05, rel_tol=1e-12)
+    b = calibration_bins(p, hit)
+    assert b["count"][9] == 4 and b["count"][5] == 2 and sum(b["count"]) == 6
+    assert b["hit_rate"][9] == 0.75 and b["mean_p"][0] is None
+    assert top_mode_ece(np.zeros(0), np.zeros(0)) is None
+    # perfectly calibrated: p 0.25 with 1 hit in 4
+    assert top_mode_ece(np.full(4, 0.25), np.array([1.0, 0, 0, 0])) == 0.0

@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from model.trajectory.baselines import ConstantVelocityPredictor
-from model.trajectory.evaluate import calibration_terms, evaluate_predictor, expected_calibration_error
+from model.trajectory.evaluate import calibration_terms, evaluate_predictor, expected_calibration_error, format_report
 from model.trajectory.synthetic import synthetic_batch
 from model.types import ModePrediction
 
@@ -33,7 +33,9 @@ def test_constant_velocity_is_exact_on_straight_constant_speed_tracks():
     assert res["overall"]["minADE"] < 1e-4 and res["overall"]["miss"] == 0.0
     # NLL of a zero error under sigma(1 s) = 0.2 + 0.8 = 1 m: log(2 pi)
     assert math.isclose(res["overall"]["nll_mix_1s"], math.log(2 * math.pi), rel_tol=1e-5)
-    assert res["overall"]["winner_prob"] == 1.0 and res["count"] == 4
+    # one mode: the weights say nothing, so the calibration metrics are n/a (None), not a trivial 1.0 or 0
+    assert res["overall"]["winner_prob"] is None and res["overall"]["ece_top"] is None and res["count"] == 4
+    assert res["calibration"]["weighted"] is False
 
 
 def test_calibration_terms_by_hand():
@@ -60,3 +62,37 @@ def test_per_scenario_breakdown_counts():
     res = evaluate_predictor(ConstantVelocityPredictor(), _DS(b), max_samples=8)
     assert res["count"] == 8
     assert sum(v["count"] for v in res["per_scenario"].values()) == 8
+
+
+class _FixedWeights:
+    """Three modes around the ground truth; the closest mode gets weight `w_best` (calibration hand case)."""
+
+    def __init__(self, w_best, uniform=False):
+        self.w_best, self.uniform = w_best, uniform
+
+    def predict(self, batch):
+        gt = batch.fut_xy
+        B = gt.shape[0]
+        xy = torch.stack([gt + 0.1, gt + 2.0, gt - 3.0], 1)
+        prob = torch.tensor([self.w_best, (1 - self.w_best) / 2, (1 - self.w_best) / 2]).expand(B, 3)
+        if self.uniform:
+            prob = torch.full((B, 3), 1 / 3)
+        cov = torch.eye(2).expand(B, 3, gt.shape[1], 2, 2)
+        return ModePrediction(xy, torch.zeros(B, 3, gt.shape[1]), cov, prob.contiguous())
+
+
+def test_top_mode_calibration_and_reliability_png(tmp_path):
+    b = synthetic_batch(8, torch.Generator().manual_seed(3), SMALL)
+    png = tmp_path / "rel" / "row.png"
+    res = evaluate_predictor(_FixedWeights(0.7), _DS(b), reliability_png=png, title="fixed")
+    # the top mode (0.7) always wins: ECE(top) = |0.7 - 1| = 0.3, Brier = 0.09 + 2 * 0.15^2
+    assert math.isclose(res["overall"]["ece_top"], 0.3, rel_tol=1e-6)
+    assert math.isclose(res["overall"]["brier"], 0.09 + 2 * 0.0225, rel_tol=1e-5)
+    assert res["overall"]["top1_is_winner"] == 1.0
+    assert max(res["calibration"]["top_mode_bins"]["count"]) == 8  # one bin (0.7 sits on an edge)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    uni = evaluate_predictor(_FixedWeights(0.7, uniform=True), _DS(b), reliability_png=tmp_path / "u.png")
+    for k in ("brier", "ece", "ece_top", "winner_prob", "top1_is_winner"):
+        assert uni["overall"][k] is None
+    assert (tmp_path / "u.png").is_file() and uni["calibration"]["weighted"] is False
+    assert "n/a" in format_report(uni, "uniform")
