@@ -43,7 +43,8 @@ class SamplingConfig:
     method: str = "random"  # "random" (CVAE) | "sigma" (CUAE)
     num_samples: int = 6  # K (per component for GMM)
     train_heuristic: str = "all"  # sigma selection in training (model.sampling heuristics)
-    infer_heuristic: str = "all"  # sigma selection at inference: deterministic ("all" or top-variance pairs)
+    infer_heuristic: str = "all"  # sigma selection at inference: "all", top-variance pairs, or a random heuristic
+    #   (e.g. "random_pairs" = the authors' rule, as in training) drawn per sample from its hash seed
     sigma_lambda: float = 0.0  # UT lambda: 0 in the paper, 1e-3 in the authors' code
 
 

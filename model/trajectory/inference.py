@@ -1,7 +1,9 @@
 """From a trained CVAE to M weighted modes with per-step covariances (`ModePrediction`), per inference method.
 
 Latents at inference are deterministic functions of each sample's own inputs, never of the batch:
-- sigma-point variants use a deterministic selection (`sampling.infer_heuristic`: all points or top-variance pairs);
+- sigma-point variants use `sampling.infer_heuristic`: "all" points or top-variance pairs (deterministic), or a
+  random heuristic (e.g. "random_pairs", the authors' rule at inference, the same as in training), whose axes are
+  drawn from a generator seeded per sample (`sample_seeds`, salt SIGMA_SALT): a function of the sample alone;
 - random variants (and CXP draws) use a torch.Generator seeded per sample from a hash of that sample's target
   arrays (`sample_seeds`), so a target alone or inside any batch gets the same draws.
 
@@ -58,11 +60,28 @@ def per_sample_normal(seeds: list[int], shape: tuple[int, ...], like: torch.Tens
     return torch.stack(rows).to(device=like.device, dtype=like.dtype)
 
 
+SIGMA_SALT = 0x51C3A  # xor-ed into the per-sample seeds of a random sigma-point selection at inference
+RANDOM_HEURISTICS = ("random_pairs", "mean_random_pairs", "random")
+
+
+def infer_sigma(cfg: ModelConfig, dist: LatentDist, seeds: list[int]) -> torch.Tensor:
+    """Sigma points (B, C, K, D) with `sampling.infer_heuristic`; a random heuristic draws per sample from its seed."""
+    s = cfg.sampling
+    if s.infer_heuristic not in RANDOM_HEURISTICS:
+        return sample_sigma(dist.mu, dist.std, s.num_samples, s.infer_heuristic, s.sigma_lambda)
+    rows = [
+        sample_sigma(dist.mu[b : b + 1], dist.std[b : b + 1], s.num_samples, s.infer_heuristic, s.sigma_lambda,
+                     torch.Generator().manual_seed(seed ^ SIGMA_SALT))
+        for b, seed in enumerate(seeds)
+    ]
+    return torch.cat(rows)
+
+
 def infer_latents(cfg: ModelConfig, dist: LatentDist, seeds: list[int]) -> torch.Tensor:
     """Deterministic per-sample latents (B, C, K, D) for the inference path."""
     s = cfg.sampling
     if s.method == "sigma":
-        return sample_sigma(dist.mu, dist.std, s.num_samples, s.infer_heuristic, s.sigma_lambda)
+        return infer_sigma(cfg, dist, seeds)
     B, C, D = dist.mu.shape
     eps = per_sample_normal(seeds, (C, s.num_samples, D), dist.mu)  # (B, C, K, D)
     return dist.mu[:, :, None] + eps * dist.std[:, :, None]

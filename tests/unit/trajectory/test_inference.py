@@ -97,3 +97,41 @@ def test_history_length_mismatch_is_refused():
                                                                            max_segments=4))
     with pytest.raises(ValueError, match="history_frames=10"):
         _predictor("tiny").predict(b)
+
+
+def _cuae_k6(train: str, infer: str):
+    """A tiny CUAE K=6 (pairs without the mean) with the given training / inference sigma selections."""
+    base = get_variant("tiny")
+    sampling = dataclasses.replace(base.sampling, num_samples=6, train_heuristic=train, infer_heuristic=infer)
+    cfg = base.replace(name="tiny_k6", sampling=sampling, loss=dataclasses.replace(base.loss, rec="dist"),
+                       inference=dataclasses.replace(base.inference, method="raw", num_modes=6))
+    return init_model(cfg, 0).eval()
+
+
+def test_sigma_selection_is_a_config_choice_and_deterministic_per_sample(batch):
+    """issue 9, 3.4: the inference selection may follow the training rule (the authors' random pairs, seeded per
+    sample) or be the top-variance pairs; either way a sample's points depend on that sample alone."""
+    from model.trajectory.inference import infer_latents
+
+    rand, top = _cuae_k6("random_pairs", "random_pairs"), _cuae_k6("random_pairs", "top_variance_pairs")
+    top.load_state_dict(rand.state_dict())
+    dist = rand.prior(rand.condition(batch))
+    seeds = sample_seeds(batch)
+    z_rand = infer_latents(rand.cfg, dist, seeds)[:, 0]  # (B, 6, D)
+    z_top = infer_latents(top.cfg, dist, seeds)[:, 0]
+    D = dist.mu.shape[-1]
+
+    def axes(z):  # the axis index of each +/- pair (one nonzero offset per point)
+        return (z - dist.mu[:, 0, None]).abs().argmax(-1)
+
+    std = dist.std[:, 0]
+    assert torch.equal(axes(z_top)[:, :3], std.topk(3, -1).indices)  # the three largest-variance axes
+    a = axes(z_rand)
+    assert torch.equal(a[:, :3], a[:, 3:])  # pairs on one axis, + then -
+    assert len({tuple(r.tolist()) for r in a[:, :3]}) > 1  # a random choice, not the same axes for every sample
+    assert int((a[:, :3] < D).all()) == 1
+    again = infer_latents(rand.cfg, rand.prior(rand.condition(batch.index([4, 1]))), sample_seeds(batch.index([4, 1])))
+    assert torch.allclose(again[:, 0], z_rand[[4, 1]], atol=1e-6)  # alone / reordered: the same points
+    p1, p2 = predict_modes(rand, batch), predict_modes(rand, batch)
+    assert torch.equal(p1.xy, p2.xy)
+    assert not torch.allclose(p1.xy, predict_modes(top, batch).xy)
