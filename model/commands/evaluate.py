@@ -24,6 +24,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", help="results JSON path")
+    parser.add_argument("--no-cxp-nll", action="store_true",
+                        help="skip the CXP conditional-mixture NLL (it decodes C (2D+1) trajectories per sample)")
     parser.add_argument("--reliability-png", help="top-mode reliability diagram PNG (default: beside the results "
                         "JSON as <name>_reliability.png)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -70,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = evaluate_predictor(predictor, ds, max_samples=max_samples, batch_size=args.batch_size,
                                     seed=args.seed, progress=not args.no_progress, scenarios=ds.scenarios,
-                                    reliability_png=png, title=f"{label} ({args.split})")
+                                    reliability_png=png, title=f"{label} ({args.split})",
+                                    cxp_nll=not args.no_cxp_nll)
     except ValueError as exc:
         raise UsageError(f"evaluation of {label}: {exc}") from None
     result["model"] = predictor.info

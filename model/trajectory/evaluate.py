@@ -8,6 +8,11 @@ likely mode is the winner), the multi-class Brier score, the all-modes ECE ("ece
 the top-mode ECE ("ece_top": the top mode's probability against its hit rate), over 10 probability bins. A row whose
 weights are uniform on every sample (raw samples, M = 1 baselines) gets None ("n/a") for these: its ECE would be 0 by
 construction. `result["calibration"]` holds the reliability bins; `reliability_png` draws them.
+CXP models (a predictor with `cxp_components`): beside the clusters' NLL, the NLL of the conditional mixture itself
+as the paper reports it (conditional weights and component-mean sigma trajectories, inference.cxp_component_modes):
+nll_cxp_mix_{1,2,3}s = -log sum_c w_c N(gt; mean_c, diag std_c^2) and nll_cxp_avg_{1,2,3}s = sum_c w_c NLL_c (the
+authors' weighted average). It decodes C (2D+1) trajectories per sample (3,250 for the paper's CXP); `cxp_nll=False`
+skips it.
 Ground-truth yaw and speed for the miss threshold: at the last VALID future step (model.metrics.last_valid_state).
 """
 
@@ -23,10 +28,13 @@ import torch
 
 from model.data.batch import TrajectoryBatch
 from model.metrics import (
+    NLL_STEPS,
     calibration_bins,
     last_valid_state,
     mode_winner,
     top_mode_ece,
+    mixture_nll,
+    mixture_nll_weighted_average,
     top_mode_terms,
     trajectory_metrics,
 )
@@ -96,6 +104,17 @@ def _per_sample(pred: ModePrediction, batch: TrajectoryBatch, dt_s: float) -> di
     return out
 
 
+def cxp_mixture_nll(components: ModePrediction, batch: TrajectoryBatch) -> dict[str, torch.Tensor]:
+    """Per-sample (B,) NLL of the CXP conditional mixture at 1/2/3 s: true mixture and the authors' average."""
+    xy, cov, prob, gt = components.xy.float(), components.cov.float(), components.prob.float(), batch.fut_xy
+    out = {}
+    for name, idx in NLL_STEPS.items():
+        if idx < xy.shape[2]:
+            out[f"nll_cxp_mix_{name}"] = mixture_nll(xy, cov, prob, gt, idx)
+            out[f"nll_cxp_avg_{name}"] = mixture_nll_weighted_average(xy, cov, prob, gt, idx)
+    return out
+
+
 def evaluate_predictor(
     predictor: Predictor,
     ds: Dataset,
@@ -108,6 +127,7 @@ def evaluate_predictor(
     scenarios: np.ndarray | None = None,
     reliability_png: str | Path | None = None,
     title: str = "",
+    cxp_nll: bool = True,
 ) -> dict[str, Any]:
     """Metrics overall and per scenario (means over samples) plus calibration and timing.
 
@@ -126,7 +146,11 @@ def evaluate_predictor(
         rows = idx[start : start + batch_size]
         batch = ds.get_batch(rows)
         pred = predictor.predict(batch)
-        for k, v in _per_sample(pred.to("cpu"), batch, dt_s).items():
+        terms = _per_sample(pred.to("cpu"), batch, dt_s)
+        comps = predictor.cxp_components(batch) if cxp_nll and hasattr(predictor, "cxp_components") else None
+        if comps is not None:
+            terms.update(cxp_mixture_nll(comps.to("cpu"), batch))
+        for k, v in terms.items():
             columns.setdefault(k, []).append(v.detach().cpu().double().numpy())
         if scenarios is not None:
             names += [str(s) for s in scenarios[rows]]
@@ -174,7 +198,8 @@ def evaluate_predictor(
 
 
 METRIC_ORDER = ("minADE", "minFDE", "miss", "nll_mix_1s", "nll_mix_2s", "nll_mix_3s", "nll_win_1s", "nll_win_2s",
-                "nll_win_3s", "nll_cxp_mix_1s", "nll_cxp_mix_2s", "nll_cxp_mix_3s", "winner_prob", "top1_is_winner",
+                "nll_win_3s", "nll_cxp_mix_1s", "nll_cxp_mix_2s", "nll_cxp_mix_3s", "nll_cxp_avg_1s",
+                "nll_cxp_avg_2s", "nll_cxp_avg_3s", "winner_prob", "top1_is_winner",
                 "brier", "ece", "ece_top")
 
 

@@ -146,15 +146,61 @@ def _gmm_modes(cfg: ModelConfig, xy: torch.Tensor, dist: LatentDist) -> ModePred
     return ModePrediction(centroid, _mode_yaw(centroid), cov, dist.log_w.exp(), method="gmm")
 
 
-def _cxp_latents(cfg: ModelConfig, dist: LatentDist, mixture, seeds: list[int]) -> torch.Tensor:
+def _cxp_conditional(cfg: ModelConfig, dist: LatentDist, mixture, seeds: list[int]):
+    """The joint mixture conditioned on the chosen prior point (B batch): a GaussianMixture (B, C, D), float64."""
     from model.expost import condition_gmm, select_condition_point
 
     prior_pts = quantize(infer_latents(cfg, dist, seeds)[:, 0], LATENT_QUANTUM)  # (B, K, D)
     points = prior_pts.to(mixture.means.dtype)
     cut = select_condition_point(mixture, points, mode=cfg.inference.cxp_cut)  # (B, D)
-    conditional = condition_gmm(mixture, cut, cond_dims="last")
+    return condition_gmm(mixture, cut, cond_dims="last")
+
+
+def _cxp_latents(cfg: ModelConfig, dist: LatentDist, mixture, seeds: list[int]) -> torch.Tensor:
+    conditional = _cxp_conditional(cfg, dist, mixture, seeds)
     z = sample_conditional(conditional, [s ^ 0x5A5A5A5A for s in seeds], cfg.inference.cxp_samples)
     return z.to(device=dist.mu.device, dtype=dist.mu.dtype)
+
+
+@torch.no_grad()
+def cxp_component_modes(
+    model: TrajectoryCVAE, batch: TrajectoryBatch, mixture, components_per_chunk: int = 8
+) -> ModePrediction:
+    """The conditional mixture as C weighted modes, for its mixture-NLL (paper Sec. IV: "via the conditional mixture
+    weights and component mean sigma trajectories"; reference section 3, NLL approximation).
+
+    Per conditional component c: its 2D+1 sigma points (conditional mean, Cholesky factor of the conditional
+    covariance, `sampling.sigma_lambda`) are decoded; the mode is their mean trajectory, its covariance the diagonal
+    of the per-step, per-axis unbiased std (as the authors) clamped to `loss.std_clamp_m`; its weight the
+    conditional weight w_c|z. Deterministic (no random draw). Decodes C (2D+1) trajectories per sample, in chunks of
+    `components_per_chunk` components.
+    """
+    from model.sampling import sigma_points
+
+    cfg = model.cfg
+    if cfg.inference.method != "cxp" or mixture is None:
+        raise ValueError(f"model {cfg.name}: the CXP mixture-NLL needs a CXP model and its fitted mixture")
+    model.check_batch(batch)
+    batch = cast_batch(batch, next(model.parameters()).dtype)
+    cond = model.condition(batch)
+    dist = model.prior(cond)
+    conditional = _cxp_conditional(cfg, dist, mixture, sample_seeds(batch))
+    B, C, D = conditional.means.shape
+    pts = sigma_points(conditional.means, conditional.scale_tril, cfg.sampling.sigma_lambda)  # (B, C, 2D+1, D)
+    pts = pts.to(device=dist.mu.device, dtype=dist.mu.dtype)
+    lo, hi = cfg.loss.std_clamp_m
+    means, stds = [], []
+    for c0 in range(0, C, components_per_chunk):
+        chunk = pts[:, c0 : c0 + components_per_chunk]  # (B, c, S, D)
+        c, S = chunk.shape[1], chunk.shape[2]
+        xy, _ = model.decode(cond, chunk.reshape(B, c * S, D), batch)
+        xy = quantize(xy.view(B, c, S, *xy.shape[2:]), QUANTUM_M)  # (B, c, S, T, 2)
+        means.append(xy.mean(2))
+        stds.append(xy.std(2, unbiased=True).clamp(lo, hi))
+    mean, std = torch.cat(means, 1), torch.cat(stds, 1)  # (B, C, T, 2)
+    cov = torch.diag_embed(std.pow(2))  # (B, C, T, 2, 2)
+    prob = conditional.log_weights.exp().to(device=mean.device, dtype=mean.dtype)
+    return ModePrediction(mean, _mode_yaw(mean), cov, prob, method="cxp_components")
 
 
 @torch.no_grad()

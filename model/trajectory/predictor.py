@@ -18,7 +18,7 @@ import torch
 from model.data.batch import SampleConfig, TrajectoryBatch
 from model.trajectory.config import ModelConfig
 from model.trajectory.cvae import TrajectoryCVAE
-from model.trajectory.inference import predict_modes
+from model.trajectory.inference import cxp_component_modes, predict_modes
 from model.types import ModePrediction
 
 
@@ -69,6 +69,14 @@ class TrajectoryPredictor:
     def predict(self, batch: TrajectoryBatch) -> ModePrediction:
         """M weighted modes from the prior path (serving)."""
         return self._run(batch, "prior")
+
+    def cxp_components(self, batch: TrajectoryBatch) -> ModePrediction | None:
+        """The CXP conditional mixture as C weighted modes (for its mixture-NLL), or None for other models."""
+        if self.cfg.inference.method != "cxp" or self.mixture is None:
+            return None
+        self.model.eval()
+        out = cxp_component_modes(self.model, batch.to(self.device), self.mixture)
+        return ModePrediction(out.xy.float(), out.yaw.float(), out.cov.float(), out.prob.float(), method=out.method)
 
     def reconstruct(self, batch: TrajectoryBatch) -> ModePrediction:
         """Modes from the posterior path (the ground-truth future fut_* must be filled)."""

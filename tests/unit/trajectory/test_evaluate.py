@@ -96,3 +96,23 @@ def test_top_mode_calibration_and_reliability_png(tmp_path):
         assert uni["overall"][k] is None
     assert (tmp_path / "u.png").is_file() and uni["calibration"]["weighted"] is False
     assert "n/a" in format_report(uni, "uniform")
+
+
+def test_cxp_rows_report_the_conditional_mixture_nll_beside_the_clusters():
+    from model.expost import EMConfig, fit_gmm
+    from model.trajectory.bundle import init_model
+    from model.trajectory.config import get_variant
+    from model.trajectory.inference import latent_pairs
+    from model.trajectory.predictor import TrajectoryPredictor
+
+    b = synthetic_batch(6, torch.Generator().manual_seed(2), SMALL)
+    model = init_model(get_variant("tiny_cxp"), 0).eval()
+    gmm = fit_gmm(latent_pairs(model, b, torch.Generator().manual_seed(0)).double(), EMConfig(n_components=2,
+                  max_iter=3), torch.Generator().manual_seed(0))
+    res = evaluate_predictor(TrajectoryPredictor(model, gmm), _DS(b))
+    o = res["overall"]
+    assert {"nll_mix_3s", "nll_win_3s", "nll_cxp_mix_3s", "nll_cxp_avg_3s"} <= set(o)
+    assert o["nll_cxp_mix_3s"] <= o["nll_cxp_avg_3s"] + 1e-6 and math.isfinite(o["nll_cxp_mix_1s"])
+    skipped = evaluate_predictor(TrajectoryPredictor(model, gmm), _DS(b), cxp_nll=False)
+    assert "nll_cxp_mix_3s" not in skipped["overall"]
+    assert "nll_cxp_mix_3s" not in evaluate_predictor(ConstantVelocityPredictor(), _DS(b))["overall"]

@@ -135,3 +135,35 @@ def test_sigma_selection_is_a_config_choice_and_deterministic_per_sample(batch):
     p1, p2 = predict_modes(rand, batch), predict_modes(rand, batch)
     assert torch.equal(p1.xy, p2.xy)
     assert not torch.allclose(p1.xy, predict_modes(top, batch).xy)
+
+
+def test_cxp_component_modes_are_the_decoded_sigma_means_of_the_conditional(batch):
+    """issue 9, 3.2: the conditional mixture as C modes (weights w_c|z, component-mean sigma trajectories)."""
+    from model.expost import EMConfig, fit_gmm
+    from model.sampling import sigma_points
+    from model.trajectory.evaluate import cxp_mixture_nll
+    from model.trajectory.inference import _cxp_conditional, cast_batch, cxp_component_modes, latent_pairs
+
+    model = init_model(get_variant("tiny_cxp"), 0).eval().double()
+    b64 = cast_batch(batch, torch.float64)
+    pairs = latent_pairs(model, b64, torch.Generator().manual_seed(0))
+    gmm = fit_gmm(pairs.double(), EMConfig(n_components=3, max_iter=5), torch.Generator().manual_seed(0))
+    modes = cxp_component_modes(model, batch, gmm, components_per_chunk=2)
+    assert modes.xy.shape == (6, 3, 30, 2) and modes.cov.shape == (6, 3, 30, 2, 2)
+    again = cxp_component_modes(model, batch, gmm, components_per_chunk=3)
+    assert torch.equal(modes.xy, again.xy) and torch.equal(modes.prob, again.prob)  # deterministic, chunk-free
+    with torch.no_grad():
+        cond = model.condition(b64)
+        conditional = _cxp_conditional(model.cfg, model.prior(cond), gmm, sample_seeds(b64))
+        assert torch.allclose(modes.prob, conditional.log_weights.exp(), atol=1e-9)
+        pts = sigma_points(conditional.means[:, 1], conditional.scale_tril[:, 1])  # component 1, (B, 2D+1, D)
+        xy, _ = model.decode(cond, pts, b64)
+    assert (modes.xy[:, 1] - xy.mean(1)).abs().max() < 1e-5
+    std = xy.std(1).clamp(*model.cfg.loss.std_clamp_m)
+    assert (modes.cov[:, 1, :, 0, 0] - std[..., 0] ** 2).abs().max() < 1e-5
+    nll = cxp_mixture_nll(modes, batch)
+    assert set(nll) == {f"nll_cxp_{k}_{h}" for k in ("mix", "avg") for h in ("1s", "2s", "3s")}
+    assert bool((nll["nll_cxp_mix_3s"] <= nll["nll_cxp_avg_3s"] + 1e-5).all())  # Jensen: -log E <= E -log
+    pred = TrajectoryPredictor(model, gmm)
+    assert pred.cxp_components(batch).xy.shape == (6, 3, 30, 2)
+    assert _predictor("tiny").cxp_components(batch) is None
