@@ -19,6 +19,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-samples", type=int, help="training samples to collect pairs from (seeded subset)")
     parser.add_argument("--max-iter", type=int, default=100, help="EM iterations at most")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pairing", choices=["independent", "permutations", "index", "hungarian"],
+                        help="posterior/prior pairing (default: the bundle config's inference.cxp_pairing); stored "
+                        "in the bundle's config")
+    parser.add_argument("--permutations", type=int, help="candidates of the 'permutations' pairing (default: config)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--no-progress", action="store_true")
     add_image_flags(parser, "fit_mixture")
@@ -46,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         summary = fit_bundle_mixture(bundle, train_ds, seed=args.seed, max_samples=args.max_samples,
-                                     max_iter=args.max_iter, progress=not args.no_progress, on_iter=on_iter)
+                                     max_iter=args.max_iter, progress=not args.no_progress, on_iter=on_iter,
+                                     pairing=args.pairing, n_permutations=args.permutations)
     except (BundleError, ValueError) as exc:
         raise UsageError(f"--bundle {bundle}: {exc}") from None
     emit_json({"bundle": str(bundle), **summary})

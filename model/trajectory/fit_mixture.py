@@ -4,7 +4,8 @@ Collects [posterior; prior] latent pairs on (a subset of) the training split wit
 authors collect during the last training epoch in train mode; eval mode makes the pairs match what inference sees),
 fits a C-component full-covariance Gaussian mixture with the core EM (model.expost.fit_gmm), and rewrites the
 bundle with the mixture added. The number of pairs is capped by `inference.cxp_max_pairs` (a seeded subset of
-training samples); every sample contributes its K pairs.
+training samples); every sample contributes its K pairs, paired by `inference.cxp_pairing` (model.expost.pair_latents;
+`pairing=` / `n_permutations=` override it and are stored in the rewritten bundle's config).
 """
 
 from __future__ import annotations
@@ -52,14 +53,26 @@ def fit_bundle_mixture(
     max_iter: int = 100,
     progress: bool = False,
     on_iter: Callable[[int, float], None] | None = None,
+    pairing: str | None = None,
+    n_permutations: int | None = None,
 ) -> dict[str, Any]:
     """Fit and store the mixture of a CXP bundle; returns a summary (pairs, components, log-likelihood history)."""
-    from model.expost import EMConfig, fit_gmm
+    import dataclasses
+
+    from model.expost import PAIRINGS, EMConfig, fit_gmm
 
     model, _, manifest, _ = load_model(bundle, require_mixture=False)
     cfg = model.cfg
     if cfg.inference.method != "cxp":
         raise ValueError(f"{bundle}: variant {cfg.name} does not use CXP inference (nothing to fit)")
+    changes = {k: v for k, v in (("cxp_pairing", pairing), ("cxp_permutations", n_permutations)) if v is not None}
+    if changes:
+        cfg = cfg.replace(inference=dataclasses.replace(cfg.inference, **changes))
+        model.cfg = cfg
+    if cfg.inference.cxp_pairing not in PAIRINGS:
+        raise ValueError(f"inference.cxp_pairing must be one of {PAIRINGS}; got {cfg.inference.cxp_pairing!r}")
+    if cfg.inference.cxp_permutations < 1:
+        raise ValueError(f"inference.cxp_permutations must be >= 1; got {cfg.inference.cxp_permutations}")
     per_sample = cfg.sampling.num_samples
     cap = max(1, cfg.inference.cxp_max_pairs // per_sample)
     n = min(len(train_ds), cap, max_samples or cap)
@@ -73,6 +86,8 @@ def fit_bundle_mixture(
     summary = {
         "pairs": int(x.shape[0]),
         "samples": int(len(indices)),
+        "pairing": cfg.inference.cxp_pairing,
+        "permutations": int(cfg.inference.cxp_permutations),
         "components": int(gmm.n_components),
         "dim": int(gmm.dim),
         "n_iter": int(gmm.n_iter),
