@@ -267,7 +267,7 @@ def top_mode_ece(p: np.ndarray, hit: np.ndarray, bins: int = 10) -> float | None
     n = sum(b["count"])
     if n == 0:
         return None
-    return float(sum(c / n * abs(m - r) for c, m, r in zip(b["count"], b["mean_p"], b["hit_rate"]) if c))
+    return float(sum(c / n * abs(m - r) for c, m, r in zip(b["count"], b["mean_p"], b["hit_rate"], strict=True) if c))
 
 
 def trajectory_metrics(

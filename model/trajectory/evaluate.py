@@ -31,10 +31,10 @@ from model.metrics import (
     NLL_STEPS,
     calibration_bins,
     last_valid_state,
-    mode_winner,
-    top_mode_ece,
     mixture_nll,
     mixture_nll_weighted_average,
+    mode_winner,
+    top_mode_ece,
     top_mode_terms,
     trajectory_metrics,
 )

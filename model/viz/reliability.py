@@ -26,11 +26,11 @@ def plot_reliability(
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(4.2, 4.2), dpi=100)
     lefts = edges[:-1]
-    widths = [b - a for a, b in zip(edges[:-1], edges[1:])]
+    widths = [b - a for a, b in zip(edges[:-1], edges[1:], strict=True)]
     heights = [r if r is not None else 0.0 for r in rates]
     ax.bar(lefts, heights, width=widths, align="edge", edgecolor="black", color="tab:blue", alpha=0.7,
            label="hit rate")
-    for x, w, h, c in zip(lefts, widths, heights, counts):
+    for x, w, h, c in zip(lefts, widths, heights, counts, strict=True):
         if c:
             ax.text(x + w / 2, h + 0.01, str(c), ha="center", va="bottom", fontsize=6)
     ax.plot([0, 1], [0, 1], "k--", lw=1, label="calibrated")
