@@ -167,3 +167,15 @@ def test_cxp_component_modes_are_the_decoded_sigma_means_of_the_conditional(batc
     pred = TrajectoryPredictor(model, gmm)
     assert pred.cxp_components(batch).xy.shape == (6, 3, 30, 2)
     assert _predictor("tiny").cxp_components(batch) is None
+
+
+def test_gmm_sigma_selection_can_follow_the_training_rule(batch):
+    """GMM-CUAE: mean + random pairs per component at inference too, the same for a sample alone or in a batch."""
+    base = get_variant("tiny_gmm")
+    sampling = dataclasses.replace(base.sampling, num_samples=9, train_heuristic="mean_random_pairs",
+                                   infer_heuristic="mean_random_pairs")
+    pred = TrajectoryPredictor(init_model(base.replace(name="tiny_gmm_rp", sampling=sampling), 0))
+    full, again = pred.predict(batch), pred.predict(batch)
+    assert torch.equal(full.xy, again.xy) and full.xy.shape == (6, 3, 30, 2)
+    alone = pred.predict(batch.index([2]))
+    assert (full.xy[2] - alone.xy[0]).abs().max() < 1e-5
