@@ -43,7 +43,8 @@ class SamplingConfig:
     method: str = "random"  # "random" (CVAE) | "sigma" (CUAE)
     num_samples: int = 6  # K (per component for GMM)
     train_heuristic: str = "all"  # sigma selection in training (model.sampling heuristics)
-    infer_heuristic: str = "all"  # sigma selection at inference: deterministic ("all" or top-variance pairs)
+    infer_heuristic: str = "all"  # sigma selection at inference: "all", top-variance pairs, or a random heuristic
+    #   (e.g. "random_pairs" = the authors' rule, as in training) drawn per sample from its hash seed
     sigma_lambda: float = 0.0  # UT lambda: 0 in the paper, 1e-3 in the authors' code
 
 
@@ -67,6 +68,10 @@ class LossConfig:
     gmm_component_kl: str = "all"  # "all" (paper eq. mixture KL) | "winner" (authors' code)
     gmm_min_var_m2: float = 0.01  # floor added to decoded component covariances
     gmm_winner_clip_m: float = 20.0
+    # GMM loss variants (issue 9, 3.6; defaults = the behaviour before the switches existed):
+    gmm_weight_kl_detach: bool = False  # KL(Cat(w_post) || Cat(w_prior)) with w_post detached (authors: True)
+    gmm_onehot_kl: str = "weights_to_onehot"  # "weights_to_onehot" KL(w || onehot) | "onehot_to_weights" (authors'
+    #   F.kl_div: KL(onehot || w) averaged over the C components) | "none"; both sides screened by 1e-6
 
 
 @dataclass(frozen=True)
@@ -79,6 +84,8 @@ class InferenceConfig:
     cxp_samples: int = 65
     cxp_cut: str = "max"  # prior point to condition on: highest ("max", paper) or lowest ("min", code) density
     cxp_max_pairs: int = 200_000  # cap on collected [posterior; prior] pairs for the EM fit
+    cxp_pairing: str = "independent"  # model.expost.pair_latents: "independent" | "permutations" (authors) | "index"
+    cxp_permutations: int = 1000  # candidates of the authors' "permutations" pairing (best by summed L2 distance)
 
 
 @dataclass(frozen=True)
