@@ -1,7 +1,9 @@
 """From a trained CVAE to M weighted modes with per-step covariances (`ModePrediction`), per inference method.
 
 Latents at inference are deterministic functions of each sample's own inputs, never of the batch:
-- sigma-point variants use a deterministic selection (`sampling.infer_heuristic`: all points or top-variance pairs);
+- sigma-point variants use `sampling.infer_heuristic`: "all" points or top-variance pairs (deterministic), or a
+  random heuristic (e.g. "random_pairs", the authors' rule at inference, the same as in training), whose axes are
+  drawn from a generator seeded per sample (`sample_seeds`, salt SIGMA_SALT): a function of the sample alone;
 - random variants (and CXP draws) use a torch.Generator seeded per sample from a hash of that sample's target
   arrays (`sample_seeds`), so a target alone or inside any batch gets the same draws.
 
@@ -58,11 +60,28 @@ def per_sample_normal(seeds: list[int], shape: tuple[int, ...], like: torch.Tens
     return torch.stack(rows).to(device=like.device, dtype=like.dtype)
 
 
+SIGMA_SALT = 0x51C3A  # xor-ed into the per-sample seeds of a random sigma-point selection at inference
+RANDOM_HEURISTICS = ("random_pairs", "mean_random_pairs", "random")
+
+
+def infer_sigma(cfg: ModelConfig, dist: LatentDist, seeds: list[int]) -> torch.Tensor:
+    """Sigma points (B, C, K, D) with `sampling.infer_heuristic`; a random heuristic draws per sample from its seed."""
+    s = cfg.sampling
+    if s.infer_heuristic not in RANDOM_HEURISTICS:
+        return sample_sigma(dist.mu, dist.std, s.num_samples, s.infer_heuristic, s.sigma_lambda)
+    rows = [
+        sample_sigma(dist.mu[b : b + 1], dist.std[b : b + 1], s.num_samples, s.infer_heuristic, s.sigma_lambda,
+                     torch.Generator().manual_seed(seed ^ SIGMA_SALT))
+        for b, seed in enumerate(seeds)
+    ]
+    return torch.cat(rows)
+
+
 def infer_latents(cfg: ModelConfig, dist: LatentDist, seeds: list[int]) -> torch.Tensor:
     """Deterministic per-sample latents (B, C, K, D) for the inference path."""
     s = cfg.sampling
     if s.method == "sigma":
-        return sample_sigma(dist.mu, dist.std, s.num_samples, s.infer_heuristic, s.sigma_lambda)
+        return infer_sigma(cfg, dist, seeds)
     B, C, D = dist.mu.shape
     eps = per_sample_normal(seeds, (C, s.num_samples, D), dist.mu)  # (B, C, K, D)
     return dist.mu[:, :, None] + eps * dist.std[:, :, None]
@@ -127,15 +146,61 @@ def _gmm_modes(cfg: ModelConfig, xy: torch.Tensor, dist: LatentDist) -> ModePred
     return ModePrediction(centroid, _mode_yaw(centroid), cov, dist.log_w.exp(), method="gmm")
 
 
-def _cxp_latents(cfg: ModelConfig, dist: LatentDist, mixture, seeds: list[int]) -> torch.Tensor:
+def _cxp_conditional(cfg: ModelConfig, dist: LatentDist, mixture, seeds: list[int]):
+    """The joint mixture conditioned on the chosen prior point (B batch): a GaussianMixture (B, C, D), float64."""
     from model.expost import condition_gmm, select_condition_point
 
     prior_pts = quantize(infer_latents(cfg, dist, seeds)[:, 0], LATENT_QUANTUM)  # (B, K, D)
     points = prior_pts.to(mixture.means.dtype)
     cut = select_condition_point(mixture, points, mode=cfg.inference.cxp_cut)  # (B, D)
-    conditional = condition_gmm(mixture, cut, cond_dims="last")
+    return condition_gmm(mixture, cut, cond_dims="last")
+
+
+def _cxp_latents(cfg: ModelConfig, dist: LatentDist, mixture, seeds: list[int]) -> torch.Tensor:
+    conditional = _cxp_conditional(cfg, dist, mixture, seeds)
     z = sample_conditional(conditional, [s ^ 0x5A5A5A5A for s in seeds], cfg.inference.cxp_samples)
     return z.to(device=dist.mu.device, dtype=dist.mu.dtype)
+
+
+@torch.no_grad()
+def cxp_component_modes(
+    model: TrajectoryCVAE, batch: TrajectoryBatch, mixture, components_per_chunk: int = 8
+) -> ModePrediction:
+    """The conditional mixture as C weighted modes, for its mixture-NLL (paper Sec. IV: "via the conditional mixture
+    weights and component mean sigma trajectories"; reference section 3, NLL approximation).
+
+    Per conditional component c: its 2D+1 sigma points (conditional mean, Cholesky factor of the conditional
+    covariance, `sampling.sigma_lambda`) are decoded; the mode is their mean trajectory, its covariance the diagonal
+    of the per-step, per-axis unbiased std (as the authors) clamped to `loss.std_clamp_m`; its weight the
+    conditional weight w_c|z. Deterministic (no random draw). Decodes C (2D+1) trajectories per sample, in chunks of
+    `components_per_chunk` components.
+    """
+    from model.sampling import sigma_points
+
+    cfg = model.cfg
+    if cfg.inference.method != "cxp" or mixture is None:
+        raise ValueError(f"model {cfg.name}: the CXP mixture-NLL needs a CXP model and its fitted mixture")
+    model.check_batch(batch)
+    batch = cast_batch(batch, next(model.parameters()).dtype)
+    cond = model.condition(batch)
+    dist = model.prior(cond)
+    conditional = _cxp_conditional(cfg, dist, mixture, sample_seeds(batch))
+    B, C, D = conditional.means.shape
+    pts = sigma_points(conditional.means, conditional.scale_tril, cfg.sampling.sigma_lambda)  # (B, C, 2D+1, D)
+    pts = pts.to(device=dist.mu.device, dtype=dist.mu.dtype)
+    lo, hi = cfg.loss.std_clamp_m
+    means, stds = [], []
+    for c0 in range(0, C, components_per_chunk):
+        chunk = pts[:, c0 : c0 + components_per_chunk]  # (B, c, S, D)
+        c, S = chunk.shape[1], chunk.shape[2]
+        xy, _ = model.decode(cond, chunk.reshape(B, c * S, D), batch)
+        xy = quantize(xy.view(B, c, S, *xy.shape[2:]), QUANTUM_M)  # (B, c, S, T, 2)
+        means.append(xy.mean(2))
+        stds.append(xy.std(2, unbiased=True).clamp(lo, hi))
+    mean, std = torch.cat(means, 1), torch.cat(stds, 1)  # (B, C, T, 2)
+    cov = torch.diag_embed(std.pow(2))  # (B, C, T, 2, 2)
+    prob = conditional.log_weights.exp().to(device=mean.device, dtype=mean.dtype)
+    return ModePrediction(mean, _mode_yaw(mean), cov, prob, method="cxp_components")
 
 
 @torch.no_grad()
@@ -182,9 +247,10 @@ def predict_modes(
 def latent_pairs(model: TrajectoryCVAE, batch: TrajectoryBatch, generator: torch.Generator) -> torch.Tensor:
     """[posterior; prior] latent pairs (B*K, 2D) for the CXP fit (reference section 3).
 
-    Both are sampled the way the model samples in training (sigma points or random draws). Pairing: sigma points
-    by index (posterior point k with prior point k: same axis and sign); random draws by the authors' search over
-    1000 random permutations (model.expost.cxp_pairs).
+    Both are sampled the way the model samples in training (sigma points or random draws) and paired by
+    `model.expost.pair_latents` with `inference.cxp_pairing` (default "independent": a random permutation per sample,
+    the product coupling that keeps the posterior's spread in the conditional; "permutations": the authors' best of
+    `inference.cxp_permutations` random permutations; "index": point k with point k, which collapses the spread).
     """
     from model.expost import cxp_pairs
 
@@ -193,5 +259,5 @@ def latent_pairs(model: TrajectoryCVAE, batch: TrajectoryBatch, generator: torch
     prior = model.prior(cond)
     zq = model.sample_train(post, generator)[:, 0]  # (B, K, D)
     zp = model.sample_train(prior, generator)[:, 0]
-    pairing = "index" if model.cfg.sampling.method == "sigma" else "permutations"
-    return cxp_pairs(zq, zp, generator, pairing=pairing)
+    inf = model.cfg.inference
+    return cxp_pairs(zq, zp, generator, pairing=inf.cxp_pairing, n_permutations=inf.cxp_permutations)

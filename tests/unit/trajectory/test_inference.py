@@ -97,3 +97,85 @@ def test_history_length_mismatch_is_refused():
                                                                            max_segments=4))
     with pytest.raises(ValueError, match="history_frames=10"):
         _predictor("tiny").predict(b)
+
+
+def _cuae_k6(train: str, infer: str):
+    """A tiny CUAE K=6 (pairs without the mean) with the given training / inference sigma selections."""
+    base = get_variant("tiny")
+    sampling = dataclasses.replace(base.sampling, num_samples=6, train_heuristic=train, infer_heuristic=infer)
+    cfg = base.replace(name="tiny_k6", sampling=sampling, loss=dataclasses.replace(base.loss, rec="dist"),
+                       inference=dataclasses.replace(base.inference, method="raw", num_modes=6))
+    return init_model(cfg, 0).eval()
+
+
+def test_sigma_selection_is_a_config_choice_and_deterministic_per_sample(batch):
+    """issue 9, 3.4: the inference selection may follow the training rule (the authors' random pairs, seeded per
+    sample) or be the top-variance pairs; either way a sample's points depend on that sample alone."""
+    from model.trajectory.inference import infer_latents
+
+    rand, top = _cuae_k6("random_pairs", "random_pairs"), _cuae_k6("random_pairs", "top_variance_pairs")
+    top.load_state_dict(rand.state_dict())
+    dist = rand.prior(rand.condition(batch))
+    seeds = sample_seeds(batch)
+    z_rand = infer_latents(rand.cfg, dist, seeds)[:, 0]  # (B, 6, D)
+    z_top = infer_latents(top.cfg, dist, seeds)[:, 0]
+    D = dist.mu.shape[-1]
+
+    def axes(z):  # the axis index of each +/- pair (one nonzero offset per point)
+        return (z - dist.mu[:, 0, None]).abs().argmax(-1)
+
+    std = dist.std[:, 0]
+    assert torch.equal(axes(z_top)[:, :3], std.topk(3, -1).indices)  # the three largest-variance axes
+    a = axes(z_rand)
+    assert torch.equal(a[:, :3], a[:, 3:])  # pairs on one axis, + then -
+    assert len({tuple(r.tolist()) for r in a[:, :3]}) > 1  # a random choice, not the same axes for every sample
+    assert int((a[:, :3] < D).all()) == 1
+    again = infer_latents(rand.cfg, rand.prior(rand.condition(batch.index([4, 1]))), sample_seeds(batch.index([4, 1])))
+    assert torch.allclose(again[:, 0], z_rand[[4, 1]], atol=1e-6)  # alone / reordered: the same points
+    p1, p2 = predict_modes(rand, batch), predict_modes(rand, batch)
+    assert torch.equal(p1.xy, p2.xy)
+    assert not torch.allclose(p1.xy, predict_modes(top, batch).xy)
+
+
+def test_cxp_component_modes_are_the_decoded_sigma_means_of_the_conditional(batch):
+    """issue 9, 3.2: the conditional mixture as C modes (weights w_c|z, component-mean sigma trajectories)."""
+    from model.expost import EMConfig, fit_gmm
+    from model.sampling import sigma_points
+    from model.trajectory.evaluate import cxp_mixture_nll
+    from model.trajectory.inference import _cxp_conditional, cast_batch, cxp_component_modes, latent_pairs
+
+    model = init_model(get_variant("tiny_cxp"), 0).eval().double()
+    b64 = cast_batch(batch, torch.float64)
+    pairs = latent_pairs(model, b64, torch.Generator().manual_seed(0))
+    gmm = fit_gmm(pairs.double(), EMConfig(n_components=3, max_iter=5), torch.Generator().manual_seed(0))
+    modes = cxp_component_modes(model, batch, gmm, components_per_chunk=2)
+    assert modes.xy.shape == (6, 3, 30, 2) and modes.cov.shape == (6, 3, 30, 2, 2)
+    again = cxp_component_modes(model, batch, gmm, components_per_chunk=3)
+    assert torch.equal(modes.xy, again.xy) and torch.equal(modes.prob, again.prob)  # deterministic, chunk-free
+    with torch.no_grad():
+        cond = model.condition(b64)
+        conditional = _cxp_conditional(model.cfg, model.prior(cond), gmm, sample_seeds(b64))
+        assert torch.allclose(modes.prob, conditional.log_weights.exp(), atol=1e-9)
+        pts = sigma_points(conditional.means[:, 1], conditional.scale_tril[:, 1])  # component 1, (B, 2D+1, D)
+        xy, _ = model.decode(cond, pts, b64)
+    assert (modes.xy[:, 1] - xy.mean(1)).abs().max() < 1e-5
+    std = xy.std(1).clamp(*model.cfg.loss.std_clamp_m)
+    assert (modes.cov[:, 1, :, 0, 0] - std[..., 0] ** 2).abs().max() < 1e-5
+    nll = cxp_mixture_nll(modes, batch)
+    assert set(nll) == {f"nll_cxp_{k}_{h}" for k in ("mix", "avg") for h in ("1s", "2s", "3s")}
+    assert bool((nll["nll_cxp_mix_3s"] <= nll["nll_cxp_avg_3s"] + 1e-5).all())  # Jensen: -log E <= E -log
+    pred = TrajectoryPredictor(model, gmm)
+    assert pred.cxp_components(batch).xy.shape == (6, 3, 30, 2)
+    assert _predictor("tiny").cxp_components(batch) is None
+
+
+def test_gmm_sigma_selection_can_follow_the_training_rule(batch):
+    """GMM-CUAE: mean + random pairs per component at inference too, the same for a sample alone or in a batch."""
+    base = get_variant("tiny_gmm")
+    sampling = dataclasses.replace(base.sampling, num_samples=9, train_heuristic="mean_random_pairs",
+                                   infer_heuristic="mean_random_pairs")
+    pred = TrajectoryPredictor(init_model(base.replace(name="tiny_gmm_rp", sampling=sampling), 0))
+    full, again = pred.predict(batch), pred.predict(batch)
+    assert torch.equal(full.xy, again.xy) and full.xy.shape == (6, 3, 30, 2)
+    alone = pred.predict(batch.index([2]))
+    assert (full.xy[2] - alone.xy[0]).abs().max() < 1e-5

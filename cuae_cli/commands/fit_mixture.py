@@ -1,7 +1,8 @@
 """`cuae fit-mixture --bundle B --cache D`: fit the CXP joint mixture of a trained bundle on its training split.
 
 Shows a progress bar while collecting [posterior; prior] latent pairs and one line per EM iteration with the mean
-log-likelihood; rewrites the bundle with the mixture. Image bundles are delegated to model.image.commands.
+log-likelihood; rewrites the bundle with the mixture. Image bundles go to
+cuae_cli.commands.image_fit_mixture.
 """
 
 from __future__ import annotations
@@ -9,8 +10,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cuae_cli.commands.model_flags import (
+    add_data_flags,
+    add_image_flags,
+    cache_path,
+    delegate_image,
+    open_split,
+    set_threads,
+)
 from cuae_cli.common import UsageError, emit_json
-from model.commands.common import add_data_flags, add_image_flags, cache_path, delegate_image, open_split, set_threads
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -19,14 +27,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-samples", type=int, help="training samples to collect pairs from (seeded subset)")
     parser.add_argument("--max-iter", type=int, default=100, help="EM iterations at most")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pairing", choices=["independent", "permutations", "index", "hungarian"],
+                        help="posterior/prior pairing (default: the bundle config's inference.cxp_pairing); stored "
+                        "in the bundle's config")
+    parser.add_argument("--permutations", type=int, help="candidates of the 'permutations' pairing (default: config)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--no-progress", action="store_true")
     add_image_flags(parser, "fit_mixture")
 
 
 def run(args: argparse.Namespace) -> int:
+    from model.bundle import bundle_domain
     from model.checkpoint import BundleError
-    from model.trajectory.bundle import bundle_domain
 
     bundle = Path(args.bundle)
     try:
@@ -46,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         summary = fit_bundle_mixture(bundle, train_ds, seed=args.seed, max_samples=args.max_samples,
-                                     max_iter=args.max_iter, progress=not args.no_progress, on_iter=on_iter)
+                                     max_iter=args.max_iter, progress=not args.no_progress, on_iter=on_iter,
+                                     pairing=args.pairing, n_permutations=args.permutations)
     except (BundleError, ValueError) as exc:
         raise UsageError(f"--bundle {bundle}: {exc}") from None
     emit_json({"bundle": str(bundle), **summary})
