@@ -1,109 +1,128 @@
-"""Training throughput (samples/s) of every trajectory variant, side by side in one run.
+"""Training throughput of every trajectory variant: the plain reference step against the fast step, in one run.
 
-    python -m benchmarks.train_speed [--quick] [--cache /work/cache/interaction_s10] [--device cpu]
+    python -m benchmarks.train_speed [--quick] [--cache /work/cache/interaction_s10] [--variants ...]
 
-For each variant: `--steps` optimizer steps (forward on the posterior path, loss, backward, clipping, AdamW step)
-on the same real batches (from the cache's train split; synthetic batches when no cache is found), after one
-warm-up step; plus prior-path prediction throughput (the serving path). Variants are measured round-robin, one step
-each per round, so load changes on a shared CPU hit all of them alike. Reports samples/s and the ratio to CVAE K=6.
+Per variant, two setups train on the same real batches of the cache's train split (narrowed to each variant's
+sample config; synthetic batches when no cache is found):
+- reference: the plain modules (oneDNN convolutions, the step loop of the bicycle unroll, amax pool, for-loop
+  AdamW) at batch 32, the setting of the profile in the convergence issue;
+- fast: the fast path (model.trajectory.cvae.set_fast_path: same maths, tests/unit/trajectory/test_fast_path.py),
+  fused AdamW, at the variant's training batch (128 for `_compact`, `--fast-batch` for the paper backbone).
+One optimizer step (forward on the posterior path, loss, backward, clipping, AdamW) per setup per round, round-robin,
+after a warm-up round, so load changes on a shared CPU hit both setups alike. Each step is timed twice: wall clock
+and this process's CPU time (`time.process_time`, one torch thread). On a shared machine the CPU-time figure is the
+code's throughput when it has a core to itself; `speedup_vs_reference` is the ratio of those, and the wall-clock
+figures and the load average are recorded beside it. Data loading is not timed (training prefetches it in a worker
+thread while the step runs).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from benchmarks.common import environment, write_result
+from benchmarks.paper_figures import PAPER_TABLE1
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
+REFERENCE_BATCH = 32
 
 
-def _batches(cache: str, n: int, batch_size: int, seed: int) -> tuple[list, str]:
+def _batches(cache: str, sample_cfg, n: int, batch_size: int, seed: int) -> tuple[list, str]:
     if Path(cache, "manifest.json").is_file():
         from model.data.cache import open_split
 
-        ds = open_split(cache, "train")
+        ds = open_split(cache, "train", sample=sample_cfg)
         rng = np.random.default_rng(seed)
         return [ds.get_batch(np.sort(rng.choice(len(ds), batch_size, replace=False))) for _ in range(n)], cache
     from model.trajectory.synthetic import synthetic_batch
 
     g = torch.Generator().manual_seed(seed)
-    from model.data.batch import SampleConfig
+    return [synthetic_batch(batch_size, g, sample_cfg, neighbours=12, segments=48) for _ in range(n)], "synthetic"
 
-    return [synthetic_batch(batch_size, g, SampleConfig(), neighbours=12, segments=60) for _ in range(n)], "synthetic"
+
+class Setup:
+    """One model + optimizer + batches, stepped and timed."""
+
+    def __init__(self, name: str, fast: bool, batch_size: int, args: argparse.Namespace) -> None:
+        from model.trajectory.bundle import init_model
+        from model.trajectory.config import get_variant
+        from model.trajectory.cvae import set_fast_path
+
+        cfg = get_variant(name)
+        self.model = set_fast_path(init_model(cfg, 0), fast).train()
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.train.lr, fused=fast)
+        self.gen = torch.Generator().manual_seed(0)
+        self.batches, self.source = _batches(args.cache, cfg.sample, args.steps + 1, batch_size, 0)
+        self.batch_size, self.fast = batch_size, fast
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+
+    def step(self, i: int, record: bool) -> None:
+        from model.trajectory.losses import compute_loss
+
+        batch = self.batches[i]
+        w0, c0 = time.perf_counter(), time.process_time()
+        out = self.model(batch, self.gen)
+        loss, _ = compute_loss(self.model.cfg, out, batch.fut_xy, batch.fut_mask)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.model.cfg.train.grad_clip)
+        self.opt.step()
+        if record:
+            self.wall.append(time.perf_counter() - w0)
+            self.cpu.append(time.process_time() - c0)
+
+    def figures(self) -> dict[str, float]:
+        return {"batch_size": self.batch_size, "samples_per_s_cpu": self.batch_size / float(np.median(self.cpu)),
+                "samples_per_s_wall": self.batch_size / float(np.median(self.wall))}
+
+
+def fast_batch(name: str, args: argparse.Namespace) -> int:
+    from model.trajectory.config import get_variant
+
+    return get_variant(name).train.batch_size if name.endswith("_compact") else args.fast_batch
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--cache", default=DEFAULT_CACHE)
-    p.add_argument("--steps", type=int, default=4)
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--steps", type=int, default=3, help="timed steps per setup (after one warm-up)")
+    p.add_argument("--fast-batch", type=int, default=128, help="batch of the fast setup of paper-backbone rows")
     p.add_argument("--variants", nargs="*")
     args = p.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    from benchmarks.paper_figures import PAPER_TABLE1
-    from model.trajectory.bundle import init_model
-    from model.trajectory.config import get_variant
-    from model.trajectory.inference import predict_modes
-    from model.trajectory.losses import compute_loss
-
-    names = args.variants or ([r[0] for r in PAPER_TABLE1] + ["tiny"])
+    torch.set_num_threads(1)
+    paper = [r[0] for r in PAPER_TABLE1]
+    names = args.variants or [*paper, *(f"{n}_compact" for n in paper if not n.startswith("cxp_"))]
     if args.quick:
-        names, args.steps, args.batch_size = args.variants or ["tiny", "cvae_k6", "cuae_k65"], 2, 16
-    device = torch.device(args.device)
-    batches, source = _batches(args.cache, args.steps + 1, args.batch_size, 0)
-    batches = [b.to(device) for b in batches]
-    models, opts, gens = {}, {}, {}
-    for name in names:
-        cfg = get_variant(name)
-        models[name] = init_model(cfg, 0).to(device)
-        opts[name] = torch.optim.AdamW(models[name].parameters(), lr=cfg.train.lr)
-        gens[name] = torch.Generator(device=device).manual_seed(0)
-    times = {n: [] for n in names}
-    pred_times = {n: [] for n in names}
-    for step, batch in enumerate(batches):
-        for name in names:
-            model, cfg = models[name], models[name].cfg
-            model.train()
-            t0 = time.perf_counter()
-            out = model(batch, gens[name])
-            loss, _ = compute_loss(cfg, out, batch.fut_xy, batch.fut_mask)
-            opts[name].zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
-            opts[name].step()
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            dt = time.perf_counter() - t0
-            model.eval()
-            t1 = time.perf_counter()
-            predict_modes(model, batch, method="clusters" if cfg.inference.method == "cxp" else None)
-            dp = time.perf_counter() - t1
-            if step > 0:  # the first round is the warm-up
-                times[name].append(dt)
-                pred_times[name].append(dp)
-    result = {"source": source, "device": str(device), "batch_size": args.batch_size, "steps": args.steps,
-              "quick": args.quick, "environment": environment(), "variants": {}}
-    base = None
-    for name in names:
-        sps = args.batch_size / float(np.median(times[name]))
-        pps = args.batch_size / float(np.median(pred_times[name]))
-        cfg = models[name].cfg
-        result["variants"][name] = {"train_samples_per_s": sps, "predict_samples_per_s": pps,
-                                    "decoded_per_sample": cfg.sampling.num_samples * cfg.latent.components,
-                                    "params": sum(p.numel() for p in models[name].parameters())}
-        if name == "cvae_k6":
-            base = sps
-    if base:
-        for v in result["variants"].values():
-            v["train_ratio_vs_cvae_k6"] = v["train_samples_per_s"] / base
+        names, args.steps, args.fast_batch = args.variants or ["tiny", "cvae_k6_compact"], 1, 32
+    setups = {n: (Setup(n, False, REFERENCE_BATCH, args), Setup(n, True, fast_batch(n, args), args)) for n in names}
+    load0 = os.getloadavg()[0]
+    for i in range(args.steps + 1):
+        for pair in setups.values():
+            for s in pair:
+                s.step(i, record=i > 0)
+    result: dict[str, Any] = {
+        "source": next(iter(setups.values()))[0].source, "steps": args.steps, "quick": args.quick, "threads": 1,
+        "reference_batch": REFERENCE_BATCH, "load_average": [load0, os.getloadavg()[0]],
+        "environment": environment(), "timing": "median per step; speedup from CPU time (see the docstring)",
+        "variants": {},
+    }
+    for name, (ref, fast) in setups.items():
+        r, f = ref.figures(), fast.figures()
+        result["variants"][name] = {
+            "reference": r, "fast": f, "train_samples_per_s": f["samples_per_s_cpu"],
+            "speedup_vs_reference": f["samples_per_s_cpu"] / r["samples_per_s_cpu"],
+            "speedup_vs_reference_wall": f["samples_per_s_wall"] / r["samples_per_s_wall"],
+            "params": sum(q.numel() for q in fast.model.parameters()),
+        }
     write_result("train_speed_quick" if args.quick else "train_speed", result)
     return 0
 
