@@ -177,9 +177,12 @@ def main(argv: list[str] | None = None) -> int:
         summaries = stage_train(args)
         print(json.dumps({"stage": "train", "jobs": len(summaries)}), flush=True)
     if args.stage in ("eval", "all"):
-        from benchmarks.table1_report import stage_eval
+        from benchmarks import table1_report
 
-        return stage_eval(args)
+        extra = ["--name", "table1_compact_quick", "--eval-samples", "256", "--bootstrap", "100", "--cxp-samples", "64",
+                 "--cxp-nll-samples", "32"]
+        return table1_report.main(["--cache", args.cache, "--runs", args.runs,
+                                   "--round-samples", str(args.round_samples), *(extra if args.quick else [])])
     return 0
 
 

@@ -125,10 +125,13 @@ def evaluate_predictor(
     progress: bool = False,
     scenarios: np.ndarray | None = None,
     cxp_nll: bool = True,
+    keep_per_sample: bool = False,
 ) -> dict[str, Any]:
     """Metrics overall and per scenario (means over samples) plus calibration and timing.
 
     `result["calibration"]["top_mode_bins"]` is what model.viz.reliability.plot_reliability draws.
+    keep_per_sample: also return `result["per_sample"]`, every per-sample column as a numpy array in the order of
+    `result["indices"]` (for paired bootstrap intervals between predictors scored on the same samples).
     """
     idx = eval_indices(len(ds), max_samples, seed)
     columns: dict[str, list[np.ndarray]] = {}
@@ -179,7 +182,7 @@ def evaluate_predictor(
     bins = calibration_bins(top_p, top_hit)
     calibration = {"weighted": weighted, "hit": "the top mode is the min-ADE mode", "top_mode_bins": bins,
                    "uniform_share": float(np.mean(uniform)) if uniform.size else None}
-    return {
+    result = {
         "count": int(len(idx)),
         "overall": overall,
         "per_scenario": per_scenario,
@@ -187,6 +190,10 @@ def evaluate_predictor(
         "predict_s": wall,
         "samples_per_s": len(idx) / wall if wall > 0 else math.nan,
     }
+    if keep_per_sample:
+        result["per_sample"] = {**data, "top_prob": top_p}
+        result["indices"] = idx
+    return result
 
 
 METRIC_ORDER = ("minADE", "minFDE", "miss", "nll_mix_1s", "nll_mix_2s", "nll_mix_3s", "nll_win_1s", "nll_win_2s",

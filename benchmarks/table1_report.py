@@ -1,0 +1,328 @@
+"""Stage `eval` of benchmarks.table1_compact: score the trained jobs, bootstrap the findings, write Table I.
+
+For every Table I row: the best checkpoint of its job (selected on the selection recordings, never on the reported
+split); the CXP rows get the weights of their +clusters job and a conditional ex-post mixture fitted on training
+latent pairs (pairing: the config's, model.expost.pair_latents). Every row and the constant-velocity baseline are
+scored on every sample of the held-out validation recordings (model.trajectory.evaluate); the CXP mixture-NLL of
+the conditional mixture itself (C (2D + 1) decodes per sample) on a seeded subset of `--cxp-nll-samples`.
+
+Intervals: a paired bootstrap over the held-out samples (the same resampled indices for both rows of a
+comparison, `--bootstrap` resamples, seed 0) gives the 95 % interval of each row's mean minADE / minFDE and of the
+difference of each finding's pair; rows trained with several seeds also report the spread over seeds. Writes
+benchmarks/results/table1_compact.json (rows.<name>.metrics, .ci95, .epochs, .seeds; baseline; findings), the
+markdown table, learning curves (CSV + PNG per job) and a reliability diagram per weighted row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmarks.common import RESULTS_DIR, environment, write_result
+from benchmarks.paper_figures import PAPER_TABLE1
+from benchmarks.table1_compact import JOBS, ROUNDS, job_dir, open_data
+
+TRAINED_FROM = {"cxp_cvae_clusters": "cvae_clusters", "cxp_cuae_clusters": "cuae_clusters"}
+# (label, row A, row B): "A better than B" is the paper's claim; the interval is of mean(A) - mean(B)
+FINDINGS: tuple[tuple[str, str, str], ...] = (
+    ("CUAE beats CVAE at K = M = 6", "cuae_k6", "cvae_k6"),
+    ("CUAE beats CVAE at K = M = 65", "cuae_k65", "cvae_k65"),
+    ("clusters beat raw samples at M = 6 (CVAE)", "cvae_clusters", "cvae_k6"),
+    ("clusters beat raw samples at M = 6 (CUAE)", "cuae_clusters", "cuae_k6"),
+    ("CUAE+clusters beats CVAE+clusters", "cuae_clusters", "cvae_clusters"),
+    ("CXP improves CVAE+clusters", "cxp_cvae_clusters", "cvae_clusters"),
+    ("CXP improves CUAE+clusters", "cxp_cuae_clusters", "cuae_clusters"),
+    ("CXP-CUAE beats CXP-CVAE", "cxp_cuae_clusters", "cxp_cvae_clusters"),
+    ("GMM-CUAE beats GMM-CVAE", "gmm_cuae", "gmm_cvae"),
+    ("a GMM latent beats CUAE+clusters", "gmm_cuae", "cuae_clusters"),
+)
+
+
+def bootstrap_indices(n: int, resamples: int, seed: int = 0) -> np.ndarray:
+    """(resamples, n) indices drawn with replacement: one shared set, so comparisons are paired."""
+    return np.random.default_rng(seed).integers(0, n, size=(resamples, n))
+
+
+def interval(values: np.ndarray, draws: np.ndarray) -> list[float]:
+    """95 % percentile interval of the mean of `values` (n,) over the bootstrap draws (R, n)."""
+    means = values[draws].mean(1)
+    return [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
+
+
+def verdict(diff_ci: list[float]) -> str:
+    """A measured statement for "A < B" (lower error is better) from the interval of mean(A) - mean(B)."""
+    if diff_ci[1] < 0:
+        return "holds"
+    if diff_ci[0] > 0:
+        return "does not hold (the opposite holds)"
+    return "not resolved (the interval contains 0)"
+
+
+def row_bundle(row: str, seed: int, args: argparse.Namespace, train_view) -> Path | None:
+    """The bundle that scores `row`: its job's best checkpoint, or for CXP a fitted copy of the clusters job's."""
+    from model.trajectory.bundle import load_model, save_bundle
+    from model.trajectory.config import get_variant
+    from model.trajectory.fit_mixture import fit_bundle_mixture
+
+    src = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed) / "checkpoints" / "best"
+    if not (src / "manifest.json").exists():
+        return None
+    if row not in TRAINED_FROM:
+        return src
+    out = Path(args.runs) / f"{row}_compact_s{seed}" / "bundle"
+    if (out / "mixture.json").exists() or any(out.glob("mixture*")):
+        return out
+    model, _, manifest, _ = load_model(src, require_mixture=False)
+    cfg = model.cfg.replace(name=f"{row}_compact", inference=get_variant(f"{row}_compact").inference)
+    model.cfg = cfg
+    save_bundle(out, model, cfg, data_manifest=manifest.get("data_manifest", {}))
+    t0 = time.perf_counter()
+    fit = fit_bundle_mixture(out, train_view, seed=seed, max_samples=args.cxp_samples, max_iter=args.cxp_iter)
+    fit.pop("loglik_history", None)
+    (out.parent / "fit.json").write_text(json.dumps({**fit, "seconds": time.perf_counter() - t0}, default=float))
+    return out
+
+
+def evaluate_row(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any] | None:
+    from model.data.cache import open_split
+    from model.trajectory.bundle import load_bundle
+    from model.trajectory.config import get_variant
+    from model.trajectory.evaluate import evaluate_predictor
+
+    cfg = get_variant(f"{row}_compact")
+    train_view, _ = open_data(args.cache, cfg.sample)
+    bundle = row_bundle(row, seed, args, train_view)
+    if bundle is None:
+        return None
+    val = open_split(args.cache, "val", sample=cfg.sample)
+    predictor = load_bundle(bundle)
+    ev = evaluate_predictor(predictor, val, max_samples=args.eval_samples or None, scenarios=val.scenarios,
+                            cxp_nll=False, keep_per_sample=True)
+    if row in TRAINED_FROM and args.cxp_nll_samples:
+        sub = evaluate_predictor(predictor, val, max_samples=args.cxp_nll_samples, cxp_nll=True)
+        ev["overall"].update({k: v for k, v in sub["overall"].items() if k.startswith("nll_cxp")})
+        ev["cxp_nll_samples"] = sub["count"]
+    job = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed)
+    done = json.loads((job / "done.json").read_text()) if (job / "done.json").exists() else {}
+    return {"bundle": str(bundle), "eval": ev, "job": done, "log": str(job / "log.csv")}
+
+
+def save_curves(row: str, seed: int, log_csv: Path, curves_dir: Path) -> str | None:
+    """Copy a job's log.csv into the results and draw its learning curve (selection minADE and loss per round)."""
+    if not log_csv.exists():
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves_dir.mkdir(parents=True, exist_ok=True)
+    dst = curves_dir / f"{row}_compact_s{seed}.csv"
+    shutil.copy(log_csv, dst)
+    import csv
+
+    rows = list(csv.DictReader(open(dst)))
+    rounds = [int(r["epoch"]) for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(8, 3))
+    ax[0].plot(rounds, [float(r["val_minADE"]) for r in rows], "o-")
+    ax[0].set(xlabel="round of training samples", ylabel="selection minADE (m)", title=f"{row} seed {seed}")
+    ax[1].plot(rounds, [float(r["loss"]) for r in rows], "o-", color="C1")
+    ax[1].set(xlabel="round", ylabel="training loss", yscale="symlog")
+    fig.tight_layout()
+    fig.savefig(dst.with_suffix(".png"), dpi=80)
+    plt.close(fig)
+    return str(dst.relative_to(RESULTS_DIR.parent.parent))
+
+
+def stage_eval(args: argparse.Namespace) -> int:
+    from model.data.cache import open_split
+    from model.trajectory.baselines import ConstantVelocityPredictor
+    from model.trajectory.evaluate import evaluate_predictor
+    from model.viz.reliability import plot_reliability
+
+    runs = Path(args.runs)
+    curves_dir, reliability_dir = RESULTS_DIR / f"{args.name}_curves", RESULTS_DIR / f"{args.name}_reliability"
+    cache_file = runs / "eval_cache.json"
+    stored: dict[str, Any] = json.loads(cache_file.read_text()) if cache_file.exists() else {}
+    per_sample: dict[str, dict[str, np.ndarray]] = {}
+    labels = {v: label for v, label, _ in PAPER_TABLE1}
+    paper = {v: figs for v, _, figs in PAPER_TABLE1}
+    seeds = sorted({s for _, s in JOBS})
+    for row in [v for v, _, _ in PAPER_TABLE1]:
+        for seed in seeds:
+            key = f"{row}_s{seed}"
+            npz = runs / f"{key}_eval.npz"
+            if key not in stored or not npz.exists():
+                t0 = time.perf_counter()
+                res = evaluate_row(row, seed, args)
+                if res is None:
+                    continue
+                cols = res["eval"].pop("per_sample")
+                res["eval"].pop("indices")
+                np.savez(npz, **cols)
+                res["eval_s"] = time.perf_counter() - t0
+                stored[key] = res
+                cache_file.write_text(json.dumps(stored, default=float))
+                print(f"[table1_report] {key}: minADE {res['eval']['overall']['minADE']:.3f} "
+                      f"({res['eval_s']:.0f} s)", flush=True)
+            per_sample[key] = dict(np.load(npz))
+    val = open_split(args.cache, "val")
+    if "baseline" not in stored:
+        ev = evaluate_predictor(ConstantVelocityPredictor(), val, max_samples=args.eval_samples or None,
+                                scenarios=val.scenarios, keep_per_sample=True)
+        np.savez(runs / "baseline_eval.npz", **ev.pop("per_sample"))
+        ev.pop("indices")
+        stored["baseline"] = {"eval": ev}
+        cache_file.write_text(json.dumps(stored, default=float))
+    n = len(base_cols_of(runs))
+    draws = bootstrap_indices(n, args.bootstrap)
+    results: dict[str, Any] = {"environment": environment(), "rows": {}, "findings": [], "budget": budget(args),
+                               "eval_samples": n, "bootstrap_resamples": args.bootstrap}
+    for row in [v for v, _, _ in PAPER_TABLE1]:
+        if f"{row}_s0" not in stored:
+            continue
+        res = stored[f"{row}_s0"]
+        cols = per_sample[f"{row}_s0"]
+        job = res["job"]
+        entry = {"label": labels[row], "metrics": res["eval"]["overall"], "per_scenario": res["eval"]["per_scenario"],
+                 "count": res["eval"]["count"], "paper": paper[row],
+                 "ci95": {k: interval(cols[k], draws) for k in ("minADE", "minFDE", "miss")},
+                 "epochs": job.get("rounds"), "round_samples": args.round_samples,
+                 "train_samples_seen": job.get("train_samples_seen"), "train_s": job.get("train_s"),
+                 "stopped_by": job.get("stopped_by"), "selection_minADE": job.get("selection_minADE"),
+                 "curve": save_curves(row, 0, Path(res["log"]), curves_dir)}
+        extra = [s for s in seeds if f"{row}_s{s}" in stored]
+        if len(extra) > 1:
+            vals = {s: stored[f"{row}_s{s}"]["eval"]["overall"] for s in extra}
+            entry["seeds"] = {str(s): {k: vals[s][k] for k in ("minADE", "minFDE", "miss")} for s in extra}
+            for k in ("minADE", "minFDE"):
+                arr = np.asarray([vals[s][k] for s in extra])
+                entry["seeds"][f"{k}_mean"], entry["seeds"][f"{k}_std"] = float(arr.mean()), float(arr.std(ddof=1))
+            for s in extra[1:]:
+                save_curves(row, s, Path(stored[f"{row}_s{s}"]["log"]), curves_dir)
+        cal = res["eval"]["calibration"]
+        if cal.get("weighted"):
+            reliability_dir.mkdir(parents=True, exist_ok=True)
+            png = plot_reliability(cal["top_mode_bins"], reliability_dir / f"{row}.png", title=labels[row],
+                                   ece=res["eval"]["overall"].get("ece_top"), weighted=True)
+            entry["reliability_png"] = str(Path(png).relative_to(RESULTS_DIR.parent.parent))
+        results["rows"][row] = entry
+    base = stored["baseline"]["eval"]
+    base_cols = dict(np.load(runs / "baseline_eval.npz"))
+    results["baseline"] = {"label": "Constant velocity", "metrics": base["overall"], "count": base["count"],
+                           "ci95": {k: interval(base_cols[k], draws) for k in ("minADE", "minFDE")}}
+    for label, a, b in FINDINGS:
+        if f"{a}_s0" not in per_sample or f"{b}_s0" not in per_sample:
+            continue
+        finding: dict[str, Any] = {"claim": label, "a": a, "b": b}
+        for k in ("minADE", "minFDE"):
+            diff = per_sample[f"{a}_s0"][k] - per_sample[f"{b}_s0"][k]
+            ci = interval(diff, draws)
+            finding[k] = {"diff": float(diff.mean()), "ci95": ci, "verdict": verdict(ci)}
+        common = [s for s in seeds if f"{a}_s{s}" in stored and f"{b}_s{s}" in stored]
+        if len(common) > 1:
+            d = [stored[f"{a}_s{s}"]["eval"]["overall"]["minADE"] - stored[f"{b}_s{s}"]["eval"]["overall"]["minADE"]
+                 for s in common]
+            finding["seeds"] = {"minADE_diff_per_seed": d, "all_seeds_agree": bool(all(x < 0 for x in d)
+                                                                                 or all(x > 0 for x in d))}
+        results["findings"].append(finding)
+    best = min(results["rows"].values(), key=lambda r: r["metrics"]["minADE"]) if results["rows"] else None
+    if best is not None:
+        results["best_row"] = {"label": best["label"], "minADE": best["metrics"]["minADE"],
+                               "minFDE": best["metrics"]["minFDE"], "target": {"minADE": 0.30, "minFDE": 0.85}}
+    (RESULTS_DIR / f"{args.name}.md").write_text(markdown(results))
+    write_result(args.name, results)
+    return 0
+
+
+def base_cols_of(runs: Path) -> np.ndarray:
+    """The baseline's per-sample minADE: its length is the number of scored samples."""
+    return np.load(runs / "baseline_eval.npz")["minADE"]
+
+
+def budget(args: argparse.Namespace) -> dict[str, Any]:
+    return {"backbone": "_compact (model/trajectory/config.py)", "round_samples": args.round_samples,
+            "rounds": ROUNDS, "schedule": "AdamW lr 2e-4 at batch 128, halved when the selection minADE improves by"
+            " < 1 %, stop at the 3rd time or at the round budget", "selection": "6 seeded training recordings",
+            "cxp_fit": {"samples": args.cxp_samples, "em_iter": args.cxp_iter},
+            "jobs": [f"{r} seed {s}" for r, s in JOBS]}
+
+
+def _f(v: Any, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return f"{v:.{digits}f}"
+
+
+def markdown(results: dict[str, Any]) -> str:
+    lines = [
+        "# Table I on INTERACTION, compact backbone (ours; the paper's in parentheses)",
+        "",
+        f"Every row scored on all {results['eval_samples']} samples of the held-out validation recordings; "
+        f"95 % intervals from a paired bootstrap over those samples ({results['bootstrap_resamples']} resamples).",
+        "",
+        "| Model | rounds | minADE [95 % CI] | minFDE [95 % CI] | MR | mixNLL 3s | winNLL 3s | top-mode ECE | Brier |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results["rows"].values():
+        m, p, ci = r["metrics"], r["paper"], r["ci95"]
+        seeds = r.get("seeds")
+        ade = f"{_f(m['minADE'])} [{_f(ci['minADE'][0])}, {_f(ci['minADE'][1])}] ({_f(p.get('minADE'))})"
+        fde = f"{_f(m['minFDE'])} [{_f(ci['minFDE'][0])}, {_f(ci['minFDE'][1])}] ({_f(p.get('minFDE'))})"
+        if seeds:
+            n_seeds = len([k for k in seeds if k.isdigit()])
+            ade += f"; {n_seeds} seeds {_f(seeds['minADE_mean'])} +- {_f(seeds['minADE_std'])}"
+        lines.append(f"| {r['label']} | {r['epochs']} | {ade} | {fde} | {_f(m.get('miss'))} | "
+                     f"{_f(m.get('nll_mix_3s'), 2)} | {_f(m.get('nll_win_3s'), 2)} | {_f(m.get('ece_top'))} | "
+                     f"{_f(m.get('brier'))} |")
+    b = results["baseline"]["metrics"]
+    lines.append(f"| Constant velocity | - | {_f(b['minADE'])} | {_f(b['minFDE'])} | {_f(b.get('miss'))} | "
+                 f"{_f(b.get('nll_mix_3s'), 2)} | {_f(b.get('nll_win_3s'), 2)} | n/a | n/a |")
+    lines += ["", "## The paper's findings, measured (difference of mean minADE, A - B, with its paired 95 % CI)", "",
+              "| claim (A better than B) | minADE diff [95 % CI] | verdict | minFDE diff [95 % CI] | verdict |",
+              "|---|---|---|---|---|"]
+    for f in results["findings"]:
+        a, d = f["minADE"], f["minFDE"]
+        lines.append(f"| {f['claim']} | {a['diff']:+.3f} [{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {a['verdict']} "
+                     f"| {d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] | {d['verdict']} |")
+    rs = results["budget"]["round_samples"]
+    lines += ["", f"rounds = rounds of {rs:,} training samples (the training split has about 230,000); MR = "
+              "INTERPRET miss rate; NLLs are 2-D Gaussian NLLs of the ground truth at 3 s; top-mode ECE = expected "
+              "calibration error of the most likely mode's weight against its hit rate (the min-ADE mode), n/a for "
+              "uniform weights."]
+    return "\n".join(lines) + "\n"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    from benchmarks.table1_compact import DEFAULT_CACHE, DEFAULT_RUNS
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cache", default=DEFAULT_CACHE)
+    p.add_argument("--runs", default=DEFAULT_RUNS)
+    p.add_argument("--round-samples", type=int, default=20_000)
+    p.add_argument("--cxp-samples", type=int, default=2000, help="training samples whose latent pairs fit CXP")
+    p.add_argument("--cxp-iter", type=int, default=30)
+    p.add_argument("--cxp-nll-samples", type=int, default=1000)
+    p.add_argument("--bootstrap", type=int, default=1000)
+    p.add_argument("--name", default="table1_compact", help="results/NAME.json, NAME.md, NAME_curves/")
+    p.add_argument("--eval-samples", type=int, default=0, help="score a seeded subset of this many (0: all)")
+    p.add_argument("--threads", type=int, default=1)
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    return stage_eval(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
