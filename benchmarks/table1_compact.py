@@ -79,6 +79,15 @@ def open_data(cache: str, sample_cfg, seed: int = 0) -> tuple[IndexedView, Index
     return IndexedView(ds, train_idx), IndexedView(ds, sel_idx)
 
 
+def job_rounds(runs: Path, row: str) -> int:
+    """The round budget of `row`: ROUNDS, or the value in RUNS/rounds.json (read at the start of every job, so a
+    running table can be re-budgeted; the value used is recorded in the job's done.json)."""
+    override = runs / "rounds.json"
+    if override.exists():
+        return int(json.loads(override.read_text()).get(row, ROUNDS[row]))
+    return ROUNDS[row]
+
+
 def job_dir(runs: Path, row: str, seed: int) -> Path:
     return runs / f"{row}_compact_s{seed}"
 
@@ -103,7 +112,7 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     from model.trajectory.train import TrainOptions, train
 
     cfg = get_variant(f"{row}_compact")
-    rounds = max(1, round(ROUNDS[row] * args.rounds_scale))
+    rounds = max(1, round(job_rounds(Path(args.runs), row) * args.rounds_scale))
     cfg = cfg.replace(train=dataclasses.replace(cfg.train, epochs=rounds,
                                                 round_samples=args.round_samples or cfg.train.round_samples))
     train_ds, sel_ds = open_data(args.cache, cfg.sample)
@@ -120,7 +129,8 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     hist = result.history
     stopped_by = "plateau rule" if hist and hist[-1].get("stop") else (
         "round budget" if len(hist) >= cfg.train.epochs else "time cap")
-    summary = {"row": row, "seed": seed, "config": cfg.name, "rounds": len(hist), "train_s": spent,
+    summary = {"row": row, "seed": seed, "config": cfg.name, "rounds": len(hist), "round_budget": rounds,
+               "train_s": spent,
                "train_samples_seen": len(hist) * cfg.train.round_samples, "samples_per_s": result.samples_per_s,
                "stopped_by": stopped_by, "selection_minADE": [h["val_minADE"] for h in hist],
                "best_bundle": str(result.best_bundle)}
