@@ -115,6 +115,34 @@ def evaluate_row(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any
     return {"bundle": str(bundle), "eval": ev, "job": done, "log": str(job / "log.csv")}
 
 
+# inference-time variants of trained rows, scored like a row (no training): the sigma-selection rule
+INFER_VARIANTS: dict[str, tuple[str, dict[str, str]]] = {
+    "cuae_k6@random_pairs": ("cuae_k6", {"infer_heuristic": "random_pairs"}),
+    "gmm_cuae@mean_random_pairs": ("gmm_cuae", {"infer_heuristic": "mean_random_pairs"}),
+}
+
+
+def evaluate_infer_variant(key: str, args: argparse.Namespace) -> dict[str, Any] | None:
+    """Score a row's trained bundle with another inference-time sampling rule (config.sampling fields)."""
+    import dataclasses
+
+    from model.data.cache import open_split
+    from model.trajectory.bundle import load_bundle
+    from model.trajectory.evaluate import evaluate_predictor
+
+    row, changes = INFER_VARIANTS[key]
+    bundle = job_dir(Path(args.runs), row, 0) / "checkpoints" / "best"
+    if not (bundle / "manifest.json").exists():
+        return None
+    predictor = load_bundle(bundle)
+    cfg = predictor.model.cfg
+    predictor.model.cfg = cfg.replace(sampling=dataclasses.replace(cfg.sampling, **changes))
+    val = open_split(args.cache, "val", sample=cfg.sample)
+    ev = evaluate_predictor(predictor, val, max_samples=args.eval_samples or None, scenarios=val.scenarios,
+                            cxp_nll=False, keep_per_sample=True)
+    return {"bundle": str(bundle), "eval": ev, "row": row, "changes": changes}
+
+
 def save_curves(row: str, seed: int, log_csv: Path, curves_dir: Path) -> str | None:
     """Copy a job's log.csv into the results and draw its learning curve (selection minADE and loss per round)."""
     if not log_csv.exists():
@@ -174,6 +202,17 @@ def stage_eval(args: argparse.Namespace) -> int:
                 print(f"[table1_report] {key}: minADE {res['eval']['overall']['minADE']:.3f} "
                       f"({res['eval_s']:.0f} s)", flush=True)
             per_sample[key] = dict(np.load(npz))
+    for key in INFER_VARIANTS:
+        npz = runs / f"{key}_eval.npz"
+        if key not in stored or not npz.exists():
+            res = evaluate_infer_variant(key, args)
+            if res is None:
+                continue
+            np.savez(npz, **res["eval"].pop("per_sample"))
+            res["eval"].pop("indices")
+            stored[key] = res
+            cache_file.write_text(json.dumps(stored, default=float))
+        per_sample[key] = dict(np.load(npz))
     val = open_split(args.cache, "val")
     if "baseline" not in stored:
         ev = evaluate_predictor(ConstantVelocityPredictor(), val, max_samples=args.eval_samples or None,
@@ -234,6 +273,15 @@ def stage_eval(args: argparse.Namespace) -> int:
             finding["seeds"] = {"minADE_diff_per_seed": d, "all_seeds_agree": bool(all(x < 0 for x in d)
                                                                                  or all(x > 0 for x in d))}
         results["findings"].append(finding)
+    results["sigma_selection"] = {}
+    for key, (row, changes) in INFER_VARIANTS.items():
+        if key not in per_sample or f"{row}_s0" not in per_sample:
+            continue
+        diff = per_sample[key]["minADE"] - per_sample[f"{row}_s0"]["minADE"]
+        results["sigma_selection"][key] = {
+            "row": row, "inference": changes, "metrics": {k: stored[key]["eval"]["overall"][k]
+                                                          for k in ("minADE", "minFDE", "miss")},
+            "minADE_diff_vs_row": float(diff.mean()), "ci95": interval(diff, draws)}
     best = min(results["rows"].values(), key=lambda r: r["metrics"]["minADE"]) if results["rows"] else None
     if best is not None:
         results["best_row"] = {"label": best["label"], "minADE": best["metrics"]["minADE"],
@@ -293,6 +341,13 @@ def markdown(results: dict[str, Any]) -> str:
         a, d = f["minADE"], f["minFDE"]
         lines.append(f"| {f['claim']} | {a['diff']:+.3f} [{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {a['verdict']} "
                      f"| {d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] | {d['verdict']} |")
+    if results.get("sigma_selection"):
+        lines += ["", "## Sigma selection at inference (the trained rows, another rule; minADE diff vs the row's rule)",
+                  "", "| row @ inference rule | minADE | minFDE | diff vs the row [95 % CI] |", "|---|---|---|---|"]
+        for key, v in results["sigma_selection"].items():
+            m, ci = v["metrics"], v["ci95"]
+            lines.append(f"| {key} | {_f(m['minADE'])} | {_f(m['minFDE'])} | {v['minADE_diff_vs_row']:+.3f} "
+                         f"[{ci[0]:+.3f}, {ci[1]:+.3f}] |")
     rs = results["budget"]["round_samples"]
     lines += ["", f"rounds = rounds of {rs:,} training samples (the training split has about 230,000); MR = "
               "INTERPRET miss rate; NLLs are 2-D Gaussian NLLs of the ground truth at 3 s; top-mode ECE = expected "
