@@ -64,7 +64,7 @@ class Settings(BaseSettings):
     max_polylines: int = Field(default=2048, ge=0)
     max_points_per_polyline: int = Field(default=2000, ge=2)
     max_samples: int = Field(default=16, ge=1)  # images per request
-    max_image_bytes: int = Field(default=4 * 1024 * 1024, ge=1024)
+    max_image_bytes: int = Field(default=2 * 1024 * 1024, ge=1024)  # below max_message_bytes, so it is reached
     max_image_pixels: int = Field(default=1024 * 1024, ge=64 * 64)  # width x height, checked before decoding
     inline_map_cache_bytes: int = Field(default=64 * 1024 * 1024, ge=0)  # validated inline maps kept (LRU)
 

@@ -160,7 +160,7 @@ def test_bad_input_is_invalid_argument_naming_the_field(client):
     expect(lambda: client.sample_images(flags=[0.0] * 39), "flags.flags")
     expect(lambda: client.sample_images(names=[], num_samples=0), "num_samples")
     expect(lambda: client.reconstruct_image(b"\x89PNG not really", names=[]), "image")
-    expect(lambda: client.reconstruct_image(b"x" * (5 * 1024 * 1024), names=[]), "image")
+    expect(lambda: client.reconstruct_image(b"x" * (3 * 1024 * 1024), names=[]), "image")  # > max_image_bytes
     expect(lambda: client.reconstruct(make_scene(3), []), "futures")
 
     # one bad request among good ones fails alone
