@@ -15,8 +15,12 @@ from cuae_cli.common import UsageError, emit_json
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--server", default="127.0.0.1:50051", help="gRPC address host:port")
-    parser.add_argument("--recording", type=Path, required=True, help="INTERACTION tracks file (.csv or .csv.gz)")
-    parser.add_argument("--frame", type=int, required=True, help="frame_id of the current step t0")
+    parser.add_argument("--recording", type=Path, default=None, help="INTERACTION tracks file (.csv or .csv.gz)")
+    parser.add_argument("--frame", type=int, default=None, help="frame_id of the current step t0 (with --recording)")
+    parser.add_argument("--autoware-json", type=Path, default=None,
+                        help="instead of --recording: a JSON list of autoware_perception_msgs/TrackedObjects (oldest "
+                             "first, one per model step); prints PredictedObjects as the final JSON line "
+                             "(clients/autoware.py)")
     parser.add_argument("--case-id", type=int, default=None, help="case of a v1.2 file")
     parser.add_argument("--agents", default="", help="comma-separated track ids to predict (default: all vehicles)")
     parser.add_argument("--map-id", default=None, help="id of a server-side map (default: the recording's scenario)")
@@ -64,21 +68,55 @@ def build_scene(args: argparse.Namespace, info) -> tuple[object, list[str]]:
     return scene, targets
 
 
+def autoware_scene(args: argparse.Namespace, info) -> tuple[object, list]:
+    """The scene of an --autoware-json history, and the history."""
+    import json
+
+    from clients.autoware import AutowareMessageError, scene_from_tracked_objects, tracked_objects_history
+
+    try:
+        history = tracked_objects_history(json.loads(args.autoware_json.read_text()))
+        return scene_from_tracked_objects(history, info.history_frames, map_id=args.map_id), history
+    except OSError as exc:
+        raise UsageError(f"--autoware-json {args.autoware_json}: {exc.strerror or exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"--autoware-json {args.autoware_json}: line {exc.lineno}: {exc.msg}") from exc
+    except AutowareMessageError as exc:
+        raise UsageError(f"--autoware-json {args.autoware_json}: {exc}") from exc
+
+
 def run(args: argparse.Namespace) -> int:
     import grpc
 
     from clients.grpc_client import ClientConfig, CuaeClient
+
+    if (args.recording is None) == (args.autoware_json is None):
+        raise UsageError("give exactly one of --recording (with --frame) and --autoware-json")
+    if args.recording is not None and args.frame is None:
+        raise UsageError("--frame is required with --recording")
 
     cfg = ClientConfig(target=args.server, timeout_s=args.timeout_s, tls_ca=args.tls_ca, tls_cert=args.tls_cert,
                        tls_key=args.tls_key)
     with CuaeClient(cfg) as client:
         try:
             info = client.model_info("trajectory")
-            scene, _ = build_scene(args, info)
+            if args.autoware_json is not None:
+                scene, history = autoware_scene(args, info)
+            else:
+                scene, _ = build_scene(args, info)
             resp = client.predict(scene)
         except grpc.RpcError as exc:
             print(f"error: {args.server}: {exc.code().name}: {exc.details()}")
             return 1
+    if args.autoware_json is not None:
+        from clients.autoware import predicted_objects
+
+        predicted = predicted_objects(resp, history[-1])
+        for obj in predicted["objects"]:
+            conf = ", ".join(f"{p['confidence']:.3f}" for p in obj["kinematics"]["predicted_paths"])
+            print(f"  object {bytes(obj['object_id']['uuid']).hex()}: paths with confidence {conf}")
+        emit_json(predicted)
+        return 0
     out = []
     print(f"{resp.scene_id}: {len(resp.agents)} agents, model {resp.model.name} {resp.model.bundle_hash}, "
           f"method {resp.method}, queue {resp.timing.queue_us} us, compute {resp.timing.compute_us} us")

@@ -79,3 +79,36 @@ def test_predict_on_a_shared_recording_with_its_map(interaction_root, tmp_path, 
         assert result["agents"] and all(len(a["modes"]) == 6 for a in result["agents"])
     finally:
         srv.close()
+
+
+def test_predict_autoware_json_prints_predicted_objects(server, tmp_path, capsys):
+    from tests.fixtures.autoware_messages import hand_made_history
+
+    path = tmp_path / "tracked.json"
+    path.write_text(json.dumps({"tracked_objects": hand_made_history()}))
+    assert cli.run(args(server=server.target, autoware_json=path)) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    predicted = json.loads(out[-1])
+    assert predicted["header"]["frame_id"] == "map"
+    assert [o["object_id"]["uuid"] for o in predicted["objects"]] == [[1] * 16, [2] * 16]  # the vehicles
+    for obj in predicted["objects"]:
+        paths = obj["kinematics"]["predicted_paths"]
+        assert len(paths) == 6 and np.isclose(sum(p["confidence"] for p in paths), 1.0)
+        assert all(len(p["path"]) == 31 and p["time_step"] == {"nanosec": 100_000_000, "sec": 0} for p in paths)
+        assert paths[0]["path"][0] == obj["kinematics"]["initial_pose_with_covariance"]["pose"]
+
+
+def test_predict_autoware_json_names_bad_input(server, tmp_path):
+    from cuae_cli.common import UsageError
+    from cuae_cli.main import main
+
+    bad = tmp_path / "bad.json"
+    bad.write_text('[{"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "map"}, "objects": [{}]}]')
+    with pytest.raises(UsageError, match=r"tracked_objects\[0\]\.objects\[0\]\.object_id: missing"):
+        cli.run(args(server=server.target, autoware_json=bad))
+    bad.write_text("[\n{")
+    with pytest.raises(UsageError, match="line 2"):
+        cli.run(args(server=server.target, autoware_json=bad))
+    with pytest.raises(UsageError, match="exactly one of --recording"):
+        cli.run(args(server=server.target))
+    assert main(["predict", "--server", server.target, "--autoware-json", str(tmp_path / "none.json")]) == 2
