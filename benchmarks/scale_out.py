@@ -141,6 +141,11 @@ def throughput(target: str, requests: list, clients: int, duration_s: float) -> 
     return summarise(calls, max(c.end_s for c in calls) - start)
 
 
+def closed_loop_calls(target: str, requests: list, clients: int, duration_s: float) -> list[Call]:
+    """The calls of one closed-loop run (blocking)."""
+    return asyncio.run(closed_loop(target, requests, clients, duration_s, time.perf_counter()))
+
+
 def start_all(replicas: list[Replica]) -> float:
     t = time.perf_counter()
     with ThreadPoolExecutor(len(replicas)) as pool:
