@@ -1,4 +1,4 @@
-# cuae-serve stack: gRPC server, REST demo, Prometheus. Bundles come from ../bundles (built by `make demo`).
+# cuae-serve stack: gRPC server, REST demo, Prometheus, Grafana (dashboard at http://127.0.0.1:3000). Bundles come from ../bundles (built by `make demo`).
 #   docker compose -f deploy/docker-compose.yml up --build
 # Settings are CUAE_* variables (service/settings.py); tests/unit/deploy/test_compose.py checks that every name,
 # port and healthcheck here matches the service's real settings.
@@ -69,3 +69,17 @@ services:
         condition: service_healthy
       rest:
         condition: service_healthy
+
+  grafana:
+    image: grafana/grafana:12.1.1
+    environment:
+      GF_AUTH_ANONYMOUS_ENABLED: "true"
+      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/cuae-serve.json
+    volumes:
+      - ./grafana/provisioning:/etc/grafana/provisioning:ro
+      - ./grafana/dashboards:/var/lib/grafana/dashboards:ro
+    ports:
+      - "3000:3000"
+    depends_on:
+      - prometheus
