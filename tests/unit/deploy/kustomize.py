@@ -1,9 +1,10 @@
 """A small kustomize renderer: the subset deploy/k8s uses (resources, labels, patches), and an error for the rest.
 
 `render(dir)` returns the resources `kubectl kustomize dir` would, in order: resources (files, or directories with
-their own kustomization, recursively), `labels` pairs added to every resource's metadata.labels (not to selectors), and strategic-merge `patches` by target kind/name. Strategic merge
-as Kubernetes does for these fields: maps merge recursively, lists of maps merge by their `name` key (containers,
-env, ports, volumes), other lists are replaced. An unknown kustomization field raises instead of being ignored.
+their own kustomization, recursively), `labels` pairs added to every resource's metadata.labels (not to selectors),
+and strategic-merge `patches` by target kind/name. Strategic merge as Kubernetes does for these fields: maps merge
+recursively, lists of maps merge by their `name` key (containers, env, ports, volumes), other lists are replaced.
+An unknown kustomization field raises instead of being ignored.
 """
 
 from __future__ import annotations
