@@ -199,16 +199,21 @@ def kill_one(victim: Replica, target: str, requests: list, clients: int, before_
         return {"kill_at_s": kill_at}
 
     calls, info, elapsed = under_load(target, requests, clients, action, max_s=before_s + after_s + 60)
-    kill_at, dead = info["kill_at_s"], victim.target
+    return {**summarise(calls, elapsed), **kill_analysis(calls, info["kill_at_s"], victim.target, elapsed)}
+
+
+def kill_analysis(calls: list[Call], kill_at: float, dead: str, elapsed_s: float) -> dict:
+    """Recovery after a kill at `kill_at` s: the end of the last call that failed or took over 3x the p99 before it
+    (0 when none did), responses from the dead replica among calls started after the kill, and the calls after."""
     before = [c for c in calls if c.end_s < kill_at and c.ok]
     p99_before = float(np.percentile([c.end_s - c.start_s for c in before], 99)) if before else 1.0
     disturbed = [c for c in calls if c.end_s >= kill_at and (not c.ok or c.end_s - c.start_s > 3 * p99_before)]
     recovery_s = max((c.end_s - kill_at for c in disturbed), default=0.0)
     from_dead = sum(1 for c in calls if c.ok and c.start_s > kill_at and c.upstream == dead)
     after = [c for c in calls if c.start_s > kill_at + recovery_s]
-    return {**summarise(calls, elapsed), "kill_at_s": kill_at, "dead_replica": dead, "p99_before_ms": p99_before * 1e3,
-            "recovery_s": recovery_s, "disturbed_calls": len(disturbed), "from_dead_after_kill": from_dead,
-            "after_recovery": summarise(after, max(elapsed - kill_at - recovery_s, 1e-9)) if after else None}
+    return {"kill_at_s": kill_at, "dead_replica": dead, "p99_before_ms": p99_before * 1e3, "recovery_s": recovery_s,
+            "disturbed_calls": len(disturbed), "from_dead_after_kill": from_dead,
+            "after_recovery": summarise(after, max(elapsed_s - kill_at - recovery_s, 1e-9)) if after else None}
 
 
 def main(argv: list[str] | None = None) -> int:
