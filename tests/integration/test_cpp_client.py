@@ -157,3 +157,27 @@ def test_cpp_autoware_mapping_matches_the_python_one(binaries, server):
                                   last["orientation"]["w"]]
             # float32 in the C++ struct (as in the ROS message), float64 in the dict
             assert cp["confidence"] == float(np.float32(pp["confidence"]))
+
+
+def test_cpp_client_over_mutual_tls(binaries, tmp_path):
+    from tests.integration.test_grpc_tls import OPENSSL, make_pki
+
+    if OPENSSL is None:
+        pytest.skip("openssl CLI not installed")
+    make_pki(tmp_path)
+    traj, _ = make_bundles(tmp_path / "b")
+    srv = start_server(traj, None, tls_cert=tmp_path / "server.pem", tls_key=tmp_path / "server.key",
+                       tls_client_ca=tmp_path / "ca.pem")
+    try:
+        csv = write_csv(make_scene(2, n_lines=0), tmp_path / "s.csv")
+        port = srv.target.split(":")[1]
+        base = [str(binaries / "cuae_predict"), "--server", f"localhost:{port}", "--csv", str(csv), "--tls-ca",
+                str(tmp_path / "ca.pem")]
+        done = subprocess.run([*base, "--tls-cert", str(tmp_path / "client.pem"), "--tls-key",
+                               str(tmp_path / "client.key")], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stdout + done.stderr
+        assert json.loads(done.stdout.strip().splitlines()[-1])["agents"]
+        refused = subprocess.run([*base, "--timeout-ms", "2000"], capture_output=True, text=True, timeout=60)
+        assert refused.returncode == 1  # no client certificate: the handshake fails
+    finally:
+        srv.close()
