@@ -82,6 +82,12 @@ class Balancer:
         _wait_port(self.port, 15, self.proc)
         self.target = f"127.0.0.1:{self.port}"
 
+    def worker_pid(self) -> int:
+        """The nginx worker (the master only supervises; worker_processes 1)."""
+        children = Path(f"/proc/{self.proc.pid}/task/{self.proc.pid}/children")
+        pids = children.read_text().split() if children.exists() else []
+        return int(pids[0]) if pids else self.proc.pid
+
     def error_log(self) -> str:
         path = self.runtime_dir / "error.log"
         return path.read_text() if path.exists() else ""

@@ -134,11 +134,26 @@ def consistency(replicas: list[Replica], scene) -> dict:
             "same_bytes": len(set(payloads)) == 1, "response_bytes": len(payloads[0])}
 
 
-def throughput(target: str, requests: list, clients: int, duration_s: float) -> dict:
-    t0 = time.perf_counter()
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process so far (/proc/PID/stat), 0 when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def throughput(target: str, requests: list, clients: int, duration_s: float,
+               processes: dict[str, int] | None = None) -> dict:
+    """Closed-loop targets/s through `target`; with `processes` (name -> pid), the CPU each used per wall second
+    (the load generator is this process), which shows whether the replicas got their cores."""
+    procs = {"client": os.getpid(), **(processes or {})}
+    cpu0, t0 = {k: cpu_seconds(p) for k, p in procs.items()}, time.perf_counter()
     calls = asyncio.run(closed_loop(target, requests, clients, duration_s, t0))
+    wall = time.perf_counter() - t0
+    cores = {k: (cpu_seconds(p) - cpu0[k]) / wall for k, p in procs.items()}
     start = min(c.start_s for c in calls)
-    return summarise(calls, max(c.end_s for c in calls) - start)
+    return {**summarise(calls, max(c.end_s for c in calls) - start), "cpu_cores_used": cores}
 
 
 def closed_loop_calls(target: str, requests: list, clients: int, duration_s: float) -> list[Call]:
@@ -249,12 +264,15 @@ def main(argv: list[str] | None = None) -> int:
             same = consistency(replicas, requests[0].scene)
             print(f"consistency: {same}", flush=True)
             with Balancer([replicas[0].port], Path(tmp) / "lb1") as lb1:
-                one = throughput(lb1.target, requests, clients, duration)
+                one = throughput(lb1.target, requests, clients, duration,
+                                 {"nginx": lb1.worker_pid(), "replica_0": replicas[0].proc.pid})
             with Balancer([r.port for r in replicas[:2]], Path(tmp) / "lb2") as lb2:
-                two = throughput(lb2.target, requests, clients, duration)
+                two = throughput(lb2.target, requests, clients, duration,
+                                 {"nginx": lb2.worker_pid(), "replica_0": replicas[0].proc.pid,
+                                  "replica_1": replicas[1].proc.pid})
             ratio = two["targets_per_s"] / one["targets_per_s"]
             print(f"scale: 1 replica {one['targets_per_s']:.1f}/s, 2 replicas {two['targets_per_s']:.1f}/s, "
-                  f"x{ratio:.2f}", flush=True)
+                  f"x{ratio:.2f}; cores used {one['cpu_cores_used']} / {two['cpu_cores_used']}", flush=True)
             with Balancer([r.port for r in replicas], Path(tmp) / "lbn") as lb:
                 # --quick restarts one replica (a restart costs ~15 s of warm-up on this CPU), the full run all
                 restarted = replicas[:1] if args.quick else replicas
