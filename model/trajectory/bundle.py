@@ -21,9 +21,9 @@ from model.checkpoint import (
     BundleError,
     check_state_dict,
     load_bundle_files,
-    read_manifest,
     save_bundle_files,
 )
+from model.expost import load_mixture, save_mixture
 from model.trajectory.config import ModelConfig, get_variant
 from model.trajectory.cvae import TrajectoryCVAE
 from model.trajectory.init import init_parameters
@@ -57,8 +57,6 @@ def save_bundle(
         norm.write_text(json.dumps(NORMALISATION_SPEC, indent=2, sort_keys=True))
         extra_files[NORMALISATION] = norm
         if mixture is not None:
-            from model.expost import save_mixture
-
             mix_dir = tmp_dir / "mix"
             mix_dir.mkdir()
             save_mixture(mix_dir / MIXTURE_STEM, mixture, {"variant": cfg.name})
@@ -84,8 +82,6 @@ def save_bundle(
 
 
 def _load_mixture(root: Path, files: dict[str, Path]) -> Any:
-    from model.expost import load_mixture
-
     if not any(name.startswith(MIXTURE_STEM) for name in files):
         raise BundleError(f"{root}: CXP model without a fitted mixture (run `cuae fit-mixture --bundle {root}`)")
     try:
@@ -127,11 +123,6 @@ def load_bundle(path: str | Path, device: str = "cpu") -> TrajectoryPredictor:
     return TrajectoryPredictor(
         model, mixture, version=manifest.get("code_version", CODE_VERSION), bundle_hash=bundle_hash, device=device
     )
-
-
-def bundle_domain(path: str | Path) -> str:
-    """The manifest's domain ("trajectory" or "image") without loading weights."""
-    return str(read_manifest(path).get("domain", ""))
 
 
 def make_random_bundle(out_dir: str | Path, variant: str = "tiny", seed: int = 0) -> Path:

@@ -43,7 +43,8 @@ class SamplingConfig:
     method: str = "random"  # "random" (CVAE) | "sigma" (CUAE)
     num_samples: int = 6  # K (per component for GMM)
     train_heuristic: str = "all"  # sigma selection in training (model.sampling heuristics)
-    infer_heuristic: str = "all"  # sigma selection at inference: deterministic ("all" or top-variance pairs)
+    infer_heuristic: str = "all"  # sigma selection at inference: "all", top-variance pairs, or a random heuristic
+    #   (e.g. "random_pairs" = the authors' rule, as in training) drawn per sample from its hash seed
     sigma_lambda: float = 0.0  # UT lambda: 0 in the paper, 1e-3 in the authors' code
 
 
@@ -67,6 +68,10 @@ class LossConfig:
     gmm_component_kl: str = "all"  # "all" (paper eq. mixture KL) | "winner" (authors' code)
     gmm_min_var_m2: float = 0.01  # floor added to decoded component covariances
     gmm_winner_clip_m: float = 20.0
+    # GMM loss variants (issue 9, 3.6; defaults = the behaviour before the switches existed):
+    gmm_weight_kl_detach: bool = False  # KL(Cat(w_post) || Cat(w_prior)) with w_post detached (authors: True)
+    gmm_onehot_kl: str = "weights_to_onehot"  # "weights_to_onehot" KL(w || onehot) | "onehot_to_weights" (authors'
+    #   F.kl_div: KL(onehot || w) averaged over the C components) | "none"; both sides screened by 1e-6
 
 
 @dataclass(frozen=True)
@@ -79,6 +84,8 @@ class InferenceConfig:
     cxp_samples: int = 65
     cxp_cut: str = "max"  # prior point to condition on: highest ("max", paper) or lowest ("min", code) density
     cxp_max_pairs: int = 200_000  # cap on collected [posterior; prior] pairs for the EM fit
+    cxp_pairing: str = "independent"  # model.expost.pair_latents: "independent" | "permutations" (authors) | "index"
+    cxp_permutations: int = 1000  # candidates of the authors' "permutations" pairing (best by summed L2 distance)
 
 
 @dataclass(frozen=True)
@@ -246,25 +253,6 @@ def _variants() -> dict[str, ModelConfig]:
 
 
 VARIANTS: dict[str, ModelConfig] = _variants()
-
-# Table I rows in the paper's order: (variant name, row label, paper figures)
-PAPER_TABLE1: tuple[tuple[str, str, dict[str, float | None]], ...] = (
-    ("cvae_k6", "CVAE K=M=6", dict(minADE=0.149, minFDE=0.478, nll_win_1s=1.846, nll_win_2s=1.877, nll_win_3s=2.167)),
-    ("cvae_k65", "CVAE K=M=65", dict(minADE=0.078, minFDE=0.209, nll_win_1s=1.845, nll_win_2s=1.854, nll_win_3s=1.955)),
-    ("cuae_k6", "CUAE K=M=6", dict(minADE=0.145, minFDE=0.452, nll_win_1s=1.846, nll_win_2s=1.872, nll_win_3s=2.131)),
-    ("cuae_k65", "CUAE K=M=65", dict(minADE=0.087, minFDE=0.170, nll_win_1s=1.845, nll_win_2s=1.846, nll_win_3s=1.899)),
-    ("cvae_clusters", "CVAE+clusters", dict(minADE=0.134, minFDE=0.454, nll_mix_1s=1.842, nll_mix_2s=1.928,
-                                            nll_mix_3s=2.607, nll_win_1s=-2.685, nll_win_2s=-0.382, nll_win_3s=1.980)),
-    ("cuae_clusters", "CUAE+clusters", dict(minADE=0.130, minFDE=0.400, nll_mix_1s=1.850, nll_mix_2s=2.010,
-                                            nll_mix_3s=2.780, nll_win_1s=-2.701, nll_win_2s=-1.358, nll_win_3s=1.011)),
-    ("cxp_cvae_clusters", "CXP-CVAE+clusters", dict(minADE=0.128, minFDE=0.427, nll_mix_1s=-2.556, nll_mix_2s=3.400,
-                                                    nll_mix_3s=6.608)),
-    ("cxp_cuae_clusters", "CXP-CUAE+clusters", dict(minADE=0.122, minFDE=0.379, nll_mix_1s=-2.431, nll_mix_2s=0.336,
-                                                    nll_mix_3s=2.792)),
-    ("gmm_cvae", "GMM-CVAE", dict(minADE=0.101, minFDE=0.301, nll_mix_1s=-0.437, nll_mix_2s=-0.016, nll_mix_3s=1.152)),
-    ("gmm_cuae", "GMM-CUAE", dict(minADE=0.097, minFDE=0.283, nll_mix_1s=-0.430, nll_mix_2s=0.053, nll_mix_3s=1.150)),
-)
-
 
 def get_variant(name: str) -> ModelConfig:
     """The named config; raises KeyError listing the known names."""
