@@ -1,4 +1,4 @@
-"""Replicas of `python -m service` behind nginx on loopback, for benchmarks.scale_out and its integration test.
+"""Replicas of `python -m cuae_cli serve` behind nginx on loopback, for benchmarks.scale_out and its integration test.
 
 `Replica` is one server subprocess on a fixed port (so a restart comes back where nginx expects it);
 `Balancer` renders deploy/nginx/nginx.conf.template for a list of replica ports and runs Debian's nginx on it.
@@ -109,7 +109,7 @@ class Balancer:
 
 
 class Replica:
-    """`python -m service` with one torch thread on a fixed gRPC port; start / SIGTERM / kill -9 / restart."""
+    """`python -m cuae_cli serve` with one torch thread on a fixed gRPC port; start / SIGTERM / kill -9 / restart."""
 
     def __init__(self, bundle: Path, port: int | None = None, threads: int = 1, grace_s: float = 5.0,
                  extra: list[str] | None = None, env: dict[str, str] | None = None):
@@ -125,9 +125,9 @@ class Replica:
 
     def start(self, timeout_s: float = 120.0) -> None:
         """Start and wait for the ready line (the server prints it once warmed up and SERVING)."""
-        cmd = [sys.executable, "-m", "service", "--trajectory-bundle", str(self.bundle), "--grpc-port", str(self.port),
-               "--metrics-port", "0", "--torch-threads", str(self.threads), "--grace-s", str(self.grace_s),
-               "--log-level", "WARNING", *self.extra]
+        cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(self.bundle),
+               "--grpc-port", str(self.port), "--metrics-port", "0", "--torch-threads", str(self.threads),
+               "--grace-s", str(self.grace_s), "--log-level", "WARNING", *self.extra]
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")]),
                "OMP_NUM_THREADS": str(self.threads), **self.env}
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,

@@ -2,7 +2,7 @@
 
 `python -m benchmarks.scale_out [--quick] [--replicas 3] [--variant tiny]`
 
-Starts N `python -m service` replicas (one torch thread each, fixed ports) and Debian's nginx rendered from
+Starts N `python -m cuae_cli serve` replicas (one torch thread each, fixed ports) and Debian's nginx rendered from
 deploy/nginx/nginx.conf.template, then drives them with the project's async client (clients.grpc_client,
 retries on UNAVAILABLE on) in a closed loop of C concurrent callers. Every response names the replica that
 answered (nginx's `x-cuae-upstream` header) and its bundle hash.

@@ -1,6 +1,6 @@
 """Replicas behind nginx (deploy/nginx) on loopback: the quick version of benchmarks.scale_out, with assertions.
 
-Two replicas of `python -m service` and Debian's nginx, started here: the same bundle hash and bytes from both,
+Two replicas of `python -m cuae_cli serve` and Debian's nginx, started here: the same bundle hash and bytes from both,
 calls spread over both, a rolling restart of one replica (measured; rolling.failed = 0 needs the SIGTERM drain of
 the service-hardening work), and kill -9 of one under load: no response from the dead replica afterwards and no
 failure once nginx has marked it down. Skips when nginx is not installed (.ci/run installs it).

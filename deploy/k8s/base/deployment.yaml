@@ -1,4 +1,4 @@
-# The gRPC server (`python -m service`, the image's ENTRYPOINT). Settings are CUAE_* variables (service/settings.py).
+# The gRPC server (`python -m cuae_cli serve`, the image's ENTRYPOINT). Settings are CUAE_* variables (service/settings.py).
 # Shutdown: the pod leaves the Service endpoints, the preStop sleep lets balancers and clients notice, then SIGTERM
 # sets NOT_SERVING and drains in-flight work for up to CUAE_GRACE_S; terminationGracePeriodSeconds covers both.
 apiVersion: apps/v1

@@ -12,7 +12,7 @@ import pytest
 yaml = pytest.importorskip("yaml")
 kubernetes_validate = pytest.importorskip("kubernetes_validate")
 
-from service import cli  # noqa: E402
+from cuae_cli.commands import serve as cli  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.unit.deploy.kustomize import KustomizeError, render, strategic_merge  # noqa: E402
 
