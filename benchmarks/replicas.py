@@ -123,7 +123,7 @@ class Replica:
     def target(self) -> str:
         return f"127.0.0.1:{self.port}"
 
-    def start(self, timeout_s: float = 120.0) -> None:
+    def start(self, timeout_s: float = 300.0) -> None:
         """Start and wait for the ready line (the server prints it once warmed up and SERVING)."""
         cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(self.bundle),
                "--grpc-port", str(self.port), "--metrics-port", "0", "--torch-threads", str(self.threads),

@@ -195,7 +195,7 @@ def rolling_restart(replicas: list[Replica], target: str, requests: list, client
             drain_s = r.terminate(timeout_s=r.grace_s + 10)
             r.start()
             with CuaeClient(r.target) as client:
-                client.wait_until_serving(timeout_s=60)
+                client.wait_until_serving(timeout_s=120)  # after the ready line it is SERVING at once
             steps.append({"port": r.port, "sigterm_at_s": t - t0, "drain_s": drain_s,
                           "back_serving_after_s": time.perf_counter() - t})
         time.sleep(settle_s)
