@@ -2,6 +2,10 @@
 
     python -m benchmarks.table1 [--cache /work/cache/interaction_s10] [--quick | --full]
 
+On this CPU (no --full) it runs benchmarks.table1_compact: the `_compact` backbone of every row trained to its
+round budget, scored on every held-out sample with paired-bootstrap intervals (results/table1.json and .md). The
+rest of this module is the paper-backbone driver of `--full` (the paper's schedule, for a GPU).
+
 Every row (benchmarks.paper_figures.PAPER_TABLE1) is trained on the same fixed seeded subset of the cache's train
 split (split by recording file, see the cache manifest) with the same epochs, batch size and learning rate; CXP rows
 then get their mixture fitted on a seeded subset of the train split (--cxp-samples); every row and a
@@ -230,6 +234,12 @@ def store_row(path: Path, results: dict[str, Any], variant: str, row: dict[str, 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if not args.full and not args.report_only:
+        # this CPU: the compact backbone to convergence (benchmarks.table1_compact; same results/table1.json layout)
+        from benchmarks import table1_compact
+
+        return table1_compact.main(["--cache", args.cache, "--threads", str(args.threads),
+                                    *(["--quick"] if args.quick else [])])
     torch.set_num_threads(args.threads)
     from benchmarks.paper_figures import PAPER_TABLE1
     from model.data.cache import open_split

@@ -9,7 +9,7 @@ the conditional mixture itself (C (2D + 1) decodes per sample) on a seeded subse
 Intervals: a paired bootstrap over the held-out samples (the same resampled indices for both rows of a
 comparison, `--bootstrap` resamples, seed 0) gives the 95 % interval of each row's mean minADE / minFDE and of the
 difference of each finding's pair; rows trained with several seeds also report the spread over seeds. Writes
-benchmarks/results/table1_compact.json (rows.<name>.metrics, .ci95, .epochs, .seeds; baseline; findings), the
+benchmarks/results/table1.json (rows.<name>.metrics, .ci95, .epochs, .seeds; baseline; findings), the
 markdown table, learning curves (CSV + PNG per job) and a reliability diagram per weighted row.
 """
 
@@ -367,7 +367,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--cxp-iter", type=int, default=30)
     p.add_argument("--cxp-nll-samples", type=int, default=1000)
     p.add_argument("--bootstrap", type=int, default=1000)
-    p.add_argument("--name", default="table1_compact", help="results/NAME.json, NAME.md, NAME_curves/")
+    p.add_argument("--name", default="table1", help="results/NAME.json, NAME.md, NAME_curves/, NAME_reliability/")
     p.add_argument("--eval-samples", type=int, default=0, help="score a seeded subset of this many (0: all)")
     p.add_argument("--threads", type=int, default=1)
     return p.parse_args(argv)
