@@ -317,6 +317,12 @@ def markdown(results: dict[str, Any]) -> str:
         f"Every row scored on all {results['eval_samples']} samples of the held-out validation recordings; "
         f"95 % intervals from a paired bootstrap over those samples ({results['bootstrap_resamples']} resamples).",
         "",
+        f"Budget: {results['budget']['schedule']}; rounds of {results['budget']['round_samples']:,} training samples "
+        f"(training split minus the {results['budget']['selection']} used for model selection); the best round "
+        "on the selection recordings is scored. Per row: "
+        + "; ".join(f"{r['label']} {r['epochs']} rounds in {(r['train_s'] or 0) / 60:.0f} min ({r['stopped_by']})"
+                    for r in results["rows"].values() if r.get("train_s")) + ".",
+        "",
         "| Model | rounds | minADE [95 % CI] | minFDE [95 % CI] | MR | mixNLL 3s | winNLL 3s | top-mode ECE | Brier |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
