@@ -72,9 +72,10 @@ def row_bundle(row: str, seed: int, args: argparse.Namespace, train_view) -> Pat
     from model.trajectory.config import get_variant
     from model.trajectory.fit_mixture import fit_bundle_mixture
 
-    src = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed) / "checkpoints" / "best"
-    if not (src / "manifest.json").exists():
-        return None
+    job = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed)
+    src = job / "checkpoints" / "best"
+    if not (src / "manifest.json").exists() or not (args.partial or (job / "done.json").exists()):
+        return None  # not trained yet, or still training: scored by a later run of this stage
     if row not in TRAINED_FROM:
         return src
     out = Path(args.runs) / f"{row}_compact_s{seed}" / "bundle"
@@ -132,7 +133,7 @@ def evaluate_infer_variant(key: str, args: argparse.Namespace) -> dict[str, Any]
 
     row, changes = INFER_VARIANTS[key]
     bundle = job_dir(Path(args.runs), row, 0) / "checkpoints" / "best"
-    if not (bundle / "manifest.json").exists():
+    if not (bundle / "manifest.json").exists() or not (job_dir(Path(args.runs), row, 0) / "done.json").exists():
         return None
     predictor = load_bundle(bundle)
     cfg = predictor.model.cfg
@@ -373,6 +374,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--cxp-iter", type=int, default=30)
     p.add_argument("--cxp-nll-samples", type=int, default=1000)
     p.add_argument("--bootstrap", type=int, default=1000)
+    p.add_argument("--partial", action="store_true", help="also score jobs still training (their best so far)")
     p.add_argument("--name", default="table1", help="results/NAME.json, NAME.md, NAME_curves/, NAME_reliability/")
     p.add_argument("--eval-samples", type=int, default=0, help="score a seeded subset of this many (0: all)")
     p.add_argument("--threads", type=int, default=1)
