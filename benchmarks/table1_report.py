@@ -9,7 +9,7 @@ the conditional mixture itself (C (2D + 1) decodes per sample) on a seeded subse
 Intervals: a paired bootstrap over the held-out samples (the same resampled indices for both rows of a
 comparison, `--bootstrap` resamples, seed 0) gives the 95 % interval of each row's mean minADE / minFDE and of the
 difference of each finding's pair; rows trained with several seeds also report the spread over seeds. Writes
-benchmarks/results/table1_compact.json (rows.<name>.metrics, .ci95, .epochs, .seeds; baseline; findings), the
+benchmarks/results/table1.json (rows.<name>.metrics, .ci95, .epochs, .seeds; baseline; findings), the
 markdown table, learning curves (CSV + PNG per job) and a reliability diagram per weighted row.
 """
 
@@ -72,9 +72,10 @@ def row_bundle(row: str, seed: int, args: argparse.Namespace, train_view) -> Pat
     from model.trajectory.config import get_variant
     from model.trajectory.fit_mixture import fit_bundle_mixture
 
-    src = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed) / "checkpoints" / "best"
-    if not (src / "manifest.json").exists():
-        return None
+    job = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed)
+    src = job / "checkpoints" / "best"
+    if not (src / "manifest.json").exists() or not (args.partial or (job / "done.json").exists()):
+        return None  # not trained yet, or still training: scored by a later run of this stage
     if row not in TRAINED_FROM:
         return src
     out = Path(args.runs) / f"{row}_compact_s{seed}" / "bundle"
@@ -132,7 +133,7 @@ def evaluate_infer_variant(key: str, args: argparse.Namespace) -> dict[str, Any]
 
     row, changes = INFER_VARIANTS[key]
     bundle = job_dir(Path(args.runs), row, 0) / "checkpoints" / "best"
-    if not (bundle / "manifest.json").exists():
+    if not (bundle / "manifest.json").exists() or not (job_dir(Path(args.runs), row, 0) / "done.json").exists():
         return None
     predictor = load_bundle(bundle)
     cfg = predictor.model.cfg
@@ -317,6 +318,12 @@ def markdown(results: dict[str, Any]) -> str:
         f"Every row scored on all {results['eval_samples']} samples of the held-out validation recordings; "
         f"95 % intervals from a paired bootstrap over those samples ({results['bootstrap_resamples']} resamples).",
         "",
+        f"Budget: {results['budget']['schedule']}; rounds of {results['budget']['round_samples']:,} training samples "
+        f"(training split minus the {results['budget']['selection']} used for model selection); the best round "
+        "on the selection recordings is scored. Per row: "
+        + "; ".join(f"{r['label']} {r['epochs']} rounds in {(r['train_s'] or 0) / 60:.0f} min ({r['stopped_by']})"
+                    for r in results["rows"].values() if r.get("train_s")) + ".",
+        "",
         "| Model | rounds | minADE [95 % CI] | minFDE [95 % CI] | MR | mixNLL 3s | winNLL 3s | top-mode ECE | Brier |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -367,7 +374,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--cxp-iter", type=int, default=30)
     p.add_argument("--cxp-nll-samples", type=int, default=1000)
     p.add_argument("--bootstrap", type=int, default=1000)
-    p.add_argument("--name", default="table1_compact", help="results/NAME.json, NAME.md, NAME_curves/")
+    p.add_argument("--partial", action="store_true", help="also score jobs still training (their best so far)")
+    p.add_argument("--name", default="table1", help="results/NAME.json, NAME.md, NAME_curves/, NAME_reliability/")
     p.add_argument("--eval-samples", type=int, default=0, help="score a seeded subset of this many (0: all)")
     p.add_argument("--threads", type=int, default=1)
     return p.parse_args(argv)
