@@ -34,6 +34,8 @@ from service.errors import DeadlineExpired, DeadlineUnmeetable, ModelNotReady, O
 
 log = logging.getLogger(__name__)
 
+UNMEETABLE_MARGIN = 0.25  # refuse a deadline only when the estimate exceeds the time left by this share
+
 # fields whose second axis is the neighbour / map-segment slot
 NEIGHBOUR_FIELDS = ("neigh_xy", "neigh_yaw", "neigh_vel", "neigh_size", "neigh_type", "neigh_mask")
 SEGMENT_FIELDS = ("map_xy", "map_type", "map_mask")
@@ -213,7 +215,7 @@ class MicroBatcher:
         a = (sy - b * sx) / n
         return max(0.0, a) + max(0.0, b) * units
 
-    def _learn(self, units: int, seconds: float, forget: float = 0.95) -> None:
+    def _learn(self, units: int, seconds: float, forget: float = 0.8) -> None:
         n, sx, sy, sxx, sxy = (v * forget for v in self._fit)
         self._fit = (n + 1, sx + units, sy + seconds, sxx + units * units, sxy + units * seconds)
 
@@ -231,13 +233,15 @@ class MicroBatcher:
         return now + running + ahead * full + last
 
     def refuse_unmeetable(self, deadline_s: float | None, units: int = 1) -> None:
-        """Raise DeadlineUnmeetable (counted) when `deadline_s` lies before the estimated end of the work."""
+        """Raise DeadlineUnmeetable (counted) when the estimated end of the work lies clearly after `deadline_s`:
+        by more than UNMEETABLE_MARGIN of the time left (an estimate is noisy; work that does expire in the queue
+        is still dropped before compute)."""
         if deadline_s is None:
             return
         finish = self.estimated_finish_s(units)
-        if finish is not None and finish > deadline_s:
+        now = self._clock()
+        if finish is not None and finish - now > (1.0 + UNMEETABLE_MARGIN) * (deadline_s - now):
             metrics.DROPPED_TOTAL.labels(self.name, "deadline_unmeetable").inc()
-            now = self._clock()
             raise DeadlineUnmeetable(f"{self.name}: the deadline is {(deadline_s - now) * 1e3:.0f} ms away, the "
                                      f"forward would end in about {(finish - now) * 1e3:.0f} ms")
 
