@@ -112,8 +112,18 @@ def evaluate_row(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any
         ev["overall"].update({k: v for k, v in sub["overall"].items() if k.startswith("nll_cxp")})
         ev["cxp_nll_samples"] = sub["count"]
     job = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed)
-    done = json.loads((job / "done.json").read_text()) if (job / "done.json").exists() else {}
+    done = json.loads((job / "done.json").read_text()) if (job / "done.json").exists() else unfinished_job(job)
     return {"bundle": str(bundle), "eval": ev, "job": done, "log": str(job / "log.csv")}
+
+
+def unfinished_job(job: Path) -> dict[str, Any]:
+    """What a job still training has done so far (scored with --partial): rounds, time, selection curve."""
+    import csv
+
+    rows = list(csv.DictReader(open(job / "log.csv"))) if (job / "log.csv").exists() else []
+    return {"rounds": len(rows), "train_s": sum(float(r["epoch_s"]) for r in rows),
+            "selection_minADE": [float(r["val_minADE"]) for r in rows],
+            "stopped_by": "the session's time (still training, best round so far)"}
 
 
 # inference-time variants of trained rows, scored like a row (no training): the sigma-selection rule
