@@ -112,7 +112,9 @@ def evaluate_row(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any
         ev["overall"].update({k: v for k, v in sub["overall"].items() if k.startswith("nll_cxp")})
         ev["cxp_nll_samples"] = sub["count"]
     job = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed)
-    done = json.loads((job / "done.json").read_text()) if (job / "done.json").exists() else unfinished_job(job)
+    done = unfinished_job(job)
+    if (job / "done.json").exists():  # a finished job: its stop reason; time and curve from log.csv (every round)
+        done = {**json.loads((job / "done.json").read_text()), **{k: done[k] for k in ("train_s", "rounds")}}
     return {"bundle": str(bundle), "eval": ev, "job": done, "log": str(job / "log.csv")}
 
 
