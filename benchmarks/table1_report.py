@@ -112,10 +112,16 @@ def evaluate_row(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any
         ev["overall"].update({k: v for k, v in sub["overall"].items() if k.startswith("nll_cxp")})
         ev["cxp_nll_samples"] = sub["count"]
     job = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed)
-    done = unfinished_job(job)
-    if (job / "done.json").exists():  # a finished job: its stop reason; time and curve from log.csv (every round)
-        done = {**json.loads((job / "done.json").read_text()), **{k: done[k] for k in ("train_s", "rounds")}}
-    return {"bundle": str(bundle), "eval": ev, "job": done, "log": str(job / "log.csv")}
+    return {"bundle": str(bundle), "eval": ev, "job": job_info(job), "log": str(job / "log.csv")}
+
+
+def job_info(job: Path) -> dict[str, Any]:
+    """A job's rounds, training time and selection curve from its log.csv (every round, across restarts), and
+    for a finished job its stop reason."""
+    info = unfinished_job(job)
+    if (job / "done.json").exists():
+        info = {**json.loads((job / "done.json").read_text()), **{k: info[k] for k in ("train_s", "rounds")}}
+    return info
 
 
 def unfinished_job(job: Path) -> dict[str, Any]:
@@ -214,6 +220,7 @@ def stage_eval(args: argparse.Namespace) -> int:
                 cache_file.write_text(json.dumps(stored, default=float))
                 print(f"[table1_report] {key}: minADE {res['eval']['overall']['minADE']:.3f} "
                       f"({res['eval_s']:.0f} s)", flush=True)
+            stored[key]["job"] = job_info(job_dir(runs, TRAINED_FROM.get(row, row), seed))
             per_sample[key] = dict(np.load(npz))
     for key in INFER_VARIANTS:
         npz = runs / f"{key}_eval.npz"
