@@ -30,6 +30,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     m.add_argument("--minutes", type=float, default=3.0, help="simulated minutes per scenario")
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--scenarios", nargs="*", default=["intersection", "roundabout", "merge"])
+    m.add_argument("--recording-s", type=float, default=60.0, help="seconds of traffic per recording file")
+    m.add_argument("--known-truth", action="store_true",
+                   help="also fork the last --test-files recordings per scenario at every t0 (frame_id %% "
+                        "--stride == 0) into the true alternative futures, one per possible route")
+    m.add_argument("--test-files", type=int, default=1, help="recordings per scenario that get alternatives")
+    m.add_argument("--stride", type=int, default=10, help="t0 grid of the alternatives (use it in `data build`)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -90,7 +96,13 @@ def _simulate(args) -> int:
         raise UsageError(f"--scenarios: unknown {bad} (choose from {list(SCENARIOS)})")
     if not args.minutes > 0:
         raise UsageError(f"--minutes must be > 0, got {args.minutes}")
+    if not args.recording_s > 0:
+        raise UsageError(f"--recording-s must be > 0, got {args.recording_s}")
+    if args.test_files < 1 or args.stride < 1:
+        raise UsageError(f"--test-files and --stride must be >= 1, got {args.test_files}, {args.stride}")
     t = time.perf_counter()
-    summary = simulate(args.out, minutes=args.minutes, seed=args.seed, scenarios=tuple(args.scenarios))
+    summary = simulate(args.out, minutes=args.minutes, seed=args.seed, scenarios=tuple(args.scenarios),
+                       recording_s=args.recording_s, known_truth=args.known_truth, test_files=args.test_files,
+                       stride=args.stride)
     emit_json({**summary, "seconds": round(time.perf_counter() - t, 2)})
     return 0

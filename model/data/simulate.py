@@ -9,11 +9,26 @@ data:
     <out>/maps/<Name>.osm                         lanelet2-style OSM (lanelets with left/right boundary ways; fake
                                                   lat/lon that project back to the local frame with UTM zone 31)
     <out>/train/<Name>/vehicle_tracks_NNN.csv     INTERACTION v1 columns, one file per `recording_s` of traffic
+    <out>/train/<Name>/vehicle_tracks_NNN_routes.json   sidecar: per car the route drawn and the stated
+                                                  probabilities it was drawn from (`ROUTE_PROBS`)
+    <out>/train/<Name>/vehicle_tracks_NNN_alternatives.npz   with known_truth, for the last `test_files`
+                                                  recordings: per (car, t0) the true alternative futures, one per
+                                                  still possible route, with their probabilities (`alternatives`)
+
+Known truth (docs/data.md, "Simulated known truth"): every approach states its route probabilities (`ROUTE_PROBS`:
+straight / left / right at the intersection and the roundabout, keep / change lane on the merge's highway lanes, the
+on-ramp always merges). A car draws its route from them with the seeded generator. For test samples the scene is
+forked at t0 (the road with every car, and the generator that drives later arrivals, deep-copied) and the same car is
+rolled out F frames once per route still possible at t0, with its new plan; everything else is unchanged. highway-env's
+IDM/MOBIL dynamics are deterministic given the state, so one rollout per route is the whole conditional
+distribution, and the fork along the observed route reproduces the recorded future exactly.
 """
 
 from __future__ import annotations
 
+import copy
 import csv
+import json
 import math
 import warnings
 from dataclasses import dataclass
@@ -32,6 +47,20 @@ WARMUP_S = 20.0
 RECORDING_S = 60.0
 
 
+ROUTES_FORMAT = 1
+# Stated route probabilities per approach (entry lanes in ScenarioSpec.entries order). Turn labels are geometric in
+# the recorded (mirrored, right-hand traffic) frame: the heading change from the entry lane to the exit lane.
+ROUTE_PROBS: dict[str, tuple[dict[str, float], ...]] = {
+    "intersection": ({"straight": 0.5, "left": 0.3, "right": 0.2}, {"straight": 0.6, "left": 0.1, "right": 0.3},
+                     {"straight": 0.4, "left": 0.4, "right": 0.2}, {"straight": 0.3, "left": 0.25, "right": 0.45}),
+    "roundabout": ({"straight": 0.5, "left": 0.3, "right": 0.2}, {"straight": 0.3, "left": 0.2, "right": 0.5},
+                   {"straight": 0.3, "left": 0.4, "right": 0.3}, {"straight": 0.7, "left": 0.2, "right": 0.1}),
+    # highway lane 0 / lane 1 (next to the on-ramp): the stated lane-change share, taken on entering the merge zone
+    "merge": ({"keep": 0.85, "change": 0.15}, {"keep": 0.65, "change": 0.35}, {"merge": 1.0}),
+}
+MERGE_CHANGE_EDGE = ("b", "c")  # a merge-highway car that draws "change" switches lanes on entering this edge
+
+
 @dataclass(frozen=True)
 class ScenarioSpec:
     env_id: str
@@ -41,6 +70,8 @@ class ScenarioSpec:
     arrivals_per_s: float  # per entry lane
     speed_mps: tuple[float, float]  # spawn speed mean, std
 
+
+SCENARIO_OF_MAP = {"Sim_Intersection": "intersection", "Sim_Roundabout": "roundabout", "Sim_Merge": "merge"}
 
 SCENARIOS: dict[str, ScenarioSpec] = {
     "intersection": ScenarioSpec("intersection-v0", "Sim_Intersection",
@@ -67,26 +98,104 @@ def _make_road(spec: ScenarioSpec, seed: int):
     return env, road
 
 
-def _spawn(road, spec: ScenarioSpec, rng: np.random.Generator, entry: tuple[str, str, int]):
+def _route_vehicle_class():
     from highway_env.vehicle.behavior import IDMVehicle
 
+    class RouteIDMVehicle(IDMVehicle):
+        """IDM vehicle that follows a drawn route; on the merge highway its one lane change is planned, not MOBIL's."""
+
+        planned_change: bool | None = None  # None: MOBIL decides (junctions, on-ramp); True/False: merge highway
+
+        def act(self, action=None):
+            if self.planned_change and self.lane_index[:2] == MERGE_CHANGE_EDGE and self.lane_index[2] in (0, 1):
+                if self.target_lane_index == self.lane_index:
+                    self.target_lane_index = (*MERGE_CHANGE_EDGE, 1 - self.lane_index[2])
+                    self.planned_change = False  # done
+            super().act(action)
+
+    return RouteIDMVehicle
+
+
+_VEHICLE_CLASS = None
+
+
+def _vehicle_class():
+    global _VEHICLE_CLASS  # noqa: PLW0603  (a class built once, after highway-env is imported lazily)
+    if _VEHICLE_CLASS is None:
+        _VEHICLE_CLASS = _route_vehicle_class()
+    return _VEHICLE_CLASS
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def route_table(road, spec: ScenarioSpec, scenario: str) -> list[dict[str, dict]]:
+    """Per entry: route label -> {"p": stated probability, "dest": end node, "edges": [(from, to), ...]}.
+
+    Junction labels come from the geometry: heading change (recorded frame) from the entry lane to the destination's
+    last lane, > +45 deg left, < -45 deg right, else straight. Merge routes share the single destination.
+    """
+    net = road.network
+    table = []
+    for k, entry in enumerate(spec.entries):
+        probs = ROUTE_PROBS[scenario][k]
+        if scenario == "merge":
+            path = net.shortest_path(entry[1], spec.destinations[0])
+            edges = [entry[:2]] + [(path[i], path[i + 1]) for i in range(len(path) - 1)]
+            table.append({r: {"p": p, "dest": spec.destinations[0], "edges": edges} for r, p in probs.items()})
+            continue
+        h_in = net.get_lane(entry).heading_at(0.0)
+        routes: dict[str, dict] = {}
+        for dest in spec.destinations:
+            if dest == entry[0] or (scenario == "roundabout" and dest[0] == entry[0][0]):
+                continue
+            path = net.shortest_path(entry[1], dest)
+            if len(path) < 2:
+                continue
+            exit_lane = net.get_lane((path[-2], path[-1], 0))
+            turn = -_wrap(exit_lane.heading_at(exit_lane.length) - h_in)  # minus: the recorded frame is mirrored
+            label = "left" if turn > math.pi / 4 else "right" if turn < -math.pi / 4 else "straight"
+            if label in routes:
+                raise ValueError(f"{scenario} entry {entry}: two destinations are both {label!r}")
+            edges = [entry[:2]] + [(path[i], path[i + 1]) for i in range(len(path) - 1)]
+            routes[label] = {"p": probs[label], "dest": dest, "edges": edges}
+        if set(routes) != set(probs):
+            raise ValueError(f"{scenario} entry {entry}: routes {sorted(routes)} != stated {sorted(probs)}")
+        table.append(routes)
+    return table
+
+
+def draw_route(routes: dict[str, dict], rng: np.random.Generator) -> str:
+    """One route label drawn with the stated probabilities (labels in sorted order, one uniform draw)."""
+    labels = sorted(routes)
+    p = np.asarray([routes[r]["p"] for r in labels], dtype=np.float64)
+    return labels[int(np.searchsorted(np.cumsum(p / p.sum()), rng.uniform(), side="right").clip(0, len(p) - 1))]
+
+
+def _apply_route(vehicle, routes: dict[str, dict], label: str, scenario: str) -> None:
+    vehicle.plan_route_to(routes[label]["dest"])
+    if scenario == "merge" and label in ("keep", "change"):
+        vehicle.enable_lane_change = False
+        vehicle.planned_change = label == "change"
+
+
+def _spawn(road, spec: ScenarioSpec, rng: np.random.Generator, entry: tuple[str, str, int],
+           routes: dict[str, dict], scenario: str):
     lane = road.network.get_lane(entry)
     pos = lane.position(2.0, 0.0)
     if any(np.linalg.norm(v.position - pos) < 15.0 for v in road.vehicles):
-        return None
+        return None, None
     speed = max(2.0, rng.normal(*spec.speed_mps))
-    vehicle = IDMVehicle(road, pos, heading=lane.heading_at(2.0), speed=speed)
+    vehicle = _vehicle_class()(road, pos, heading=lane.heading_at(2.0), speed=speed)
     vehicle.LENGTH = float(rng.uniform(4.2, 5.2))  # per-instance size (class default 5 x 2 m)
     vehicle.WIDTH = float(rng.uniform(1.75, 2.0))
     vehicle.target_speed = speed * float(rng.uniform(0.9, 1.2))
-    own = entry[0].rstrip("0123456789")[:1] if spec.name == "Sim_Roundabout" else None
-    choices = [d for d in spec.destinations if own is None or not d.startswith(own)]
-    if spec.name == "Sim_Intersection":
-        choices = [d for d in spec.destinations if d != entry[0]]
-    vehicle.plan_route_to(str(rng.choice(choices)))
+    label = draw_route(routes, rng)
+    _apply_route(vehicle, routes, label, scenario)
     vehicle.randomize_behavior()  # IDM parameters drawn from road.np_random (seeded through env.reset)
     road.vehicles.append(vehicle)
-    return vehicle
+    return vehicle, label
 
 
 def _leaving(vehicle, spec: ScenarioSpec) -> bool:
@@ -95,35 +204,144 @@ def _leaving(vehicle, spec: ScenarioSpec) -> bool:
     return (vehicle.lane_index[1] in spec.destinations and s >= lane.length - 5.0) or vehicle.crashed
 
 
-def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int, warmup_s: float = WARMUP_S) -> list[tuple]:
-    """Run the traffic; return rows (track_id, t_index, x, y, vx, vy, psi, length, width) after the warm-up."""
-    rng = np.random.default_rng(seed)
+class _Traffic:
+    """The live road plus everything that drives it; deep-copied as a whole to fork the scene."""
+
+    def __init__(self, road, spec: ScenarioSpec, scenario: str, rng: np.random.Generator):
+        self.road, self.spec, self.scenario, self.rng = road, spec, scenario, rng
+        self.table = route_table(road, spec, scenario)
+        self.ids: dict = {}  # vehicle object -> track id (keyed by the object: id() values are reused)
+        self.entry_of: dict = {}  # vehicle -> entry index
+        self.route_of: dict = {}  # vehicle -> drawn route label
+        self.next_id = 1
+
+    def frame(self, keep=None) -> None:
+        """One recorded frame: arrivals, SUBSTEPS of IDM/MOBIL, departures (`keep` is never removed)."""
+        for k, entry in enumerate(self.spec.entries):
+            if self.rng.uniform() < self.spec.arrivals_per_s * DT_S:
+                vehicle, label = _spawn(self.road, self.spec, self.rng, entry, self.table[k], self.scenario)
+                if vehicle is not None:
+                    self.ids[vehicle], self.entry_of[vehicle], self.route_of[vehicle] = self.next_id, k, label
+                    self.next_id += 1
+        for _ in range(SUBSTEPS):
+            self.road.act()
+            self.road.step(DT_S / SUBSTEPS)
+        self.road.vehicles = [v for v in self.road.vehicles if v is keep or not _leaving(v, self.spec)]
+
+    def possible_routes(self, vehicle) -> list[str]:
+        """Routes still open to `vehicle` at this instant: its current road edge lies on the route (junctions), or
+        it has not yet reached the merge zone (merge highway); the drawn route always."""
+        routes = self.table[self.entry_of[vehicle]]
+        edge = vehicle.lane_index[:2]
+        if self.scenario == "merge":
+            open_ = [r for r in routes if edge == self.spec.entries[self.entry_of[vehicle]][:2]]
+        else:
+            open_ = [r for r, info in routes.items() if edge in info["edges"]]
+        return sorted(set(open_) | {self.route_of[vehicle]})
+
+    def replan(self, vehicle, label: str) -> None:
+        """Give `vehicle` the plan of route `label` from where it is now."""
+        routes = self.table[self.entry_of[vehicle]]
+        vehicle.plan_route_to(routes[label]["dest"])
+        if self.scenario == "merge" and label in ("keep", "change"):
+            vehicle.enable_lane_change = False
+            if vehicle.lane_index[:2] == self.spec.entries[self.entry_of[vehicle]][:2]:
+                vehicle.planned_change = label == "change"
+        self.route_of[vehicle] = label
+
+
+def _state(v) -> tuple[float, float, float, float, float]:
+    x, y = v.position * MIRROR + OFFSET_M
+    vx, vy = v.velocity * MIRROR
+    return float(x), float(y), float(vx), float(vy), _wrap(-v.heading)
+
+
+def fork_rollout(traffic: _Traffic, vehicle, label: str | None, frames: int) -> np.ndarray:
+    """Copy the scene (road, every car, the arrival generator), give `vehicle` route `label` (None: keep its plan)
+    and roll out `frames` frames; returns its recorded states (frames, 5): x, y, vx, vy, psi (recorded frame)."""
+    memo = {id(traffic.road.network): traffic.road.network}  # the road network never changes: share it
+    twin, car = copy.deepcopy((traffic, vehicle), memo)
+    if label is not None:
+        twin.replan(car, label)
+    out = np.empty((frames, 5))
+    for f in range(frames):
+        twin.frame(keep=car)
+        out[f] = _state(car)
+    return out
+
+
+@dataclass
+class SimulationRun:
+    rows: list[tuple]  # (track_id, t_index, x, y, vx, vy, psi, length, width) after the warm-up
+    cars: dict[int, dict]  # track id -> entry, route, destination, stated probabilities
+    alternatives: list[dict]  # per (track, t0): routes, stated and conditional probabilities, futures
+    stated: list[dict]  # per entry: lane, {route: p}
+
+
+def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int, warmup_s: float = WARMUP_S,
+                   scenario: str | None = None, alternatives_from_t: int | None = None,
+                   recording_frames: int = int(round(RECORDING_S / DT_S)), stride: int = 10,
+                   history_frames: int = 10, future_frames: int = 30) -> SimulationRun:
+    """Run the traffic; with `alternatives_from_t` fork every car at the t0 grid of the recordings from that frame on
+    (t0 with frame_id % stride == 0 and a full history and future inside its recording file)."""
+    scenario = scenario or SCENARIO_OF_MAP[spec.name]
     env, road = _make_road(spec, seed)
-    ids: dict = {}  # vehicle object -> track id
+    traffic = _Traffic(road, spec, scenario, np.random.default_rng(seed))
     rows = []
+    cars: dict[int, dict] = {}
+    first_t: dict[int, int] = {}
+    alts: list[dict] = []
     n_frames = int(round((warmup_s + seconds) / DT_S))
     warm = int(round(warmup_s / DT_S))
-    next_id = 1
     for frame in range(n_frames):
-        for entry in spec.entries:
-            if rng.uniform() < spec.arrivals_per_s * DT_S:
-                vehicle = _spawn(road, spec, rng, entry)
-                if vehicle is not None:
-                    ids[vehicle] = next_id  # keyed by the object itself: id() values are reused after removal
-                    next_id += 1
-        for _ in range(SUBSTEPS):
-            road.act()
-            road.step(DT_S / SUBSTEPS)
-        road.vehicles = [v for v in road.vehicles if not _leaving(v, spec)]
+        traffic.frame()
         if frame < warm:
             continue
-        for v in road.vehicles:
-            x, y = v.position * MIRROR + OFFSET_M
-            vx, vy = v.velocity * MIRROR
-            psi = (-v.heading + math.pi) % (2 * math.pi) - math.pi
-            rows.append((ids[v], frame - warm, x, y, vx, vy, psi, v.LENGTH, v.WIDTH))
+        t = frame - warm
+        for v in traffic.road.vehicles:
+            tid = traffic.ids[v]
+            x, y, vx, vy, psi = _state(v)
+            rows.append((tid, t, x, y, vx, vy, psi, v.LENGTH, v.WIDTH))
+            first_t.setdefault(tid, t)
+            if tid not in cars:
+                k = traffic.entry_of[v]
+                routes = traffic.table[k]
+                cars[tid] = {"entry": k, "route": traffic.route_of[v], "destination": routes[traffic.route_of[v]]
+                             ["dest"], "probabilities": {r: info["p"] for r, info in sorted(routes.items())}}
+        if alternatives_from_t is None or t < alternatives_from_t:
+            continue
+        c = t // recording_frames
+        if (t - c * recording_frames + 1) % stride or t + future_frames > (c + 1) * recording_frames - 1:
+            continue
+        for v in list(traffic.road.vehicles):
+            tid = traffic.ids[v]
+            if max(first_t[tid], c * recording_frames) > t - history_frames + 1:
+                continue
+            open_ = traffic.possible_routes(v)
+            stated = traffic.table[traffic.entry_of[v]]
+            futures = {r: None if r == traffic.route_of[v] else fork_rollout(traffic, v, r, future_frames)
+                       for r in open_}
+            total = sum(stated[r]["p"] for r in open_)
+            alts.append({"track_id": tid, "t": t, "observed": traffic.route_of[v], "routes": open_,
+                         "stated": [stated[r]["p"] for r in open_], "prob": [stated[r]["p"] / total for r in open_],
+                         "futures": futures})
     env.close()
-    return rows
+    stated_list = [{"entry": "->".join(map(str, e)), "probabilities": {r: i["p"] for r, i in sorted(tb.items())}}
+                   for e, tb in zip(spec.entries, traffic.table, strict=True)]
+    return SimulationRun(rows, cars, _fill_observed(alts, rows, future_frames), stated_list)
+
+
+def _fill_observed(alts: list[dict], rows: list[tuple], future_frames: int) -> list[dict]:
+    """The observed route's future is the recording itself; entries whose car leaves before t0 + F are dropped."""
+    state = {(r[0], r[1]): r[2:7] for r in rows}
+    kept = []
+    for a in alts:
+        steps = [state.get((a["track_id"], a["t"] + f)) for f in range(1, future_frames + 1)]
+        if any(s is None for s in steps):
+            continue
+        a["futures"][a["observed"]] = np.asarray(steps, dtype=np.float64)
+        kept.append(a)
+    return kept
 
 
 def _write_tracks(rows: list[tuple], folder: Path, recording_frames: int) -> list[Path]:
@@ -201,25 +419,82 @@ def write_map(road, path: Path, step_m: float = 2.0) -> Path:
     return path
 
 
+MAX_ROUTES = 3  # routes per car in the alternatives files (3 at the junctions, 2 on the merge)
+
+
+def _write_routes(run: SimulationRun, scenario: str, spec: ScenarioSpec, folder: Path,
+                  recording_frames: int) -> None:
+    """Sidecar per recording: every car seen in it, its drawn route and the probabilities it was drawn from."""
+    in_file: dict[int, set] = {}
+    for r in run.rows:
+        in_file.setdefault(r[1] // recording_frames, set()).add(r[0])
+    for c, tids in sorted(in_file.items()):
+        doc = {"format": ROUTES_FORMAT, "scenario": scenario, "map": spec.name, "stated": run.stated,
+               "cars": {str(t): {**run.cars[t], "entry": run.stated[run.cars[t]["entry"]]["entry"]}
+                        for t in sorted(tids)}}
+        (folder / f"vehicle_tracks_{c:03d}_routes.json").write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+
+
+def _write_alternatives(run: SimulationRun, folder: Path, recording_frames: int, future_frames: int) -> list[Path]:
+    """`vehicle_tracks_NNN_alternatives.npz` per recording holding forked samples (format: docs/data.md)."""
+    by_file: dict[int, list[dict]] = {}
+    for a in run.alternatives:
+        by_file.setdefault(a["t"] // recording_frames, []).append(a)
+    paths = []
+    for c, alts in sorted(by_file.items()):
+        n, R, F = len(alts), MAX_ROUTES, future_frames
+        arr = {"track_id": np.zeros(n, np.int64), "frame_id": np.zeros(n, np.int64),
+               "route": np.full((n, R), "", dtype="U8"), "stated_prob": np.zeros((n, R)),
+               "prob": np.zeros((n, R)), "observed": np.zeros((n, R), bool), "valid": np.zeros((n, R), bool),
+               "xy": np.zeros((n, R, F, 2)), "psi": np.zeros((n, R, F))}
+        for i, a in enumerate(alts):
+            arr["track_id"][i], arr["frame_id"][i] = a["track_id"], a["t"] - c * recording_frames + 1
+            for j, r in enumerate(a["routes"]):
+                fut = a["futures"][r]
+                arr["route"][i, j], arr["stated_prob"][i, j], arr["prob"][i, j] = r, a["stated"][j], a["prob"][j]
+                arr["observed"][i, j], arr["valid"][i, j] = r == a["observed"], True
+                arr["xy"][i, j], arr["psi"][i, j] = fut[:, :2], fut[:, 4]
+        path = folder / f"vehicle_tracks_{c:03d}_alternatives.npz"
+        np.savez_compressed(path, **arr)
+        paths.append(path)
+    return paths
+
+
 def simulate(out_dir, minutes: float, seed: int, scenarios=("intersection", "roundabout", "merge"),
-             recording_s: float = RECORDING_S, warmup_s: float = WARMUP_S) -> dict:
-    """Simulate `minutes` of traffic per scenario and write maps and recordings under out_dir.
+             recording_s: float = RECORDING_S, warmup_s: float = WARMUP_S, known_truth: bool = False,
+             test_files: int = 1, stride: int = 10, history_frames: int = 10, future_frames: int = 30) -> dict:
+    """Simulate `minutes` of traffic per scenario and write maps, recordings and route sidecars under out_dir.
 
     Each scenario runs `warmup_s` unrecorded seconds first (the roads start empty), then is cut into files of
-    `recording_s`. Returns a summary: per scenario the files, tracks and rows written.
+    `recording_s`. With `known_truth`, the last `test_files` recordings of each scenario also get their true
+    alternatives at every t0 with frame_id % stride == 0 (the cache's grid at that stride). Returns a summary: per
+    scenario the files, tracks and rows written (and the forked samples and test files).
     """
     out_dir = Path(out_dir)
     summary: dict = {"out": str(out_dir), "seed": seed, "minutes": minutes, "scenarios": {}}
+    rf = int(round(recording_s / DT_S))
+    if known_truth and (test_files < 1 or stride < 1):
+        raise ValueError(f"test_files and stride must be >= 1 (got {test_files}, {stride})")
     for k, name in enumerate(scenarios):
         if name not in SCENARIOS:
             raise ValueError(f"unknown scenario {name!r} (choose from {list(SCENARIOS)})")
         spec = SCENARIOS[name]
         sub_seed = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
-        rows = _simulate_rows(spec, 60.0 * minutes, sub_seed, warmup_s)
+        n_files = int(math.ceil(round(60.0 * minutes / DT_S) / rf))
+        alt_from = max(0, n_files - test_files) * rf if known_truth else None
+        run = _simulate_rows(spec, 60.0 * minutes, sub_seed, warmup_s, name, alt_from, rf, stride, history_frames,
+                             future_frames)
         env, road = _make_road(spec, sub_seed)
         write_map(road, out_dir / "maps" / f"{spec.name}.osm")
         env.close()
-        files = _write_tracks(rows, out_dir / "train" / spec.name, int(round(recording_s / DT_S)))
-        summary["scenarios"][name] = {"map": spec.name, "files": len(files), "rows": len(rows),
-                                      "tracks": len({r[0] for r in rows})}
+        folder = out_dir / "train" / spec.name
+        files = _write_tracks(run.rows, folder, rf)
+        _write_routes(run, name, spec, folder, rf)
+        entry = {"map": spec.name, "files": len(files), "rows": len(run.rows), "tracks": len({r[0] for r in run.rows})}
+        if known_truth:
+            alt_paths = _write_alternatives(run, folder, rf, future_frames)
+            entry["test_files"] = [str(p.relative_to(out_dir)) for p in files[-test_files:]]
+            entry["alternative_files"] = len(alt_paths)
+            entry["forked_samples"] = len(run.alternatives)
+        summary["scenarios"][name] = entry
     return summary

@@ -31,3 +31,70 @@ def test_simulated_root_reads_like_interaction_and_is_seeded(tmp_path):
     assert manifest["counts"]["total"] > 500
     batch = open_split(tmp_path / "c", "train").get_batch(np.arange(32))
     assert bool(batch.map_mask.any(-1).any(-1).all()) and bool(batch.fut_mask.all())
+
+
+def test_route_draws_match_the_stated_probabilities():
+    from model.data.simulate import draw_route
+
+    routes = {"left": {"p": 0.3}, "right": {"p": 0.2}, "straight": {"p": 0.5}}
+    rng = np.random.default_rng(12)
+    n = 20_000
+    draws = [draw_route(routes, rng) for _ in range(n)]
+    for label, info in routes.items():
+        share = draws.count(label) / n
+        sigma = np.sqrt(info["p"] * (1 - info["p"]) / n)
+        assert abs(share - info["p"]) < 4 * sigma, (label, share)
+    again = [draw_route(routes, np.random.default_rng(12)) for _ in range(3)]
+    assert again == [draws[0]] * 3  # a fresh generator with the same seed draws the same first route
+
+
+def _traffic(scenario: str, seed: int):
+    from model.data.simulate import SCENARIOS, _make_road, _Traffic
+
+    env, road = _make_road(SCENARIOS[scenario], seed)
+    return env, _Traffic(road, SCENARIOS[scenario], scenario, np.random.default_rng(seed))
+
+
+@pytest.mark.slow
+def test_route_table_labels_turns_geometrically_and_sidecar_records_every_car(tmp_path):
+    import json
+
+    from model.data.simulate import ROUTE_PROBS
+
+    for scenario in ("intersection", "roundabout"):
+        env, traffic = _traffic(scenario, 0)
+        for k, routes in enumerate(traffic.table):
+            assert {r: i["p"] for r, i in routes.items()} == ROUTE_PROBS[scenario][k]
+            assert len({i["dest"] for i in routes.values()}) == 3  # three different exits
+        env.close()
+    simulate(tmp_path, minutes=0.5, seed=2, scenarios=("intersection",), recording_s=30.0, warmup_s=5.0)
+    doc = json.loads((tmp_path / "train/Sim_Intersection/vehicle_tracks_000_routes.json").read_text())
+    rec = read_recording(tmp_path / "train/Sim_Intersection/vehicle_tracks_000.csv")
+    assert set(doc["cars"]) == set(rec.track_ids.tolist())
+    for car in doc["cars"].values():
+        assert car["route"] in car["probabilities"] and abs(sum(car["probabilities"].values()) - 1) < 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["intersection", "merge"])
+def test_fork_along_the_observed_route_reproduces_the_recorded_future(scenario):
+    from model.data.simulate import _state, fork_rollout
+
+    env, traffic = _traffic(scenario, 5)
+    for _ in range(150):
+        traffic.frame()
+    car = max(traffic.road.vehicles, key=lambda v: len(traffic.possible_routes(v)))
+    observed = traffic.route_of[car]
+    kept = fork_rollout(traffic, car, None, 30)
+    replanned = fork_rollout(traffic, car, observed, 30)
+    others = {r: fork_rollout(traffic, car, r, 30) for r in traffic.possible_routes(car) if r != observed}
+    recorded = np.empty((30, 5))
+    for f in range(30):
+        traffic.frame(keep=car)
+        recorded[f] = _state(car)
+    env.close()
+    np.testing.assert_array_equal(kept, recorded)
+    np.testing.assert_array_equal(replanned, recorded)
+    assert traffic.route_of[car] == observed  # the forks left the live scene alone
+    for fut in others.values():
+        assert fut.shape == (30, 5) and np.isfinite(fut).all()
