@@ -201,3 +201,115 @@ def trajectory_metrics(
         out[f"nll_mix_{name}"] = mixture_nll(pred, cov, prob, gt, idx)
         out[f"nll_win_{name}"] = winner_nll(pred, cov, gt, idx, mask=mask)
     return out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Known-truth metrics (simulated junctions, model.data.simulate): every sample carries its true alternatives
+# {(route r, p_r, y_r)}: alt_xy (B, R, T, 2) m in the frame of pred, alt_prob (B, R), alt_valid (B, R) bool
+# (padded routes False; alt_prob is renormalised over the valid routes).
+# ----------------------------------------------------------------------------------------------------------------
+
+ROUTE_MIN_PROB = 0.1  # routes below this probability are not required for the recall
+ROUTE_HIT_FDE_M = 2.0  # a mode covers a route when its FDE to y_r is at most this
+
+
+def _check_alternatives(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.Tensor,
+                        alt_valid: torch.Tensor) -> torch.Tensor:
+    """Validate shapes; return alt_prob renormalised over the valid routes (B, R)."""
+    B, _, T, _ = pred.shape
+    R = alt_xy.shape[1] if alt_xy.dim() == 4 else -1
+    if alt_xy.shape != (B, R, T, 2):
+        raise ValueError(f"alt_xy must be (B, R, T, 2) with B={B}, T={T}; got {tuple(alt_xy.shape)}")
+    if alt_prob.shape != (B, R) or alt_valid.shape != (B, R):
+        raise ValueError(f"alt_prob and alt_valid must be (B, R) = {(B, R)}; got {tuple(alt_prob.shape)}, "
+                         f"{tuple(alt_valid.shape)}")
+    if not bool(alt_valid.any(-1).all()):
+        raise ValueError("alt_valid: some sample has no valid alternative")
+    p = torch.where(alt_valid, alt_prob.to(pred.dtype).clamp_min(0.0), torch.zeros_like(alt_prob, dtype=pred.dtype))
+    total = p.sum(-1, keepdim=True)
+    if bool((total <= 0).any()):
+        raise ValueError("alt_prob: some sample has no positive probability on a valid alternative")
+    return p / total
+
+
+def merge_close_alternatives(alt_xy: torch.Tensor, alt_prob: torch.Tensor, alt_valid: torch.Tensor,
+                             tol_m: float = ROUTE_HIT_FDE_M) -> tuple[torch.Tensor, torch.Tensor]:
+    """Routes whose futures end within `tol_m` of each other are one outcome over the horizon (e.g. straight and
+    left while the car is still far from the junction): greedily, in order of probability, each route joins the
+    first more likely kept route whose final point is within `tol_m`, adding its probability.
+
+    Returns (alt_prob (B, R), alt_valid (B, R)) with merged routes invalid and their mass on the kept route.
+    """
+    prob = torch.where(alt_valid, alt_prob, torch.zeros_like(alt_prob)).clone()
+    valid = alt_valid.clone()
+    end = alt_xy[:, :, -1]  # (B, R, 2)
+    for b in range(alt_xy.shape[0]):
+        order = [int(r) for r in torch.argsort(-prob[b], stable=True) if bool(alt_valid[b, r])]
+        kept: list[int] = []
+        for r in order:
+            near = [k for k in kept if float(torch.linalg.vector_norm(end[b, r] - end[b, k])) <= tol_m]
+            if near:
+                prob[b, near[0]] += prob[b, r]
+                prob[b, r] = 0.0
+                valid[b, r] = False
+            else:
+                kept.append(r)
+    return prob, valid
+
+
+def _mode_route_distance(pred: torch.Tensor, alt_xy: torch.Tensor, alt_valid: torch.Tensor) -> torch.Tensor:
+    """(B, M, R, T) L2 distance of every mode to every alternative per step (inf for invalid routes or modes)."""
+    d = torch.linalg.vector_norm(pred.unsqueeze(2) - alt_xy.unsqueeze(1).to(pred.dtype), dim=-1)
+    ok = _valid_modes(pred)[:, :, None, None] & alt_valid[:, None, :, None] & torch.isfinite(d)
+    return torch.where(ok, d, torch.full_like(d, math.inf))
+
+
+def route_coverage(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.Tensor, alt_valid: torch.Tensor,
+                   min_prob: float = ROUTE_MIN_PROB, fde_m: float = ROUTE_HIT_FDE_M
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(covered, eligible), both (B, R) bool: eligible routes have p_r >= min_prob; covered ones also have a mode
+    whose FDE to y_r is <= fde_m."""
+    p = _check_alternatives(pred, alt_xy, alt_prob, alt_valid)
+    eligible = alt_valid & (p >= min_prob - 1e-9)
+    fde_mr = _mode_route_distance(pred, alt_xy, alt_valid)[..., -1]  # (B, M, R)
+    covered = eligible & (fde_mr.min(1).values <= fde_m)
+    return covered, eligible
+
+
+def route_recall(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.Tensor, alt_valid: torch.Tensor,
+                 min_prob: float = ROUTE_MIN_PROB, fde_m: float = ROUTE_HIT_FDE_M) -> torch.Tensor:
+    """Scalar: the share of true routes with p_r >= min_prob (over all samples) that some mode covers."""
+    covered, eligible = route_coverage(pred, alt_xy, alt_prob, alt_valid, min_prob, fde_m)
+    return covered.sum().to(pred.dtype) / eligible.sum().clamp_min(1).to(pred.dtype)
+
+
+def mode_route(pred: torch.Tensor, alt_xy: torch.Tensor, alt_valid: torch.Tensor) -> torch.Tensor:
+    """(B, M) index of the route each mode belongs to: the alternative nearest by ADE."""
+    return _mode_route_distance(pred, alt_xy, alt_valid).mean(-1).argmin(-1)
+
+
+def route_weights(pred: torch.Tensor, prob: torch.Tensor, alt_xy: torch.Tensor, alt_valid: torch.Tensor
+                  ) -> torch.Tensor:
+    """(B, R) predicted probability per route: the mode weights (renormalised over finite modes) summed per route."""
+    w = _log_prob(prob, pred).exp()  # (B, M)
+    q = torch.zeros(alt_valid.shape, dtype=w.dtype, device=w.device)
+    return q.scatter_add(1, mode_route(pred, alt_xy, alt_valid), w)
+
+
+def route_weight_tv(pred: torch.Tensor, prob: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.Tensor,
+                    alt_valid: torch.Tensor) -> torch.Tensor:
+    """(B,) total variation 0.5 sum_r |p_r - q_r| between the true route probabilities and the predicted ones."""
+    p = _check_alternatives(pred, alt_xy, alt_prob, alt_valid)
+    return 0.5 * (p - route_weights(pred, prob, alt_xy, alt_valid)).abs().sum(-1)
+
+
+def true_distribution_nll(pred: torch.Tensor, cov: torch.Tensor, prob: torch.Tensor, alt_xy: torch.Tensor,
+                          alt_prob: torch.Tensor, alt_valid: torch.Tensor, step_idx: int) -> torch.Tensor:
+    """(B,) sum_r p_r * mixture_nll(y_r) at `step_idx`: the expected NLL of the true future distribution under the
+    predicted mixture (the cross-entropy of a distribution of point outcomes)."""
+    p = _check_alternatives(pred, alt_xy, alt_prob, alt_valid)
+    out = torch.zeros(pred.shape[0], dtype=pred.dtype, device=pred.device)
+    for r in range(alt_xy.shape[1]):
+        nll = mixture_nll(pred, cov, prob, alt_xy[:, r].to(pred.dtype), step_idx)
+        out = out + torch.where(p[:, r] > 0, p[:, r] * nll, torch.zeros_like(nll))
+    return out

@@ -4,6 +4,9 @@ Layout of `out_dir`:
     manifest.json                          format version, sample config, split config, per-shard entries
     shards/<scenario>/<file stem>/<field>.npy  one .npy per `batch.field_specs` field, leading axis = samples
     shards/<scenario>/<file stem>/track_id.npy, frame_id.npy, case_id.npy   per-sample identifiers
+    shards/<scenario>/<file stem>/alt_*.npy   only where the recording has a known-truth sidecar
+                                           (`<stem>_alternatives.npz`, model.data.simulate): per sample the true
+                                           alternative futures (ALT_FIELDS), in the sample's agent frame
 Each shard entry records the source files' sha256, the sample count, the skips (short tracks, gap frames) and the
 split. Rebuilding is incremental: shards whose sources and sample config are unchanged are kept. Samples come from
 `scene.build_samples` (the serving path) plus `features.future_features`.
@@ -25,7 +28,7 @@ import numpy as np
 
 from model.checkpoint import file_sha256
 from model.data.batch import ARRAY_FIELDS, SampleConfig, TrajectoryBatch, field_specs
-from model.data.features import future_features
+from model.data.features import future_features, rotation, to_agent_frame
 from model.data.interaction import (
     TrackError,
     _sibling_pedestrians,
@@ -41,6 +44,10 @@ from model.data.split import SplitConfig, assign_splits
 
 CACHE_FORMAT = 1
 META_FIELDS = ("track_id", "frame_id", "case_id")
+# known-truth alternatives (R = routes per sample, padded): alt_xy (n, R, F, 2) float32 m in the agent frame,
+# alt_prob (n, R) float32 (probability of the route given it is still open at t0), alt_valid / alt_observed (n, R)
+# bool (a real route / the one the recorded future took), alt_route (n, R) str label
+ALT_FIELDS = ("alt_xy", "alt_prob", "alt_valid", "alt_observed", "alt_route")
 _TRACK_FILE = re.compile(r"(^vehicle_tracks_\d+\.csv(\.gz)?$)|(_(train|val)\.csv(\.gz)?$)")
 
 
@@ -62,6 +69,47 @@ def source_hashes(data_root: Path, rel: str) -> dict[str, str]:
     ped = _sibling_pedestrians(path)
     if ped is not None:
         out[str(ped.relative_to(data_root))] = file_sha256(ped)
+    alt = alternatives_path(path)
+    if alt.exists():
+        out[str(alt.relative_to(data_root))] = file_sha256(alt)
+    return out
+
+
+def alternatives_path(track_file: Path) -> Path:
+    """The known-truth sidecar of a recording: <stem>_alternatives.npz beside it."""
+    return track_file.with_name(track_file.name.split(".csv")[0] + "_alternatives.npz")
+
+
+def attach_alternatives(path: Path, meta: dict[str, np.ndarray], origin_xy: np.ndarray, origin_yaw: np.ndarray,
+                        future_frames: int) -> dict[str, np.ndarray]:
+    """ALT_FIELDS for the samples (meta track_id/frame_id) from a `_alternatives.npz`; unmatched samples get none."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            alt = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read the alternatives file ({exc})") from None
+    need = ("track_id", "frame_id", "route", "prob", "observed", "valid", "xy")
+    missing = [k for k in need if k not in alt]
+    if missing:
+        raise ValueError(f"{path}: alternatives file lacks {missing}")
+    if alt["xy"].shape[2] != future_frames:
+        raise ValueError(f"{path}: alternatives have {alt['xy'].shape[2]} future frames, samples {future_frames}")
+    n, R = len(meta["frame_id"]), alt["prob"].shape[1]
+    out = {"alt_xy": np.zeros((n, R, future_frames, 2), np.float32), "alt_prob": np.zeros((n, R), np.float32),
+           "alt_valid": np.zeros((n, R), bool), "alt_observed": np.zeros((n, R), bool),
+           "alt_route": np.full((n, R), "", dtype="U8")}
+    where = {(str(t), int(f)): i for i, (t, f) in enumerate(zip(alt["track_id"], alt["frame_id"], strict=True))}
+    rows = np.asarray([where.get((str(t), int(f)), -1) for t, f in zip(meta["track_id"], meta["frame_id"],
+                                                                          strict=True)], dtype=np.int64)
+    hit = np.flatnonzero(rows >= 0)
+    if hit.size:
+        src = rows[hit]
+        rot = rotation(origin_yaw[hit])
+        xy = to_agent_frame(alt["xy"][src].reshape(len(hit), -1, 2), origin_xy[hit], rot)
+        out["alt_xy"][hit] = np.where(alt["valid"][src][..., None, None], xy.reshape(len(hit), R, -1, 2), 0.0)
+        out["alt_prob"][hit] = alt["prob"][src]
+        out["alt_valid"][hit], out["alt_observed"][hit] = alt["valid"][src], alt["observed"][src]
+        out["alt_route"][hit] = alt["route"][src]
     return out
 
 
@@ -121,10 +169,13 @@ def _build_shard(job: tuple[str, str, str, str, dict]) -> dict:
     mp = map_path(Path(data_root), scenario)
     polylines = _cached_map(str(mp)) if mp is not None else None
     arrays, meta = recording_samples(rec, polylines, cfg)
+    alt_file = alternatives_path(Path(data_root) / rel)
+    alts = attach_alternatives(alt_file, meta, arrays["origin_xy"], arrays["origin_yaw"], cfg.future_frames) \
+        if alt_file.exists() else {}
     tmp = Path(shard_dir + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for name, arr in {**arrays, **meta}.items():
+    for name, arr in {**arrays, **meta, **alts}.items():
         np.save(tmp / f"{name}.npy", np.ascontiguousarray(arr))
     shutil.rmtree(shard_dir, ignore_errors=True)
     os.replace(tmp, shard_dir)
@@ -136,6 +187,7 @@ def _build_shard(job: tuple[str, str, str, str, dict]) -> dict:
         "tracks": int(rec.num_tracks), "vehicle_tracks": int(vehicle.sum()),
         "skipped_short_tracks": int((vehicle & (span < cfg.history_frames + cfg.future_frames)).sum()),
         "gap_frames": int(rec.gap_frames), "rows": int(rec.rows), "seconds": round(time.perf_counter() - t, 3),
+        "alternatives": int(alts["alt_valid"].any(-1).sum()) if alts else 0,
     }
 
 
@@ -324,6 +376,36 @@ class TrajectoryDataset:
     def get_batch(self, indices: np.ndarray) -> TrajectoryBatch:
         arrays, meta = self.get_arrays(indices)
         return TrajectoryBatch.from_numpy(arrays, meta)
+
+    def alternatives_indices(self) -> np.ndarray:
+        """Indices of the samples that carry known-truth alternatives (sorted)."""
+        out = []
+        for s, shard in enumerate(self.shards):
+            if shard.entry.get("alternatives", 0):
+                valid = np.load(self._dir(shard) / "alt_valid.npy", mmap_mode="r")
+                out.append(self.starts[s] + np.flatnonzero(np.asarray(valid).any(-1)))
+        return np.concatenate(out).astype(np.int64) if out else np.zeros(0, np.int64)
+
+    def get_alternatives(self, indices: np.ndarray) -> dict[str, np.ndarray]:
+        """ALT_FIELDS for the samples (all-invalid rows where a sample has none); raises without any in the cache."""
+        idx = np.asarray(indices, dtype=np.int64)
+        with_alt = [s for s in self.shards if s.entry.get("alternatives", 0)]
+        if not with_alt:
+            raise ValueError(f"{self.cache_dir}: no known-truth alternatives in this split (simulate --known-truth)")
+        first = {n: np.load(self._dir(with_alt[0]) / f"{n}.npy", mmap_mode="r") for n in ALT_FIELDS}
+        out = {n: np.zeros((len(idx), *a.shape[1:]), a.dtype) for n, a in first.items()}
+        shard = self.shard_of[idx]
+        local = idx - self.starts[shard]
+        for s in np.unique(shard):
+            if not self.shards[s].entry.get("alternatives", 0):
+                continue
+            sel = np.flatnonzero(shard == s)
+            for n in ALT_FIELDS:
+                out[n][sel] = np.load(self._dir(self.shards[s]) / f"{n}.npy", mmap_mode="r")[local[sel]]
+        return out
+
+    def _dir(self, shard: _Shard) -> Path:
+        return _shard_dir(self.cache_dir, shard.entry["file"], shard.entry["scenario"])
 
 
 def open_split(cache_dir, split: str) -> TrajectoryDataset:
