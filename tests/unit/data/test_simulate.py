@@ -98,3 +98,30 @@ def test_fork_along_the_observed_route_reproduces_the_recorded_future(scenario):
     assert traffic.route_of[car] == observed  # the forks left the live scene alone
     for fut in others.values():
         assert fut.shape == (30, 5) and np.isfinite(fut).all()
+
+
+@pytest.mark.slow
+def test_known_truth_root_gives_cache_samples_their_alternatives(tmp_path):
+    import json
+
+    summary = simulate(tmp_path / "d", minutes=0.5, seed=4, scenarios=("intersection",), recording_s=15.0,
+                       warmup_s=5.0, known_truth=True, test_files=1, stride=10)
+    info = summary["scenarios"]["intersection"]
+    assert info["forked_samples"] > 0 and info["test_files"] == ["train/Sim_Intersection/vehicle_tracks_001.csv"]
+    manifest = build_cache(tmp_path / "d", tmp_path / "c", SampleConfig(stride=10),
+                           SplitConfig(val_files=tuple(info["test_files"])), workers=1, progress=False)
+    val = next(s for s in manifest["shards"] if s["split"] == "val")
+    assert val["alternatives"] == val["count"] > 0  # every test sample is forked
+    assert any("_alternatives.npz" in src for src in val["sources"])  # a changed sidecar rebuilds the shard
+    ds = open_split(tmp_path / "c", "val")
+    idx = ds.alternatives_indices()
+    alt, batch = ds.get_alternatives(idx), ds.get_batch(idx)
+    assert (alt["alt_observed"].sum(1) == 1).all()
+    np.testing.assert_allclose(alt["alt_xy"][alt["alt_observed"]], batch.fut_xy.numpy(), atol=2e-3)  # CSV: 1 mm
+    np.testing.assert_allclose(alt["alt_prob"].sum(1), 1.0, atol=1e-6)
+    doc = json.loads((tmp_path / "d/train/Sim_Intersection/vehicle_tracks_001_routes.json").read_text())
+    for k in range(len(idx)):
+        car = doc["cars"][batch.meta["track_id"][k]]
+        assert alt["alt_route"][k][alt["alt_observed"][k]][0] == car["route"]
+    with pytest.raises(ValueError, match="no known-truth alternatives"):
+        open_split(tmp_path / "c", "train").get_alternatives(np.arange(2))
