@@ -1,0 +1,413 @@
+"""A benchmark with a known answer: every Table I row on simulated junctions whose true route probabilities are known.
+
+    python -m benchmarks.known_truth [--root /work/runs/known_truth] [--budget-min 25] [--quick] [--report-only]
+
+Data (model.data.simulate, licence-free): `--minutes` of intersection, roundabout and merge traffic per scenario in
+60 s recordings; every approach has stated route probabilities (simulate.ROUTE_PROBS) and the last recording of each
+scenario is the test set, forked at every t0 (frame_id % 10 == 0) into the true alternatives, one rollout per route
+still open. The cache (stride 5) holds them for its test samples; training uses the other recordings.
+
+Every row of Table I (model.trajectory.config.PAPER_TABLE1) is trained under the same budget: the `<row>_compact`
+config where model.trajectory.config has one, else the row with the `tiny` encoder and decoder (its latent,
+sampling, loss and inference kept), an equal share of `--budget-min` minutes of training wall time per row (one
+process, one torch thread), a fixed seeded subset of `--train-samples` training samples per epoch, Adam lr `--lr`
+constant. CXP rows then get their mixture fitted (EM <= `--cxp-iter` iterations). Each row, a constant-velocity
+baseline (floor) and a perfect route classifier (the true alternatives with their true weights; ceiling) are scored on
+the same test samples by model.trajectory.known_truth: route recall, route-weight total variation, the
+true-distribution NLL at 3 s, minADE/minFDE against the observed future, overall and on the multimodal samples.
+
+Resumable row by row: benchmarks/results/known_truth.json gets each finished row (a row already there with the same
+budget is skipped). Writes known_truth.md (table, claims) and known_truth.png (one intersection sample: the true
+alternatives with their probabilities beside every row's modes with their weights). Runs live under --root, outside
+the repository.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmarks.common import RESULTS_DIR, environment, write_result
+
+DEFAULT_ROOT = "/work/runs/known_truth"
+CACHE_STRIDE = 5
+ALT_STRIDE = 10
+FIGURE_SCENARIO = "Sim_Intersection"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--root", default=DEFAULT_ROOT, help="data, cache and runs (outside the repository)")
+    p.add_argument("--minutes", type=float, default=6.0, help="simulated minutes per scenario (last one: test)")
+    p.add_argument("--seed", type=int, default=12)
+    p.add_argument("--budget-min", type=float, default=25.0, help="training wall minutes for all rows together")
+    p.add_argument("--train-samples", type=int, default=1500, help="fixed seeded training subset (per epoch)")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--eval-samples", type=int, default=0, help="test samples (0: every forked test sample)")
+    p.add_argument("--cxp-iter", type=int, default=30)
+    p.add_argument("--cxp-samples", type=int, default=1000)
+    p.add_argument("--rows", nargs="*", help="only these variants (default: every Table I row)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--quick", action="store_true", help="smoke run (<~2 min): 2 rows, tiny budget, own files")
+    p.add_argument("--fresh", action="store_true", help="discard stored rows of another budget")
+    p.add_argument("--report-only", action="store_true", help="rewrite markdown and figure from the JSON")
+    return p.parse_args(argv)
+
+
+def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
+    if args.quick:
+        args.minutes, args.budget_min, args.train_samples, args.eval_samples = 1.0, 0.5, 64, 64
+        args.cxp_iter, args.cxp_samples = 5, 64
+    return {"mode": "quick" if args.quick else "cpu", "training_wall_min_all_rows": args.budget_min,
+            "training_wall_s_per_row": round(60.0 * args.budget_min / max(len(rows), 1), 1),
+            "train_samples_per_epoch": args.train_samples, "batch_size": args.batch_size, "lr": args.lr,
+            "lr_schedule": "constant", "eval_samples": args.eval_samples or "all forked test samples",
+            "cxp_em_iter": args.cxp_iter, "cxp_fit_samples": args.cxp_samples, "seed": args.seed,
+            "minutes_per_scenario": args.minutes, "cache_stride": CACHE_STRIDE, "alternatives_stride": ALT_STRIDE,
+            "process": "one process, nice -n 5, 1 torch thread, beside other jobs on a shared 2-core CPU"}
+
+
+# ------------------------------------------------------------------------------------------------ data
+
+
+def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, Any]]:
+    """Simulate the known-truth root and build its cache (test split = the forked recordings), unless present."""
+    from model.data.batch import SampleConfig
+    from model.data.cache import build_cache
+    from model.data.simulate import simulate
+    from model.data.split import SplitConfig
+
+    data, cache = root / "data", root / "cache"
+    summary_path = data / "simulate.json"
+    if not summary_path.exists():
+        t = time.perf_counter()
+        summary = simulate(data, minutes=args.minutes, seed=args.seed, known_truth=True, test_files=1,
+                           stride=ALT_STRIDE)
+        summary["seconds"] = round(time.perf_counter() - t, 1)
+        summary_path.write_text(json.dumps(summary, indent=1) + "\n")
+    summary = json.loads(summary_path.read_text())
+    test_files = tuple(sorted(str(p.relative_to(data)).replace("_alternatives.npz", ".csv")
+                              for p in data.glob("train/*/*_alternatives.npz")))
+    if not test_files:
+        raise SystemExit(f"{data}: no *_alternatives.npz (simulate with known_truth)")
+    t = time.perf_counter()
+    manifest = build_cache(data, cache, SampleConfig(stride=CACHE_STRIDE), SplitConfig(val_files=test_files),
+                           workers=1, progress=False)
+    return cache, {"root": str(data), "simulate": summary, "test_files": list(test_files),
+                   "cache_counts": manifest["counts"], "cache_build_s": round(time.perf_counter() - t, 1)}
+
+
+# ------------------------------------------------------------------------------------------------ rows
+
+
+def row_config(name: str, args: argparse.Namespace):
+    from model.trajectory.config import VARIANTS, get_variant
+
+    if f"{name}_compact" in VARIANTS:
+        cfg, backbone = VARIANTS[f"{name}_compact"], f"{name}_compact"
+    else:
+        tiny = get_variant("tiny")
+        cfg, backbone = get_variant(name).replace(encoder=tiny.encoder, decoder=tiny.decoder), "tiny encoder+decoder"
+    train = dataclasses.replace(cfg.train, epochs=10_000, max_samples=args.train_samples,
+                                batch_size=args.batch_size, lr=args.lr, milestones=(), gamma=0.5)
+    return cfg.replace(name=name, train=train), backbone
+
+
+def figure_sample(ds, indices: np.ndarray) -> int:
+    """The intersection test sample with the most distinct alternatives, the most spread-out ones first."""
+    from model.trajectory.known_truth import alternatives_tensors
+
+    sel = indices[np.asarray([s == FIGURE_SCENARIO for s in ds.scenarios[indices]])]
+    if len(sel) == 0:
+        sel = indices
+    alt = alternatives_tensors(ds.get_alternatives(sel))
+    valid = alt["alt_valid"].numpy()
+    end = alt["alt_xy"][:, :, -1].numpy()  # (n, R, 2)
+    gap = np.linalg.norm(end[:, :, None] - end[:, None], axis=-1)
+    pair = valid[:, :, None] & valid[:, None] & ~np.eye(valid.shape[1], dtype=bool)[None]
+    spread = np.where(pair, gap, np.inf).min(axis=(1, 2))
+    spread = np.where(np.isfinite(spread), spread, 0.0)
+    return int(sel[np.lexsort((-spread, -valid.sum(1)))[0]])
+
+
+def _modes_for_figure(pred, k: int) -> dict[str, Any]:
+    xy = pred.xy[k].double().numpy()
+    keep = np.isfinite(xy).all(axis=(1, 2))
+    return {"xy": np.round(xy[keep], 2).tolist(), "prob": np.round(pred.prob[k].double().numpy()[keep], 4).tolist()}
+
+
+def score(predict, ds, idx: np.ndarray, fig_index: int) -> dict[str, Any]:
+    from model.trajectory.known_truth import alternatives_tensors, evaluate_known_truth
+
+    t = time.perf_counter()
+    res = evaluate_known_truth(predict, ds, idx)
+    res["eval_s"] = round(time.perf_counter() - t, 1)
+    batch = ds.get_batch(np.asarray([fig_index]))
+    alt = alternatives_tensors(ds.get_alternatives(np.asarray([fig_index])))
+    res["figure_modes"] = _modes_for_figure(predict(batch, alt), 0)
+    return res
+
+
+def run_row(name: str, label: str, args, train_ds, val_ds, idx, fig_index, per_row_s: float) -> dict[str, Any]:
+    from model.trajectory.bundle import load_bundle
+    from model.trajectory.fit_mixture import fit_bundle_mixture
+    from model.trajectory.train import TrainOptions, train
+
+    cfg, backbone = row_config(name, args)
+    out = Path(args.root) / ("runs_quick" if args.quick else "runs") / name
+    t0 = time.perf_counter()
+    result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
+                                                          progress=False, device="cpu", time_budget_s=per_row_s))
+    train_s = time.perf_counter() - t0
+    fit: dict[str, Any] = {}
+    if cfg.inference.method == "cxp":
+        t1 = time.perf_counter()
+        fit = fit_bundle_mixture(result.bundle, train_ds, seed=args.seed, max_samples=args.cxp_samples,
+                                 max_iter=args.cxp_iter)
+        fit = {"seconds": round(time.perf_counter() - t1, 1), "iterations": len(fit.get("loglik_history", []))}
+    predictor = load_bundle(result.bundle, device="cpu")
+    res = score(lambda batch, _alt: predictor.predict(batch), val_ds, idx, fig_index)
+    return {"variant": name, "label": label, "backbone": backbone, "K": cfg.sampling.num_samples,
+            "M": predictor.info["num_modes"], "inference": cfg.inference_label, "train_s": round(train_s, 1),
+            "epochs": len(result.history), "train_samples_per_s": round(result.samples_per_s, 1),
+            "final_train_loss": result.history[-1] if result.history else {}, "cxp_fit": fit, **res}
+
+
+def reference_rows(val_ds, idx, fig_index) -> dict[str, dict[str, Any]]:
+    from model.trajectory.baselines import ConstantVelocityPredictor
+    from model.trajectory.known_truth import PerfectRoutePredictor
+
+    cv, perfect = ConstantVelocityPredictor(), PerfectRoutePredictor()
+    return {
+        "constant_velocity": {"label": "Constant velocity (floor)", "M": 1,
+                              **score(lambda b, _a: cv.predict(b), val_ds, idx, fig_index)},
+        "perfect_route_classifier": {"label": "Perfect route classifier (ceiling)", "M": "R",
+                                     **score(perfect.predict_with, val_ds, idx, fig_index)},
+    }
+
+
+# ------------------------------------------------------------------------------------------------ report
+
+
+def _fmt(v: Any, nd: int = 3) -> str:
+    if not isinstance(v, (int, float)) or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.{nd}f}"
+
+
+def claims(rows: dict[str, dict]) -> list[str]:
+    """The paper's claims, checked on the known truth (higher recall, lower TV and NLL are better)."""
+    def cmp(a: str, b: str, what: str) -> str | None:
+        if a not in rows or b not in rows:
+            return None
+        ra, rb = rows[a], rows[b]
+        better = {"route_recall": ra["route_recall"] > rb["route_recall"],
+                  "weight_tv": ra["weight_tv"] < rb["weight_tv"], "true_nll": ra["true_nll"] < rb["true_nll"]}
+        wins = sum(better.values())
+        verdict = "holds" if wins == 3 else "does not hold" if wins == 0 else f"holds on {wins} of 3 metrics"
+        return (f"- {what}: {verdict} ({ra['label']} vs {rb['label']}: recall {_fmt(ra['route_recall'])} vs "
+                f"{_fmt(rb['route_recall'])}, TV {_fmt(ra['weight_tv'])} vs {_fmt(rb['weight_tv'])}, "
+                f"true NLL {_fmt(ra['true_nll'])} vs {_fmt(rb['true_nll'])}).")
+
+    pairs = [("cuae_k6", "cvae_k6", "CUAE beats CVAE at K=M=6"),
+             ("cuae_k65", "cvae_k65", "CUAE beats CVAE at K=M=65"),
+             ("cuae_clusters", "cuae_k6", "Clusters (K=65 -> M=6) beat raw K=M=6 samples (CUAE)"),
+             ("cvae_clusters", "cvae_k6", "Clusters (K=65 -> M=6) beat raw K=M=6 samples (CVAE)"),
+             ("cxp_cuae_clusters", "cuae_clusters", "CXP improves on prior sampling (CUAE+clusters)"),
+             ("cxp_cvae_clusters", "cvae_clusters", "CXP improves on prior sampling (CVAE+clusters)"),
+             ("gmm_cuae", "cuae_clusters", "A GMM latent beats clusters of a Gaussian latent (CUAE)"),
+             ("gmm_cuae", "gmm_cvae", "GMM-CUAE beats GMM-CVAE")]
+    return [line for a, b, what in pairs if (line := cmp(a, b, what)) is not None]
+
+
+def markdown(results: dict[str, Any]) -> str:
+    from model.trajectory.config import PAPER_TABLE1
+
+    b, d = results["budget"], results.get("data", {})
+    counts = d.get("cache_counts", {}).get("by_split", {})
+    lines = [
+        "# Known truth: Table I on simulated junctions with stated route probabilities",
+        "",
+        f"Data: {b['minutes_per_scenario']} simulated minutes per scenario (intersection, roundabout, merge; seed "
+        f"{b['seed']}), the last 60 s recording of each forked into its true alternatives (one rollout per open "
+        f"route at every t0 with frame_id % {b['alternatives_stride']} == 0). Cache stride {b['cache_stride']}: "
+        f"{counts.get('train', '?')} training samples, {results.get('test_count', '?')} scored test samples "
+        f"({results.get('multimodal_count', '?')} multimodal: two or more alternatives more than 2 m apart at 3 s).",
+        "",
+        f"Budget ({b['mode']}): {b['training_wall_min_all_rows']} min of training wall time for all rows together "
+        f"({b['training_wall_s_per_row']} s per row, stopping after the epoch that crosses it), {b['process']}; "
+        f"epochs over a fixed seeded subset of {b['train_samples_per_epoch']} training samples, batch "
+        f"{b['batch_size']}, Adam lr {b['lr']} constant; CXP EM <= {b['cxp_em_iter']} iterations on "
+        f"{b['cxp_fit_samples']} training samples. Backbone: "
+        f"{sorted({r.get('backbone', '?') for r in results['rows'].values()})}. Summed row wall time "
+        f"{results.get('wall_s', 0.0) / 60:.1f} min.",
+        "",
+        "Metrics (model.metrics, model.trajectory.known_truth): route recall = share of true alternatives with "
+        "p >= 0.1 that a mode reaches within 2 m FDE; weight TV = total variation between the true route "
+        "probabilities and the mode weights summed per route (a mode belongs to the nearest alternative by ADE); "
+        "true NLL = sum_r p_r x mixture NLL of y_r at 3 s; minADE/minFDE against the observed future (m). "
+        "Alternatives ending within 2 m of each other are merged first.",
+        "",
+        "| Model | K | M | train s | epochs | route recall | weight TV | true NLL 3s | minADE | minFDE | "
+        "multimodal recall | multimodal TV | multimodal NLL 3s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def line(r: dict, k: Any, m: Any, train_s: Any, epochs: Any) -> str:
+        mm = r.get("multimodal", {})
+        return "| " + " | ".join([r["label"], str(k), str(m), _fmt(train_s, 0), str(epochs),
+                                  _fmt(r["route_recall"]), _fmt(r["weight_tv"]), _fmt(r["true_nll"]),
+                                  _fmt(r["minADE"]), _fmt(r["minFDE"]), _fmt(mm.get("route_recall")),
+                                  _fmt(mm.get("weight_tv")), _fmt(mm.get("true_nll"))]) + " |"
+
+    for v, _, _ in PAPER_TABLE1:
+        if v in results["rows"]:
+            r = results["rows"][v]
+            lines.append(line(r, r["K"], r["M"], r["train_s"], r["epochs"]))
+    for r in results.get("references", {}).values():
+        lines.append(line(r, "-", r["M"], None, "-"))
+    rows = results["rows"]
+    if rows:
+        best = max(rows.values(), key=lambda r: (r["route_recall"], -r["weight_tv"]))
+        lines += ["", f"Targets: best row {best['label']}: route recall {_fmt(best['route_recall'])} (target >= 0.95"
+                  f", {'met' if best['route_recall'] >= 0.95 else 'not met'}), weight TV {_fmt(best['weight_tv'])} "
+                  f"(target <= 0.10, {'met' if best['weight_tv'] <= 0.10 else 'not met'})."]
+    lines += ["", "## The paper's claims on the known truth", "", *claims(rows),
+              "", "![true alternatives and predicted modes](known_truth.png)"]
+    return "\n".join(lines) + "\n"
+
+
+def figure(results: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from model.trajectory.config import PAPER_TABLE1
+
+    fig_info = results["figure"]
+    panels = [("True alternatives", {"xy": fig_info["alt_xy"], "prob": fig_info["alt_prob"]})]
+    panels += [(results["rows"][v]["label"], results["rows"][v]["figure_modes"]) for v, _, _ in PAPER_TABLE1
+               if v in results["rows"]]
+    panels += [(r["label"], r["figure_modes"]) for k, r in results.get("references", {}).items()
+               if k == "constant_velocity"]
+    cols = 4
+    rows_n = int(math.ceil(len(panels) / cols))
+    fig, axes = plt.subplots(rows_n, cols, figsize=(3.2 * cols, 3.0 * rows_n), squeeze=False)
+    truth = np.asarray(fig_info["alt_xy"])
+    span = np.concatenate([truth.reshape(-1, 2), np.asarray(fig_info["history_xy"])])
+    lo, hi = span.min(0) - 4.0, span.max(0) + 4.0
+    for ax, (title, modes) in zip(axes.flat, panels, strict=False):
+        ax.plot(*np.asarray(fig_info["history_xy"]).T, color="k", lw=1.5)
+        for y in truth:
+            ax.plot(*y.T, color="0.8", lw=3, zorder=0)
+        for xy, p in zip(modes["xy"], modes["prob"], strict=True):
+            xy = np.asarray(xy)
+            ax.plot(*xy.T, lw=1.2)
+            ax.annotate(f"{p:.2f}", xy[-1], fontsize=7)
+        ax.set_title(title, fontsize=8)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=6)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    fig.suptitle(f"{FIGURE_SCENARIO} test sample {fig_info['index']} (agent frame, m): true alternatives (grey) "
+                 "with p, each row's modes with weights", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_info(ds, k: int) -> dict[str, Any]:
+    from model.trajectory.known_truth import alternatives_tensors
+
+    alt = alternatives_tensors(ds.get_alternatives(np.asarray([k])))
+    valid = alt["alt_valid"][0].numpy()
+    batch = ds.get_batch(np.asarray([k]))
+    routes = ds.get_alternatives(np.asarray([k]))["alt_route"][0]
+    return {"index": int(k), "track_id": batch.meta["track_id"][0], "frame_id": int(batch.meta["frame_id"][0]),
+            "alt_xy": np.round(alt["alt_xy"][0].numpy()[valid], 2).tolist(),
+            "alt_prob": np.round(alt["alt_prob"][0].numpy()[valid], 4).tolist(),
+            "alt_route": [str(r) for r in routes[valid]],
+            "history_xy": np.round(batch.hist_xy[0].double().numpy(), 2).tolist()}
+
+
+def store(path: Path, results: dict[str, Any]) -> None:
+    path.write_text(json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    from model.data.cache import open_split
+    from model.trajectory.config import PAPER_TABLE1
+
+    names = [v for v, _, _ in PAPER_TABLE1 if not args.rows or v in args.rows]
+    if args.quick:
+        names = args.rows or ["cvae_k6", "cuae_clusters"]
+        args.root = str(Path(args.root).with_name(Path(args.root).name + "_quick"))
+    budget = budget_of(args, names)
+    name = "known_truth_quick" if args.quick else "known_truth"
+    path = RESULTS_DIR / f"{name}.json"
+    results: dict[str, Any] = {"budget": budget, "rows": {}, "wall_s": 0.0}
+    if path.exists():
+        stored = json.loads(path.read_text())
+        if stored.get("budget") == budget:
+            results = stored
+        elif not args.fresh and not args.report_only:
+            raise SystemExit(f"{path} holds rows of another budget {stored.get('budget')}; pass --fresh to discard")
+        elif args.report_only:
+            results = stored
+    if args.report_only:
+        (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
+        figure(results, RESULTS_DIR / f"{name}.png")
+        print(json.dumps({"rows": sorted(results["rows"])}), flush=True)
+        return 0
+    root = Path(args.root)
+    root.mkdir(parents=True, exist_ok=True)
+    cache, data_info = ensure_data(root, args)
+    results["environment"], results["data"] = environment(), data_info
+    train_ds, val_ds = open_split(cache, "train"), open_split(cache, "val")
+    idx = val_ds.alternatives_indices()
+    if args.eval_samples and args.eval_samples < len(idx):
+        idx = np.sort(np.random.default_rng(args.seed).choice(idx, size=args.eval_samples, replace=False))
+    fig_index = figure_sample(val_ds, idx)
+    results["figure"] = figure_info(val_ds, fig_index)
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    if "references" not in results:
+        results["references"] = reference_rows(val_ds, idx, fig_index)
+        results["test_count"] = results["references"]["perfect_route_classifier"]["count"]
+        results["multimodal_count"] = results["references"]["perfect_route_classifier"]["multimodal"]["count"]
+        store(path, results)
+    per_row_s = 60.0 * args.budget_min / max(len(names), 1)
+    labels = {v: label for v, label, _ in PAPER_TABLE1}
+    for variant in names:
+        if variant in results["rows"]:
+            print(f"[known_truth] {labels[variant]}: done, skipped", flush=True)
+            continue
+        t0 = time.perf_counter()
+        row = run_row(variant, labels[variant], args, train_ds, val_ds, idx, fig_index, per_row_s)
+        row["row_wall_s"] = round(time.perf_counter() - t0, 1)
+        results["rows"][variant] = row
+        results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
+        store(path, results)
+        (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
+        print(f"[known_truth] {labels[variant]}: recall {row['route_recall']:.3f} TV {row['weight_tv']:.3f} "
+              f"true NLL {row['true_nll']:.2f} ({row['train_s']:.0f} s train, {row['epochs']} epochs)", flush=True)
+    (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
+    figure(results, RESULTS_DIR / f"{name}.png")
+    write_result(name, results)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

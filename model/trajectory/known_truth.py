@@ -1,0 +1,106 @@
+"""Scoring against a known future distribution: simulated samples whose true alternatives are in the cache.
+
+Per sample the cache holds {(route r, p_r, y_r)} (model.data.simulate, model.data.cache.ALT_FIELDS). Routes whose
+futures end within 2 m of each other are one outcome over the horizon and are merged first
+(model.metrics.merge_close_alternatives), so a car still far from its junction has one alternative, not three equal
+ones. Then, per predictor: route recall (share of alternatives with p_r >= 0.1 that a mode reaches within 2 m FDE),
+route-weight total variation, the true-distribution NLL at 1/2/3 s, and minADE/minFDE against the observed future;
+overall and over the "multimodal" samples (two or more distinct alternatives).
+
+`PerfectRoutePredictor` is the ceiling: the merged alternatives themselves as modes, weighted by their true
+probabilities, with the constant-velocity baseline's covariance (a stated choice; the truth has none).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from model.data.batch import TrajectoryBatch
+from model.metrics import (
+    NLL_STEPS,
+    merge_close_alternatives,
+    min_ade,
+    min_fde,
+    route_coverage,
+    route_weight_tv,
+    true_distribution_nll,
+)
+from model.types import ModePrediction
+
+Alternatives = dict[str, torch.Tensor]  # alt_xy (B, R, T, 2), alt_prob (B, R), alt_valid (B, R)
+
+
+def alternatives_tensors(alt: dict[str, np.ndarray]) -> Alternatives:
+    """Cache arrays -> float64 tensors, with indistinguishable routes merged."""
+    xy = torch.from_numpy(np.asarray(alt["alt_xy"], dtype=np.float64))
+    prob = torch.from_numpy(np.asarray(alt["alt_prob"], dtype=np.float64))
+    valid = torch.from_numpy(np.asarray(alt["alt_valid"], dtype=bool))
+    prob, valid = merge_close_alternatives(xy, prob, valid)
+    return {"alt_xy": xy, "alt_prob": prob, "alt_valid": valid}
+
+
+class PerfectRoutePredictor:
+    """The true alternatives as modes with their true weights (the reference ceiling)."""
+
+    def __init__(self, sigma0_m: float = 0.2, growth_mps: float = 0.8, dt_s: float = 0.1) -> None:
+        self.sigma0_m, self.growth_mps, self.dt_s = sigma0_m, growth_mps, dt_s
+
+    def predict_with(self, batch: TrajectoryBatch, alt: Alternatives) -> ModePrediction:
+        xy = torch.where(alt["alt_valid"][..., None, None], alt["alt_xy"], torch.full_like(alt["alt_xy"], math.inf))
+        B, R, T, _ = xy.shape
+        t = self.dt_s * torch.arange(1, T + 1, dtype=torch.float64)
+        var = (self.sigma0_m + self.growth_mps * t) ** 2
+        cov = (torch.eye(2, dtype=torch.float64) * var[:, None, None]).expand(B, R, T, 2, 2).contiguous()
+        return ModePrediction(xy, torch.zeros(B, R, T, dtype=torch.float64), cov, alt["alt_prob"].clone(),
+                              method="perfect_route_classifier")
+
+
+def _per_sample(pred: ModePrediction, batch: TrajectoryBatch, alt: Alternatives) -> dict[str, np.ndarray]:
+    xy, cov, prob = pred.xy.double(), pred.cov.double(), pred.prob.double()
+    a_xy, a_p, a_v = alt["alt_xy"], alt["alt_prob"], alt["alt_valid"]
+    covered, eligible = route_coverage(xy, a_xy, a_p, a_v)
+    gt = batch.fut_xy.double()
+    out = {"covered": covered.sum(-1), "eligible": eligible.sum(-1),
+           "weight_tv": route_weight_tv(xy, prob, a_xy, a_p, a_v),
+           "minADE": min_ade(xy, gt, batch.fut_mask), "minFDE": min_fde(xy, gt, batch.fut_mask),
+           "alternatives": a_v.sum(-1)}
+    for name, step in NLL_STEPS.items():
+        out[f"true_nll_{name}"] = true_distribution_nll(xy, cov, prob, a_xy, a_p, a_v, step)
+    return {k: v.detach().cpu().double().numpy() for k, v in out.items()}
+
+
+def _summary(cols: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, float]:
+    if not sel.any():
+        return {"count": 0}
+    res = {"count": int(sel.sum()),
+           "route_recall": float(cols["covered"][sel].sum() / max(cols["eligible"][sel].sum(), 1.0)),
+           "weight_tv": float(cols["weight_tv"][sel].mean()),
+           "true_nll": float(cols["true_nll_3s"][sel].mean())}
+    for k in ("true_nll_1s", "true_nll_2s", "minADE", "minFDE"):
+        res[k] = float(cols[k][sel].mean())
+    return res
+
+
+def evaluate_known_truth(predict: Callable[[TrajectoryBatch, Alternatives], ModePrediction], ds,
+                         indices: np.ndarray, batch_size: int = 128) -> dict[str, Any]:
+    """Known-truth metrics of `predict(batch, alternatives)` on `indices` of a cache split with alternatives:
+    overall, over the multimodal samples and per scenario."""
+    cols: dict[str, list[np.ndarray]] = {}
+    scenarios: list[str] = []
+    for start in range(0, len(indices), batch_size):
+        rows = np.asarray(indices[start : start + batch_size])
+        batch = ds.get_batch(rows)
+        alt = alternatives_tensors(ds.get_alternatives(rows))
+        for k, v in _per_sample(predict(batch, alt).to("cpu"), batch, alt).items():
+            cols.setdefault(k, []).append(v)
+        scenarios += [str(s) for s in batch.meta["scenario"]]
+    data = {k: np.concatenate(v) for k, v in cols.items()}
+    names = np.asarray(scenarios)
+    everything = np.ones(len(names), bool)
+    return {**_summary(data, everything), "multimodal": _summary(data, data["alternatives"] >= 2),
+            "per_scenario": {s: _summary(data, names == s) for s in sorted(set(scenarios))}}
