@@ -1,0 +1,72 @@
+"""Known-truth scoring (model.trajectory.known_truth) on a hand-made two-route dataset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from model.data.batch import SampleConfig, TrajectoryBatch, empty_arrays
+from model.trajectory.known_truth import PerfectRoutePredictor, alternatives_tensors, evaluate_known_truth
+from model.types import ModePrediction
+
+F = 30
+
+
+class _TwoRoutes:
+    """Sample 0: straight (p 0.6) or left, 6 m apart at 3 s, observed straight. Sample 1: straight only."""
+
+    def __init__(self):
+        t = 0.1 * np.arange(1, F + 1)
+        straight = np.stack([10 * t, 0 * t], -1)
+        left = np.stack([10 * t, 2 * t**2 / 3], -1)  # 6 m to the left at 3 s
+        self.alt = {"alt_xy": np.zeros((2, 3, F, 2), np.float32), "alt_prob": np.zeros((2, 3), np.float32),
+                    "alt_valid": np.zeros((2, 3), bool), "alt_observed": np.zeros((2, 3), bool),
+                    "alt_route": np.full((2, 3), "", dtype="U8")}
+        self.alt["alt_xy"][0, 0], self.alt["alt_xy"][0, 1], self.alt["alt_xy"][1, 0] = straight, left, straight
+        self.alt["alt_prob"][0, :2], self.alt["alt_prob"][1, 0] = (0.6, 0.4), 1.0
+        self.alt["alt_valid"][0, :2], self.alt["alt_valid"][1, 0] = True, True
+        arrays = empty_arrays(SampleConfig(), 2)
+        arrays["fut_xy"][:] = straight
+        arrays["fut_mask"][:] = True
+        self.arrays = arrays
+        self.scenarios = np.asarray(["Sim_Intersection", "Sim_Merge"], dtype=object)
+
+    def get_batch(self, idx):
+        arrays = {k: v[idx] for k, v in self.arrays.items()}
+        return TrajectoryBatch.from_numpy(arrays, {"scenario": self.scenarios[idx].tolist()})
+
+    def get_alternatives(self, idx):
+        return {k: v[idx] for k, v in self.alt.items()}
+
+
+def test_perfect_route_classifier_is_the_ceiling():
+    ds = _TwoRoutes()
+    res = evaluate_known_truth(PerfectRoutePredictor().predict_with, ds, np.arange(2))
+    assert res["route_recall"] == 1.0 and res["weight_tv"] == pytest.approx(0.0)
+    assert res["minADE"] == pytest.approx(0.0, abs=1e-6) and res["multimodal"]["count"] == 1
+    assert set(res["per_scenario"]) == {"Sim_Intersection", "Sim_Merge"}
+
+
+def test_a_single_straight_mode_misses_the_left_route():
+    ds = _TwoRoutes()
+
+    def straight_only(batch, _alt):
+        B = batch.fut_xy.shape[0]
+        cov = torch.eye(2, dtype=torch.float64).expand(B, 1, F, 2, 2)
+        return ModePrediction(batch.fut_xy.double()[:, None], torch.zeros(B, 1, F, dtype=torch.float64), cov,
+                              torch.ones(B, 1, dtype=torch.float64))
+
+    res = evaluate_known_truth(straight_only, ds, np.arange(2))
+    assert res["route_recall"] == pytest.approx(2 / 3)  # straight twice, left missed
+    assert res["weight_tv"] == pytest.approx(0.2)  # sample 0: 0.4, sample 1: 0
+    assert res["multimodal"]["route_recall"] == pytest.approx(0.5)
+    assert res["multimodal"]["weight_tv"] == pytest.approx(0.4)
+
+
+def test_close_routes_are_merged_before_scoring():
+    ds = _TwoRoutes()
+    ds.alt["alt_xy"][0, 1] = ds.alt["alt_xy"][0, 0] + np.asarray([0.0, 1.0], np.float32)  # only 1 m apart
+    alt = alternatives_tensors(ds.get_alternatives(np.arange(2)))
+    assert alt["alt_valid"][0].tolist() == [True, False, False]
+    assert alt["alt_prob"][0, 0].item() == pytest.approx(1.0)
