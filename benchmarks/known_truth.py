@@ -49,7 +49,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--minutes", type=float, default=6.0, help="simulated minutes per scenario (last one: test)")
     p.add_argument("--seed", type=int, default=12)
     p.add_argument("--budget-min", type=float, default=25.0, help="training wall minutes for all rows together")
-    p.add_argument("--train-samples", type=int, default=1500, help="fixed seeded training subset (per epoch)")
+    p.add_argument("--train-samples", type=int, default=600, help="fixed seeded training subset (per epoch)")
+    p.add_argument("--stop-share", type=float, default=0.8,
+                   help="a row stops after the epoch that crosses this share of its wall-time slot")
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--eval-samples", type=int, default=0, help="test samples (0: every forked test sample)")
@@ -57,7 +59,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--cxp-samples", type=int, default=1000)
     p.add_argument("--rows", nargs="*", help="only these variants (default: every Table I row)")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--quick", action="store_true", help="smoke run (<~2 min): 2 rows, tiny budget, own files")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke run (~1 min): 30 s of intersection traffic, 2 rows, tiny budget, own files")
     p.add_argument("--fresh", action="store_true", help="discard stored rows of another budget")
     p.add_argument("--report-only", action="store_true", help="rewrite markdown and figure from the JSON")
     return p.parse_args(argv)
@@ -65,10 +68,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
     if args.quick:
-        args.minutes, args.budget_min, args.train_samples, args.eval_samples = 1.0, 0.5, 64, 64
+        args.minutes, args.budget_min, args.train_samples, args.eval_samples = 0.5, 0.3, 32, 48
         args.cxp_iter, args.cxp_samples = 5, 64
     return {"mode": "quick" if args.quick else "cpu", "training_wall_min_all_rows": args.budget_min,
             "training_wall_s_per_row": round(60.0 * args.budget_min / max(len(rows), 1), 1),
+            "stop_after_epoch_crossing_share": args.stop_share,
             "train_samples_per_epoch": args.train_samples, "batch_size": args.batch_size, "lr": args.lr,
             "lr_schedule": "constant", "eval_samples": args.eval_samples or "all forked test samples",
             "cxp_em_iter": args.cxp_iter, "cxp_fit_samples": args.cxp_samples, "seed": args.seed,
@@ -90,8 +94,9 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
     summary_path = data / "simulate.json"
     if not summary_path.exists():
         t = time.perf_counter()
+        quick = {"scenarios": ("intersection",), "recording_s": 15.0, "warmup_s": 5.0} if args.quick else {}
         summary = simulate(data, minutes=args.minutes, seed=args.seed, known_truth=True, test_files=1,
-                           stride=ALT_STRIDE)
+                           stride=ALT_STRIDE, **quick)
         summary["seconds"] = round(time.perf_counter() - t, 1)
         summary_path.write_text(json.dumps(summary, indent=1) + "\n")
     summary = json.loads(summary_path.read_text())
@@ -158,6 +163,7 @@ def score(predict, ds, idx: np.ndarray, fig_index: int) -> dict[str, Any]:
 
 
 def run_row(name: str, label: str, args, train_ds, val_ds, idx, fig_index, per_row_s: float) -> dict[str, Any]:
+    """Train one row (resuming its last epoch checkpoint), fit its CXP mixture where it has one, score it."""
     from model.trajectory.bundle import load_bundle
     from model.trajectory.fit_mixture import fit_bundle_mixture
     from model.trajectory.train import TrainOptions, train
@@ -166,7 +172,8 @@ def run_row(name: str, label: str, args, train_ds, val_ds, idx, fig_index, per_r
     out = Path(args.root) / ("runs_quick" if args.quick else "runs") / name
     t0 = time.perf_counter()
     result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
-                                                          progress=False, device="cpu", time_budget_s=per_row_s))
+                                                          progress=False, device="cpu",
+                                                          time_budget_s=args.stop_share * per_row_s))
     train_s = time.perf_counter() - t0
     fit: dict[str, Any] = {}
     if cfg.inference.method == "cxp":
@@ -244,7 +251,8 @@ def markdown(results: dict[str, Any]) -> str:
         f"({results.get('multimodal_count', '?')} multimodal: two or more alternatives more than 2 m apart at 3 s).",
         "",
         f"Budget ({b['mode']}): {b['training_wall_min_all_rows']} min of training wall time for all rows together "
-        f"({b['training_wall_s_per_row']} s per row, stopping after the epoch that crosses it), {b['process']}; "
+        f"({b['training_wall_s_per_row']} s per row: a row stops after the epoch that crosses "
+        f"{b.get('stop_after_epoch_crossing_share', 1.0):.0%} of it), {b['process']}; "
         f"epochs over a fixed seeded subset of {b['train_samples_per_epoch']} training samples, batch "
         f"{b['batch_size']}, Adam lr {b['lr']} constant; CXP EM <= {b['cxp_em_iter']} iterations on "
         f"{b['cxp_fit_samples']} training samples. Backbone: "
@@ -291,6 +299,7 @@ def figure(results: dict[str, Any], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from model.trajectory.config import PAPER_TABLE1
 
     fig_info = results["figure"]
