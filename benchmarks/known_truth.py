@@ -7,7 +7,7 @@ Data (model.data.simulate, licence-free): `--minutes` of intersection, roundabou
 scenario is the test set, forked at every t0 (frame_id % 10 == 0) into the true alternatives, one rollout per route
 still open. The cache (stride 5) holds them for its test samples; training uses the other recordings.
 
-Every row of Table I (model.trajectory.config.PAPER_TABLE1) is trained under the same budget: the `<row>_compact`
+Every row of Table I (benchmarks.paper_figures.PAPER_TABLE1) is trained under the same budget: the `<row>_compact`
 config where model.trajectory.config has one, else the row with the `tiny` encoder and decoder (its latent,
 sampling, loss and inference kept), an equal share of `--budget-min` minutes of training wall time per row (one
 process, one torch thread), a fixed seeded subset of `--train-samples` training samples per epoch, Adam lr `--lr`
@@ -237,7 +237,7 @@ def claims(rows: dict[str, dict]) -> list[str]:
 
 
 def markdown(results: dict[str, Any]) -> str:
-    from model.trajectory.config import PAPER_TABLE1
+    from benchmarks.paper_figures import PAPER_TABLE1
 
     b, d = results["budget"], results.get("data", {})
     counts = d.get("cache_counts", {}).get("by_split", {})
@@ -300,7 +300,7 @@ def figure(results: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from model.trajectory.config import PAPER_TABLE1
+    from benchmarks.paper_figures import PAPER_TABLE1
 
     fig_info = results["figure"]
     panels = [("True alternatives", {"xy": fig_info["alt_xy"], "prob": fig_info["alt_prob"]})]
@@ -358,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     from model.data.cache import open_split
-    from model.trajectory.config import PAPER_TABLE1
+    from benchmarks.paper_figures import PAPER_TABLE1
 
     names = [v for v, _, _ in PAPER_TABLE1 if not args.rows or v in args.rows]
     if args.quick:

@@ -26,7 +26,7 @@ from typing import Any
 
 from cuae_cli.common import UsageError, emit_json
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]  # cuae_cli/commands/demo.py -> the repository root
 DEFAULT_CELEBA = REPO.parent / "shared" / "data" / "celeba"
 
 
@@ -110,7 +110,7 @@ def _celeba_bundle(bundle: Path, args: argparse.Namespace) -> Path:
 
 
 def build_image_bundle(out: Path, args: argparse.Namespace) -> tuple[Path, str]:
-    from model.image.bundle import build_digits_bundle
+    from model.image.train import build_digits_bundle
 
     bundle = out / "image"
     source = "celeba" if args.celeba.is_dir() else "digits"
@@ -165,7 +165,7 @@ def _predict_request(scene):
 
 def start_server(extra: list[str], log_path: Path, timeout_s: float = 120.0) -> tuple[subprocess.Popen, dict]:
     """`python -m service ...` in a subprocess; waits for its ready line."""
-    cmd = [sys.executable, "-m", "service", *extra]
+    cmd = [sys.executable, "-m", "cuae_cli", "serve", *extra]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto"),
                                                          os.environ.get("PYTHONPATH", "")])}
     log = open(log_path, "w")  # noqa: SIM115 - lives as long as the server
