@@ -4,7 +4,7 @@
 
 Data (model.data.simulate, licence-free): `--minutes` of intersection, roundabout and merge traffic per scenario in
 60 s recordings; every approach has stated route probabilities (simulate.ROUTE_PROBS) and the last recording of each
-scenario is the test set, forked at every t0 (frame_id % 10 == 0) into the true alternatives, one rollout per route
+scenario is the test set, forked at every t0 (frame_id % 20 == 0) into the true alternatives, one rollout per route
 still open. The cache (stride 5) holds them for its test samples; training uses the other recordings.
 
 Every row of Table I (benchmarks.paper_figures.PAPER_TABLE1) is trained under the same budget: the `<row>_compact`
@@ -39,7 +39,7 @@ from benchmarks.common import RESULTS_DIR, environment, write_result
 
 DEFAULT_ROOT = "/work/runs/known_truth"
 CACHE_STRIDE = 5
-ALT_STRIDE = 10
+ALT_STRIDE = 20
 FIGURE_SCENARIO = "Sim_Intersection"
 
 

@@ -226,7 +226,13 @@ class _Traffic:
         for _ in range(SUBSTEPS):
             self.road.act()
             self.road.step(DT_S / SUBSTEPS)
-        self.road.vehicles = [v for v in self.road.vehicles if v is keep or not _leaving(v, self.spec)]
+        alive = [v for v in self.road.vehicles if v is keep or not _leaving(v, self.spec)]
+        if len(alive) < len(self.road.vehicles):  # forget departed cars (a fork deep-copies these tables)
+            gone = [v for v in self.road.vehicles if not any(v is a for a in alive)]
+            for v in gone:
+                for table in (self.ids, self.entry_of, self.route_of):
+                    table.pop(v, None)
+        self.road.vehicles = alive
 
     def possible_routes(self, vehicle) -> list[str]:
         """Routes still open to `vehicle` at this instant: its current road edge lies on the route (junctions), or
