@@ -28,3 +28,6 @@ def test_bad_flags_exit_2_with_a_message(tmp_path, capsys):
     assert main(["data", "simulate", "--out", str(tmp_path / "s"), "--scenarios", "highway"]) == 2
     assert "unknown ['highway']" in capsys.readouterr().err
     assert main(["data", "simulate", "--out", str(tmp_path / "s"), "--minutes", "0"]) == 2
+    assert main(["data", "simulate", "--out", str(tmp_path / "s"), "--known-truth", "--test-files", "0"]) == 2
+    assert "--test-files" in capsys.readouterr().err
+    assert main(["data", "simulate", "--out", str(tmp_path / "s"), "--recording-s", "-1"]) == 2
