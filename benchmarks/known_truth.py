@@ -46,9 +46,9 @@ FIGURE_SCENARIO = "Sim_Intersection"
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--root", default=DEFAULT_ROOT, help="data, cache and runs (outside the repository)")
-    p.add_argument("--minutes", type=float, default=6.0, help="simulated minutes per scenario (last one: test)")
+    p.add_argument("--minutes", type=float, default=3.0, help="simulated minutes per scenario (last one: test)")
     p.add_argument("--seed", type=int, default=12)
-    p.add_argument("--budget-min", type=float, default=25.0, help="training wall minutes for all rows together")
+    p.add_argument("--budget-min", type=float, default=15.0, help="training wall minutes for all rows together")
     p.add_argument("--train-samples", type=int, default=600, help="fixed seeded training subset (per epoch)")
     p.add_argument("--stop-share", type=float, default=0.8,
                    help="a row stops after the epoch that crosses this share of its wall-time slot")

@@ -59,6 +59,10 @@ ROUTE_PROBS: dict[str, tuple[dict[str, float], ...]] = {
     "merge": ({"keep": 0.85, "change": 0.15}, {"keep": 0.65, "change": 0.35}, {"merge": 1.0}),
 }
 MERGE_CHANGE_EDGE = ("b", "c")  # a merge-highway car that draws "change" switches lanes on entering this edge
+# A route is forked only where it parts from the observed one within reach over the horizon:
+# distance to the branch <= v T + a T^2 / 2 + margin (IDM's acceleration stays below 3 m/s^2 here)
+REACH_ACCEL_MPS2 = 3.0
+REACH_MARGIN_M = 5.0
 
 
 @dataclass(frozen=True)
@@ -245,6 +249,26 @@ class _Traffic:
             open_ = [r for r, info in routes.items() if edge in info["edges"]]
         return sorted(set(open_) | {self.route_of[vehicle]})
 
+    def branch_distance_m(self, vehicle, a: str, b: str) -> float:
+        """Road distance from `vehicle` to where routes `a` and `b` part (0 when it is past that point)."""
+        routes = self.table[self.entry_of[vehicle]]
+        ea, eb = routes[a]["edges"], routes[b]["edges"]
+        if self.scenario == "merge":  # same road edges; the lane change happens on entering the merge zone
+            shared = ea[: ea.index(MERGE_CHANGE_EDGE)] if MERGE_CHANGE_EDGE in ea else []
+        else:
+            shared = []
+            for x, y in zip(ea, eb, strict=False):
+                if x != y:
+                    break
+                shared.append(x)
+        edge = vehicle.lane_index[:2]
+        if edge not in shared:
+            return 0.0
+        net = self.road.network
+        lane = net.get_lane(vehicle.lane_index)
+        dist = lane.length - lane.local_coordinates(vehicle.position)[0]
+        return float(dist + sum(net.get_lane((*e, 0)).length for e in shared[shared.index(edge) + 1 :]))
+
     def replan(self, vehicle, label: str) -> None:
         """Give `vehicle` the plan of route `label` from where it is now."""
         routes = self.table[self.entry_of[vehicle]]
@@ -299,6 +323,7 @@ def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int, warmup_s: floa
     alts: list[dict] = []
     n_frames = int(round((warmup_s + seconds) / DT_S))
     warm = int(round(warmup_s / DT_S))
+    horizon_s = future_frames * DT_S
     for frame in range(n_frames):
         traffic.frame()
         if frame < warm:
@@ -325,10 +350,13 @@ def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int, warmup_s: floa
                 continue
             open_ = traffic.possible_routes(v)
             stated = traffic.table[traffic.entry_of[v]]
-            futures = {r: None if r == traffic.route_of[v] else fork_rollout(traffic, v, r, future_frames)
-                       for r in open_}
+            observed = traffic.route_of[v]
+            # a route that parts from the observed one beyond the car's reach within the horizon shares its future
+            reach_m = v.speed * horizon_s + 0.5 * REACH_ACCEL_MPS2 * horizon_s**2 + REACH_MARGIN_M
+            forked = [r for r in open_ if r != observed and traffic.branch_distance_m(v, observed, r) <= reach_m]
+            futures = {r: fork_rollout(traffic, v, r, future_frames) if r in forked else None for r in open_}
             total = sum(stated[r]["p"] for r in open_)
-            alts.append({"track_id": tid, "t": t, "observed": traffic.route_of[v], "routes": open_,
+            alts.append({"track_id": tid, "t": t, "observed": observed, "routes": open_, "forked": forked,
                          "stated": [stated[r]["p"] for r in open_], "prob": [stated[r]["p"] / total for r in open_],
                          "futures": futures})
     env.close()
@@ -345,7 +373,8 @@ def _fill_observed(alts: list[dict], rows: list[tuple], future_frames: int) -> l
         steps = [state.get((a["track_id"], a["t"] + f)) for f in range(1, future_frames + 1)]
         if any(s is None for s in steps):
             continue
-        a["futures"][a["observed"]] = np.asarray(steps, dtype=np.float64)
+        recorded = np.asarray(steps, dtype=np.float64)
+        a["futures"] = {r: recorded if f is None else f for r, f in a["futures"].items()}
         kept.append(a)
     return kept
 
@@ -452,6 +481,7 @@ def _write_alternatives(run: SimulationRun, folder: Path, recording_frames: int,
         arr = {"track_id": np.zeros(n, np.int64), "frame_id": np.zeros(n, np.int64),
                "route": np.full((n, R), "", dtype="U8"), "stated_prob": np.zeros((n, R)),
                "prob": np.zeros((n, R)), "observed": np.zeros((n, R), bool), "valid": np.zeros((n, R), bool),
+               "forked": np.zeros((n, R), bool),
                "xy": np.zeros((n, R, F, 2)), "psi": np.zeros((n, R, F))}
         for i, a in enumerate(alts):
             arr["track_id"][i], arr["frame_id"][i] = a["track_id"], a["t"] - c * recording_frames + 1
@@ -459,6 +489,7 @@ def _write_alternatives(run: SimulationRun, folder: Path, recording_frames: int,
                 fut = a["futures"][r]
                 arr["route"][i, j], arr["stated_prob"][i, j], arr["prob"][i, j] = r, a["stated"][j], a["prob"][j]
                 arr["observed"][i, j], arr["valid"][i, j] = r == a["observed"], True
+                arr["forked"][i, j] = r in a["forked"]
                 arr["xy"][i, j], arr["psi"][i, j] = fut[:, :2], fut[:, 4]
         path = folder / f"vehicle_tracks_{c:03d}_alternatives.npz"
         np.savez_compressed(path, **arr)
