@@ -48,6 +48,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--root", default=DEFAULT_ROOT, help="data, cache and runs (outside the repository)")
     p.add_argument("--minutes", type=float, default=3.0, help="simulated minutes per scenario (last one: test)")
     p.add_argument("--seed", type=int, default=12)
+    p.add_argument("--recording-s", type=float, default=60.0, help="seconds per recording (the last one: test)")
+    p.add_argument("--alt-stride", type=int, default=ALT_STRIDE, help="t0 grid of the forked test samples")
     p.add_argument("--scenarios", nargs="*", default=["intersection", "roundabout", "merge"],
                    help="simulated scenarios (the figure shows an intersection sample)")
     p.add_argument("--budget-min", type=float, default=15.0, help="training wall minutes for all rows together")
@@ -70,7 +72,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
     if args.quick:
-        args.scenarios = ["intersection"]
+        args.scenarios, args.recording_s = ["intersection"], 15.0
         args.minutes, args.budget_min, args.train_samples, args.eval_samples = 0.5, 0.3, 32, 48
         args.cxp_iter, args.cxp_samples = 5, 64
     return {"mode": "quick" if args.quick else "cpu", "training_wall_min_all_rows": args.budget_min,
@@ -80,7 +82,7 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "lr_schedule": "constant", "eval_samples": args.eval_samples or "all forked test samples",
             "cxp_em_iter": args.cxp_iter, "cxp_fit_samples": args.cxp_samples, "seed": args.seed,
             "minutes_per_scenario": args.minutes, "scenarios": list(args.scenarios),
-            "cache_stride": CACHE_STRIDE, "alternatives_stride": ALT_STRIDE,
+            "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
             "process": "one process, nice -n 5, 1 torch thread, beside other jobs on a shared 2-core CPU"}
 
 
@@ -98,9 +100,10 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
     summary_path = data / "simulate.json"
     if not summary_path.exists():
         t = time.perf_counter()
-        quick = {"recording_s": 15.0, "warmup_s": 5.0} if args.quick else {}
+        quick = {"warmup_s": 5.0} if args.quick else {}
         summary = simulate(data, minutes=args.minutes, seed=args.seed, known_truth=True, test_files=1,
-                           stride=ALT_STRIDE, scenarios=tuple(args.scenarios), **quick)
+                           recording_s=args.recording_s,
+                           stride=args.alt_stride, scenarios=tuple(args.scenarios), **quick)
         summary["seconds"] = round(time.perf_counter() - t, 1)
         summary_path.write_text(json.dumps(summary, indent=1) + "\n")
     summary = json.loads(summary_path.read_text())
@@ -249,7 +252,8 @@ def markdown(results: dict[str, Any]) -> str:
         "# Known truth: Table I on simulated junctions with stated route probabilities",
         "",
         f"Data: {b['minutes_per_scenario']} simulated minutes per scenario ({', '.join(b.get('scenarios', []))}; seed "
-        f"{b['seed']}), the last 60 s recording of each forked into its true alternatives (one rollout per open "
+        f"{b['seed']}), the last {b.get('recording_s', 60.0):.0f} s recording of each forked into its true "
+        f"alternatives (one rollout per open "
         f"route at every t0 with frame_id % {b['alternatives_stride']} == 0). Cache stride {b['cache_stride']}: "
         f"{counts.get('train', '?')} training samples, {results.get('test_count', '?')} scored test samples "
         f"({results.get('multimodal_count', '?')} multimodal: two or more alternatives more than 2 m apart at 3 s).",
