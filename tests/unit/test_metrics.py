@@ -10,6 +10,7 @@ import torch
 from model.metrics import (
     NLL_STEPS,
     ade,
+    last_valid_state,
     min_ade,
     min_fde,
     miss,
@@ -70,6 +71,38 @@ def test_miss_threshold_and_frame() -> None:
     assert miss(two, gt[1:2], yaw[1:2], speed[1:2]).tolist() == [False]
 
 
+def test_last_valid_state_skips_masked_steps() -> None:
+    """Yaw and speed of the miss thresholds come from the last VALID step (issue 9, 3.5)."""
+    gt = torch.zeros(3, 5, 2, dtype=torch.float64)
+    gt[:, :, 0] = torch.tensor([1.0, 2.0, 3.0, 4.0, 99.0])  # 10 m/s at dt 0.1; step 4 is garbage
+    yaw = torch.tensor([0.1, 0.2, 0.3, 0.4, 2.5], dtype=torch.float64).expand(3, 5)
+    mask = torch.tensor([[True] * 5, [True] * 4 + [False], [True, False, True, False, False]])
+    y, v = last_valid_state(gt, yaw, mask, 0.1)
+    assert torch.allclose(y, torch.tensor([2.5, 0.4, 0.3], dtype=torch.float64))
+    # row 0: (99 - 4) / 0.1; row 1: (4 - 3) / 0.1; row 2: (3 - 1) / (0.1 * 2) across the masked step 1
+    assert torch.allclose(v, torch.tensor([950.0, 10.0, 10.0], dtype=torch.float64))
+    one = torch.tensor([[True, False, False, False, False]])
+    assert torch.allclose(last_valid_state(gt[:1], yaw[:1], one, 0.1)[1], torch.tensor([10.0], dtype=torch.float64))
+    with pytest.raises(ValueError, match="dt_s"):
+        last_valid_state(gt, yaw, mask, 0.0)
+
+
+def test_miss_with_a_masked_last_step_uses_the_last_valid_speed_and_yaw() -> None:
+    """Masked final step: the threshold must follow the valid speed (10 m/s -> 1.896 m), not the garbage one."""
+    T5 = 5
+    gt = torch.zeros(1, T5, 2, dtype=torch.float64)
+    gt[0, :, 0] = torch.tensor([1.0, 2.0, 3.0, 4.0, 4.05])  # masked last step: 0.5 m/s, heading garbage
+    yaw = torch.tensor([[0.0, 0.0, 0.0, 0.0, math.pi / 2]], dtype=torch.float64)
+    mask = torch.tensor([[True, True, True, True, False]])
+    pred = gt.clone().unsqueeze(1)
+    pred[0, 0, 3, 0] += 1.5  # longitudinal 1.5 m at the last valid step (index 3)
+    y, v = last_valid_state(gt, yaw, mask, 0.1)
+    assert miss(pred, gt, y, v, mask).tolist() == [False]  # thr(10 m/s) = 1.896 > 1.5
+    # what index -1 gave: 0.5 m/s (threshold 1 m) and a 90 degree yaw (the error becomes lateral): a miss
+    v_bad = torch.linalg.vector_norm(gt[:, -1] - gt[:, -2], dim=-1) / 0.1
+    assert miss(pred, gt, yaw[:, -1], v_bad, mask).tolist() == [True]
+
+
 def test_nll_hand_computed() -> None:
     gt = torch.zeros(1, T, 2, dtype=torch.float64)
     pred = torch.zeros(1, 2, T, 2, dtype=torch.float64)
@@ -115,3 +148,36 @@ def test_bad_shapes_raise() -> None:
     with pytest.raises(ValueError, match="prob"):
         cov = torch.eye(2).expand(1, 2, T, 2, 2)
         mixture_nll(torch.zeros(1, 2, T, 2), cov, torch.ones(1, 3), torch.zeros(1, T, 2), 9)
+
+
+def test_top_mode_terms_by_hand() -> None:
+    from model.metrics import top_mode_terms
+
+    gt = _straight().unsqueeze(0).repeat(2, 1, 1)
+    pred = torch.stack([gt + 3.0, gt, gt + 1.0], 1)  # mode 1 is the min-ADE winner in both rows
+    prob = torch.tensor([[0.2, 0.5, 0.3], [0.6, 0.3, 0.1]], dtype=torch.float64)
+    t = top_mode_terms(pred, prob, gt)
+    assert torch.allclose(t["top_prob"], torch.tensor([0.5, 0.6], dtype=torch.float64))
+    assert t["top_hit"].tolist() == [1.0, 0.0]
+    brier = [0.04 + 0.25 + 0.09, 0.36 + 0.49 + 0.01]
+    assert torch.allclose(t["brier"], torch.tensor(brier, dtype=torch.float64))
+    assert t["uniform"].tolist() == [0.0, 0.0]
+    flat = torch.full((2, 3), 1 / 3, dtype=torch.float64)
+    assert top_mode_terms(pred, flat, gt)["uniform"].tolist() == [1.0, 1.0]
+
+
+def test_top_mode_ece_and_bins_by_hand() -> None:
+    import numpy as np
+
+    from model.metrics import calibration_bins, top_mode_ece
+
+    p = np.array([0.95, 0.95, 0.95, 0.95, 0.55, 0.55])
+    hit = np.array([1.0, 1.0, 1.0, 0.0, 1.0, 0.0])
+    # bin [0.9, 1]: 4/6 of the cases, |0.95 - 0.75| = 0.2; bin [0.5, 0.6): 2/6, |0.55 - 0.5| = 0.05
+    assert math.isclose(top_mode_ece(p, hit), 4 / 6 * 0.2 + 2 / 6 * 0.05, rel_tol=1e-12)
+    b = calibration_bins(p, hit)
+    assert b["count"][9] == 4 and b["count"][5] == 2 and sum(b["count"]) == 6
+    assert b["hit_rate"][9] == 0.75 and b["mean_p"][0] is None
+    assert top_mode_ece(np.zeros(0), np.zeros(0)) is None
+    # perfectly calibrated: p 0.25 with 1 hit in 4
+    assert top_mode_ece(np.full(4, 0.25), np.array([1.0, 0, 0, 0])) == 0.0
