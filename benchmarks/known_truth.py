@@ -256,7 +256,8 @@ def markdown(results: dict[str, Any]) -> str:
         f"alternatives (one rollout per open "
         f"route at every t0 with frame_id % {b['alternatives_stride']} == 0). Cache stride {b['cache_stride']}: "
         f"{counts.get('train', '?')} training samples, {results.get('test_count', '?')} scored test samples "
-        f"({results.get('multimodal_count', '?')} multimodal: two or more alternatives more than 2 m apart at 3 s).",
+        f"({results.get('multimodal_count', '?')} multimodal: two or more alternatives more than 2 m apart at 3 s)."
+        + (f" Data root made by: {d['simulate']['command']}." if "command" in d.get("simulate", {}) else ""),
         "",
         f"Budget ({b['mode']}): {b['training_wall_min_all_rows']} min of training wall time for all rows together "
         f"({b['training_wall_s_per_row']} s per row: a row stops after the epoch that crosses "
@@ -296,7 +297,10 @@ def markdown(results: dict[str, Any]) -> str:
         best = max(rows.values(), key=lambda r: (r["route_recall"], -r["weight_tv"]))
         lines += ["", f"Targets: best row {best['label']}: route recall {_fmt(best['route_recall'])} (target >= 0.95"
                   f", {'met' if best['route_recall'] >= 0.95 else 'not met'}), weight TV {_fmt(best['weight_tv'])} "
-                  f"(target <= 0.10, {'met' if best['weight_tv'] <= 0.10 else 'not met'})."]
+                  f"(target <= 0.10, {'met' if best['weight_tv'] <= 0.10 else 'not met'})."
+                  " The overall TV averages over "
+                  "every test sample, most of which have a single distinct future over the horizon (TV 0 whenever "
+                  "all weight sits on it); the multimodal columns are the informative ones."]
     lines += ["", "## The paper's claims on the known truth", "", *claims(rows),
               "", "![true alternatives and predicted modes](known_truth.png)"]
     return "\n".join(lines) + "\n"
