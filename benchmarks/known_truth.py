@@ -7,8 +7,8 @@ Data (model.data.simulate, licence-free): `--minutes` of intersection, roundabou
 scenario is the test set, forked at every t0 (frame_id % 20 == 0) into the true alternatives, one rollout per route
 still open. The cache (stride 5) holds them for its test samples; training uses the other recordings.
 
-Every row of Table I (benchmarks.paper_figures.PAPER_TABLE1) is trained under the same budget: the `<row>_compact`
-config where model.trajectory.config has one, else the row with the `tiny` encoder and decoder (its latent,
+Every row of Table I (benchmarks.paper_figures.PAPER_TABLE1) is trained under the same budget: with `--backbone
+compact` the `<row>_compact` config, by default the row with the `tiny` encoder and decoder (its latent,
 sampling, loss and inference kept), an equal share of `--budget-min` minutes of training wall time per row (one
 process, one torch thread), a fixed seeded subset of `--train-samples` training samples per epoch, Adam lr `--lr`
 constant. CXP rows then get their mixture fitted (EM <= `--cxp-iter` iterations). Each row, a constant-velocity
@@ -61,6 +61,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-samples", type=int, default=0, help="test samples (0: every forked test sample)")
     p.add_argument("--cxp-iter", type=int, default=30)
     p.add_argument("--cxp-samples", type=int, default=1000)
+    p.add_argument("--backbone", choices=["tiny", "compact"], default="tiny",
+                   help="tiny: the row with the tiny encoder/decoder (the committed run); compact: the <row>_compact "
+                        "config (untested with this benchmark)")
     p.add_argument("--rows", nargs="*", help="only these variants (default: every Table I row)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true",
@@ -124,7 +127,7 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
 def row_config(name: str, args: argparse.Namespace):
     from model.trajectory.config import VARIANTS, get_variant
 
-    if f"{name}_compact" in VARIANTS:
+    if args.backbone == "compact" and f"{name}_compact" in VARIANTS:
         cfg, backbone = VARIANTS[f"{name}_compact"], f"{name}_compact"
     else:
         tiny = get_variant("tiny")
