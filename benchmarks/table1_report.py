@@ -105,7 +105,8 @@ def evaluate_row(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any
         return None
     val = open_split(args.cache, "val", sample=cfg.sample)
     predictor = load_bundle(bundle)
-    ev = evaluate_predictor(predictor, val, max_samples=args.eval_samples or None, scenarios=val.scenarios,
+    n_eval = args.subset_samples if row in args.subset_rows else args.eval_samples
+    ev = evaluate_predictor(predictor, val, max_samples=n_eval or None, scenarios=val.scenarios,
                             cxp_nll=False, keep_per_sample=True)
     if row in TRAINED_FROM and args.cxp_nll_samples:
         sub = evaluate_predictor(predictor, val, max_samples=args.cxp_nll_samples, cxp_nll=True)
@@ -137,7 +138,6 @@ def unfinished_job(job: Path) -> dict[str, Any]:
 # inference-time variants of trained rows, scored like a row (no training): the sigma-selection rule
 INFER_VARIANTS: dict[str, tuple[str, dict[str, str]]] = {
     "cuae_k6@random_pairs": ("cuae_k6", {"infer_heuristic": "random_pairs"}),
-    "gmm_cuae@mean_random_pairs": ("gmm_cuae", {"infer_heuristic": "mean_random_pairs"}),
 }
 
 
@@ -160,6 +160,27 @@ def evaluate_infer_variant(key: str, args: argparse.Namespace) -> dict[str, Any]
     ev = evaluate_predictor(predictor, val, max_samples=args.eval_samples or None, scenarios=val.scenarios,
                             cxp_nll=False, keep_per_sample=True)
     return {"bundle": str(bundle), "eval": ev, "row": row, "changes": changes}
+
+
+def store(cache_file: Path, key: str, value: dict[str, Any]) -> dict[str, Any]:
+    """Add one scored row to the eval cache under a file lock (several workers may score rows at once)."""
+    import fcntl
+
+    with open(cache_file.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        stored = json.loads(cache_file.read_text()) if cache_file.exists() else {}
+        stored[key] = value
+        cache_file.write_text(json.dumps(stored, default=float))
+    return stored
+
+
+def paired(a: dict[str, np.ndarray], b: dict[str, np.ndarray], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """The per-sample values of two rows on the samples both were scored on (rows scored on a seeded subset are
+    compared on that subset)."""
+    ia = a["indices"] if "indices" in a else np.arange(len(a[key]))
+    ib = b["indices"] if "indices" in b else np.arange(len(b[key]))
+    common, pa, pb = np.intersect1d(ia, ib, return_indices=True)
+    return a[key][pa], b[key][pb]
 
 
 def save_curves(row: str, seed: int, log_csv: Path, curves_dir: Path) -> str | None:
@@ -203,7 +224,7 @@ def stage_eval(args: argparse.Namespace) -> int:
     labels = {v: label for v, label, _ in PAPER_TABLE1}
     paper = {v: figs for v, _, figs in PAPER_TABLE1}
     seeds = sorted({s for _, s in JOBS})
-    for row in [v for v, _, _ in PAPER_TABLE1]:
+    for row in [v for v, _, _ in PAPER_TABLE1 if not args.rows or v in args.rows]:
         for seed in seeds:
             key = f"{row}_s{seed}"
             npz = runs / f"{key}_eval.npz"
@@ -213,36 +234,38 @@ def stage_eval(args: argparse.Namespace) -> int:
                 if res is None:
                     continue
                 cols = res["eval"].pop("per_sample")
-                res["eval"].pop("indices")
-                np.savez(npz, **cols)
+                np.savez(npz, indices=res["eval"].pop("indices"), **cols)
                 res["eval_s"] = time.perf_counter() - t0
-                stored[key] = res
-                cache_file.write_text(json.dumps(stored, default=float))
+                stored = store(cache_file, key, res)
                 print(f"[table1_report] {key}: minADE {res['eval']['overall']['minADE']:.3f} "
                       f"({res['eval_s']:.0f} s)", flush=True)
             stored[key]["job"] = job_info(job_dir(runs, TRAINED_FROM.get(row, row), seed))
             per_sample[key] = dict(np.load(npz))
-    for key in INFER_VARIANTS:
+    for key in [k for k in INFER_VARIANTS if not args.rows or INFER_VARIANTS[k][0] in args.rows]:
         npz = runs / f"{key}_eval.npz"
         if key not in stored or not npz.exists():
             res = evaluate_infer_variant(key, args)
             if res is None:
                 continue
-            np.savez(npz, **res["eval"].pop("per_sample"))
-            res["eval"].pop("indices")
-            stored[key] = res
-            cache_file.write_text(json.dumps(stored, default=float))
+            np.savez(npz, indices=res["eval"].pop("indices"), **res["eval"].pop("per_sample"))
+            stored = store(cache_file, key, res)
         per_sample[key] = dict(np.load(npz))
+    if args.rows:  # a worker over some rows: the final report (no --rows) writes the table
+        return 0
     val = open_split(args.cache, "val")
     if "baseline" not in stored:
         ev = evaluate_predictor(ConstantVelocityPredictor(), val, max_samples=args.eval_samples or None,
                                 scenarios=val.scenarios, keep_per_sample=True)
-        np.savez(runs / "baseline_eval.npz", **ev.pop("per_sample"))
-        ev.pop("indices")
-        stored["baseline"] = {"eval": ev}
-        cache_file.write_text(json.dumps(stored, default=float))
+        np.savez(runs / "baseline_eval.npz", indices=ev.pop("indices"), **ev.pop("per_sample"))
+        stored = store(cache_file, "baseline", {"eval": ev})
     n = len(base_cols_of(runs))
-    draws = bootstrap_indices(n, args.bootstrap)
+    draws_cache: dict[int, np.ndarray] = {}
+
+    def draws_for(size: int) -> np.ndarray:
+        if size not in draws_cache:
+            draws_cache[size] = bootstrap_indices(size, args.bootstrap)
+        return draws_cache[size]
+
     results: dict[str, Any] = {"environment": environment(), "rows": {}, "findings": [], "budget": budget(args),
                                "eval_samples": n, "bootstrap_resamples": args.bootstrap}
     for row in [v for v, _, _ in PAPER_TABLE1]:
@@ -253,7 +276,7 @@ def stage_eval(args: argparse.Namespace) -> int:
         job = res["job"]
         entry = {"label": labels[row], "metrics": res["eval"]["overall"], "per_scenario": res["eval"]["per_scenario"],
                  "count": res["eval"]["count"], "paper": paper[row],
-                 "ci95": {k: interval(cols[k], draws) for k in ("minADE", "minFDE", "miss")},
+                 "ci95": {k: interval(cols[k], draws_for(len(cols[k]))) for k in ("minADE", "minFDE", "miss")},
                  "epochs": job.get("rounds"), "round_samples": args.round_samples,
                  "train_samples_seen": job.get("train_samples_seen"), "train_s": job.get("train_s"),
                  "stopped_by": job.get("stopped_by"), "selection_minADE": job.get("selection_minADE"),
@@ -277,15 +300,17 @@ def stage_eval(args: argparse.Namespace) -> int:
     base = stored["baseline"]["eval"]
     base_cols = dict(np.load(runs / "baseline_eval.npz"))
     results["baseline"] = {"label": "Constant velocity", "metrics": base["overall"], "count": base["count"],
-                           "ci95": {k: interval(base_cols[k], draws) for k in ("minADE", "minFDE")}}
+                           "ci95": {k: interval(base_cols[k], draws_for(len(base_cols[k])))
+                                    for k in ("minADE", "minFDE")}}
     for label, a, b in FINDINGS:
         if f"{a}_s0" not in per_sample or f"{b}_s0" not in per_sample:
             continue
         finding: dict[str, Any] = {"claim": label, "a": a, "b": b}
         for k in ("minADE", "minFDE"):
-            diff = per_sample[f"{a}_s0"][k] - per_sample[f"{b}_s0"][k]
-            ci = interval(diff, draws)
-            finding[k] = {"diff": float(diff.mean()), "ci95": ci, "verdict": verdict(ci)}
+            va, vb = paired(per_sample[f"{a}_s0"], per_sample[f"{b}_s0"], k)
+            diff = va - vb
+            ci = interval(diff, draws_for(len(diff)))
+            finding[k] = {"diff": float(diff.mean()), "ci95": ci, "verdict": verdict(ci), "samples": int(len(diff))}
         common = [s for s in seeds if f"{a}_s{s}" in stored and f"{b}_s{s}" in stored]
         if len(common) > 1:
             d = [stored[f"{a}_s{s}"]["eval"]["overall"]["minADE"] - stored[f"{b}_s{s}"]["eval"]["overall"]["minADE"]
@@ -297,11 +322,12 @@ def stage_eval(args: argparse.Namespace) -> int:
     for key, (row, changes) in INFER_VARIANTS.items():
         if key not in per_sample or f"{row}_s0" not in per_sample:
             continue
-        diff = per_sample[key]["minADE"] - per_sample[f"{row}_s0"]["minADE"]
+        va, vb = paired(per_sample[key], per_sample[f"{row}_s0"], "minADE")
+        diff = va - vb
         results["sigma_selection"][key] = {
             "row": row, "inference": changes, "metrics": {k: stored[key]["eval"]["overall"][k]
                                                           for k in ("minADE", "minFDE", "miss")},
-            "minADE_diff_vs_row": float(diff.mean()), "ci95": interval(diff, draws)}
+            "minADE_diff_vs_row": float(diff.mean()), "ci95": interval(diff, draws_for(len(diff)))}
     best = min(results["rows"].values(), key=lambda r: r["metrics"]["minADE"]) if results["rows"] else None
     if best is not None:
         results["best_row"] = {"label": best["label"], "minADE": best["metrics"]["minADE"],
@@ -334,7 +360,8 @@ def markdown(results: dict[str, Any]) -> str:
     lines = [
         "# Table I on INTERACTION, compact backbone (ours; the paper's in parentheses)",
         "",
-        f"Every row scored on all {results['eval_samples']} samples of the held-out validation recordings; "
+        f"Rows scored on all {results['eval_samples']} samples of the held-out validation recordings (the GMM rows, "
+        "which decode 390 latents per sample, on a seeded subset: see `count`); "
         f"95 % intervals from a paired bootstrap over those samples ({results['bootstrap_resamples']} resamples).",
         "",
         f"Budget: {results['budget']['schedule']}; rounds of {results['budget']['round_samples']:,} training samples "
@@ -393,6 +420,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--cxp-iter", type=int, default=30)
     p.add_argument("--cxp-nll-samples", type=int, default=1000)
     p.add_argument("--bootstrap", type=int, default=1000)
+    p.add_argument("--rows", nargs="*", default=[], help="only score these rows (a worker; no table written)")
+    p.add_argument("--subset-rows", nargs="*", default=["gmm_cvae", "gmm_cuae"],
+                   help="rows scored on a seeded subset of --subset-samples held-out samples (cost: 390 decodes)")
+    p.add_argument("--subset-samples", type=int, default=5000)
     p.add_argument("--partial", action="store_true", help="also score jobs still training (their best so far)")
     p.add_argument("--name", default="table1", help="results/NAME.json, NAME.md, NAME_curves/, NAME_reliability/")
     p.add_argument("--eval-samples", type=int, default=0, help="score a seeded subset of this many (0: all)")
