@@ -22,7 +22,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
@@ -35,6 +35,7 @@ from model.image.configs import DataConfig, TrainConfig, get_config
 from model.image.evaluate import EvalProtocol, reconstruct_all, sample_all
 from model.image.fid import InceptionFeatures, compute_features, fid_from_features
 from model.image.grid import save_grid
+from model.image.step import FAST, REFERENCE, measure_throughput
 from model.image.train import fit_mixtures, load_split, train, write_bundle
 
 ROWS = [  # (row, model key, inference method)
@@ -67,17 +68,20 @@ HAIR = ("Black_Hair", "Blond_Hair", "Brown_Hair", "Gray_Hair")
 @dataclass
 class Budget:
     data: str = "celeba"
-    width: float = 0.0625
-    epochs: int = 1
-    train_seconds_cap: float = 1200.0  # safety cap per model; the JSON records the epochs actually reached
+    width: float = 0.25
+    epochs: int = 30
+    train_seconds_cap: float = 1230.0  # per model: 2 x 20.5 min of one process; the JSON records the epochs reached
     train_max: int | None = None
-    fid_images: int = 100
-    classifier_epochs: int = 1
-    classifier_seconds_cap: float = 300.0
+    fid_images: int = 1300
+    classifier_epochs: int = 3
+    classifier_seconds_cap: float = 240.0
     expost_samples_per_image: int = 1
     expost_max_iter: int = 30
-    threads: int = 1
+    threads: int = 1  # measured: on the shared 2-core machine a second thread slows the step (train_speed.recipes)
     seed: int = 1265
+    eval_every_batches: int = 30  # learning-curve point (validation loss on valid_images) and checkpoint
+    valid_images: int = 256
+    speed_steps: int = 2  # timed steps per recipe in the side-by-side throughput measurement
 
 
 BUDGETS = {
@@ -91,6 +95,9 @@ BUDGETS = {
         classifier_epochs=1,
         classifier_seconds_cap=4.0,
         expost_samples_per_image=2,
+        eval_every_batches=4,
+        valid_images=64,
+        speed_steps=1,
     ),
 }
 
@@ -104,6 +111,8 @@ def model_config(budget: Budget, key: str, data_root: str) -> TrainConfig:
         cfg.data.root = data_root
         cfg.data.max_samples = budget.train_max
     cfg.epochs, cfg.seconds_budget, cfg.seed = budget.epochs, budget.train_seconds_cap, budget.seed
+    cfg.step = replace(FAST, threads=budget.threads)
+    cfg.eval_every_batches, cfg.valid_images = budget.eval_every_batches, budget.valid_images
     cfg.expost.samples_per_image = budget.expost_samples_per_image
     cfg.expost.max_iter = budget.expost_max_iter
     return cfg
@@ -122,6 +131,13 @@ def grid_attrs(names: list[str], base: torch.Tensor) -> tuple[torch.Tensor, list
         rows.append(a)
         labels.append(short)
     return torch.stack(rows), labels
+
+
+def _last(state, key: str) -> float:
+    """The last training-loss part: the running epoch's mean when it stopped mid-epoch, else the last epoch's."""
+    if state.batch_in_epoch > 0:
+        return state.sums.get(key, 0.0) / state.batch_in_epoch
+    return state.history[-1][key]
 
 
 class Table:
@@ -149,28 +165,64 @@ class Table:
         self.state["timings"]["load_data_s"] = round(time.perf_counter() - t0, 1)
         return train_set, valid
 
-    def model(self, key: str, train_set):
+    def speed(self, train_set) -> dict:
+        """Training samples/s of the reference and the fast step, side by side in this run (before training)."""
+        if "train_speed" in self.state:
+            return self.state["train_speed"]
+        cfg = model_config(self.budget, "cuae", self.data_root)
+        n = min(len(train_set), 1024)
+        recipes = {"reference": REFERENCE, "fast": cfg.step, "fast_2_threads": replace(FAST, threads=2)}
+
+        def make_model():
+            from model.image.cvae import ConditionalImageVAE
+            from model.image.networks import init_weights
+
+            return init_weights(ConditionalImageVAE(cfg.model), torch.Generator().manual_seed(cfg.seed))
+
+        self.log(f"measuring training throughput ({self.budget.speed_steps} steps per recipe, round-robin)")
+        res = measure_throughput(
+            make_model, recipes, train_set.images[:n], train_set.attrs[:n], cfg.batch_size, self.budget.speed_steps
+        )
+        torch.set_num_threads(self.budget.threads)
+        ref = res["reference"]["samples_per_s"]
+        self.state["train_speed"] = {
+            "model": "cuae (K = 4 sigma points decoded per image)",
+            "width": cfg.model.net.width,
+            "batch_size": cfg.batch_size,
+            "samples_per_s": res["fast"]["samples_per_s"],
+            "reference_samples_per_s": ref,
+            "speedup_vs_reference": round(res["fast"]["samples_per_s"] / ref, 2),
+            "threads": cfg.step.threads,
+            "recipes": res,
+        }
+        self.save()
+        self.log(f"train speed: {json.dumps(self.state['train_speed'])}")
+        return self.state["train_speed"]
+
+    def model(self, key: str, train_set, valid=None):
         bundle = self.work / "bundles" / key
         if key in self.state["models"] and (bundle / "manifest.json").is_file():
             return load_image_bundle(bundle)
         cfg = model_config(self.budget, key, self.data_root)
         self.log(f"training {key} ({cfg.epochs} epochs, width {cfg.model.net.width}) on {len(train_set)} images")
-        state = train(cfg, train_set, out_dir=self.work / "ckpt" / key, resume=True, log=self.log)
+        state = train(cfg, train_set, out_dir=self.work / "ckpt" / key, resume=True, log=self.log, valid_set=valid)
         t0 = time.perf_counter()
         xp, cxp = fit_mixtures(state.model, train_set, cfg)
         fit_s = time.perf_counter() - t0
         write_bundle(bundle, state, cfg, train_set, xp, cxp)
         self.state["models"][key] = {
             "epochs": state.epoch,
-            "batches": sum(h["batches"] for h in state.history),
+            "batches": sum(h["batches"] for h in state.history) + state.batch_in_epoch,
             "train_seconds": round(state.seconds, 1),
-            "final_train_loss": state.history[-1]["loss"],
-            "final_rec_mse": state.history[-1]["rec"],
+            "epochs_fraction": round(state.epoch + state.batch_in_epoch / (len(train_set) // cfg.batch_size), 3),
+            "final_train_loss": _last(state, "loss"),
+            "final_rec_mse": _last(state, "rec"),
             "expost_fit_seconds": round(fit_s, 1),
             "xp_converged": bool(xp.converged),
             "cxp_converged": bool(cxp.converged),
             "xp_iters": int(xp.n_iter),
             "cxp_iters": int(cxp.n_iter),
+            "curve": state.curve,
         }
         self.save()
         return load_image_bundle(bundle)
@@ -200,10 +252,22 @@ class Table:
         self.save()
         return f
 
-    def run(self) -> dict:
+    def train_models(self, train_set, valid) -> None:
+        """Stage 1: the side-by-side speed measurement, then both models (resumable, timed in the state)."""
+        self.speed(train_set)
+        t0 = time.perf_counter()
+        for key in ("cvae", "cuae"):
+            self.model(key, train_set, valid)
+        self.state["timings"].setdefault("train_stage_s_runs", []).append(round(time.perf_counter() - t0, 1))
+        self.save()
+
+    def run(self, stage: str = "all") -> dict | None:
         torch.set_num_threads(self.budget.threads)
         t_all = time.perf_counter()
         train_set, valid = self.data()
+        self.train_models(train_set, valid)
+        if stage == "train":
+            return None
         protocol = EvalProtocol(n_images=self.budget.fid_images, seed=0)
         ref, query = protocol.split(valid)
         q_images, q_attrs = valid.images[query], valid.attrs[query]
@@ -344,6 +408,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--work", default=None, help="cache/state folder (default /work/cache/celeba_table[_quick])")
     parser.add_argument("--fresh", action="store_true", help="ignore finished rows and cached models")
+    parser.add_argument("--stage", choices=("train", "all"), default="all", help="train: only train the two models")
     args = parser.parse_args(argv)
     mode = "quick" if args.quick else "full"
     cache_root = Path(os.environ.get("CUAE_CACHE", "/work/cache"))
@@ -356,7 +421,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: CelebA not found at {args.data} (--data)", file=sys.stderr)
         return 2
     table = Table(mode, args.data, work)
-    result = table.run()
+    result = table.run(args.stage)
+    if result is None:
+        return 0
     if mode == "full":
         (RESULTS_DIR / "celeba_table.md").write_text(markdown(result))
     write_result(table.name, result)

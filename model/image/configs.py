@@ -2,7 +2,8 @@
 
     celeba_cvae / celeba_cuae              the paper's setup: UAE channels (width 1.0), D = 64, 100 epochs, Adam 5e-3,
                                            batch 64, LR halved on a 5-epoch plateau of the training loss.
-    celeba_cvae_cpu / celeba_cuae_cpu      the same models at width 1/16 for the CPU table (benchmarks.celeba_table).
+    celeba_cvae_cpu / celeba_cuae_cpu      the same models at width 1/4 with the fast CPU step (model.image.step) for
+                                           the CPU table (benchmarks.celeba_table, which sets its own time budget).
     celeba_cuae_demo                       a quick CUAE for the demo when CelebA is present (4,000 faces, one epoch
                                            or 300 s; never committed).
     image_digits_cvae / image_digits_cuae  tiny models on the packaged digits set (model.image.digits), D = 16.
@@ -16,6 +17,7 @@ from typing import Any
 
 from model.image.cvae import CVAEConfig
 from model.image.networks import NetConfig
+from model.image.step import FAST, StepConfig
 from model.image.xp import ExPostConfig
 
 DEFAULT_CELEBA_ROOT = "../shared/data/celeba"
@@ -47,6 +49,9 @@ class TrainConfig:
     plateau_factor: float = 0.5
     seed: int = 1265
     seconds_budget: float | None = None  # stop training after this many seconds (checked per batch)
+    step: StepConfig = field(default_factory=StepConfig)  # speed-ups of the training step (model.image.step)
+    eval_every_batches: int = 0  # > 0: validation loss (learning curve) and a resumable checkpoint this often
+    valid_images: int = 512  # validation images for the learning curve (first N of the valid split)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -59,6 +64,7 @@ class TrainConfig:
         d["expost"] = (
             ExPostConfig(**d["expost"]) if isinstance(d.get("expost"), dict) else d.get("expost", ExPostConfig())
         )
+        d["step"] = StepConfig(**d["step"]) if isinstance(d.get("step"), dict) else d.get("step", StepConfig())
         return cls(**d)
 
 
@@ -76,8 +82,8 @@ def _digits(name: str, sampling: str) -> TrainConfig:
 PRESETS: dict[str, TrainConfig] = {
     "celeba_cvae": _celeba("celeba_cvae", "random", 1.0),
     "celeba_cuae": _celeba("celeba_cuae", "unscented", 1.0),
-    "celeba_cvae_cpu": _celeba("celeba_cvae_cpu", "random", 0.0625, epochs=3),
-    "celeba_cuae_cpu": _celeba("celeba_cuae_cpu", "unscented", 0.0625, epochs=3),
+    "celeba_cvae_cpu": _celeba("celeba_cvae_cpu", "random", 0.25, epochs=30, step=FAST, eval_every_batches=45),
+    "celeba_cuae_cpu": _celeba("celeba_cuae_cpu", "unscented", 0.25, epochs=30, step=FAST, eval_every_batches=45),
     "celeba_cuae_demo": _celeba(
         "celeba_cuae_demo",
         "unscented",

@@ -14,6 +14,7 @@ UAE setup (reference-implementation.md section 9), with channels scaled by `widt
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 
 import torch
@@ -46,6 +47,19 @@ def _ch(c: int, width: float) -> int:
     return max(4, int(round(c * width)))
 
 
+def conv_autocast(device_type: str, dtype: torch.dtype | None) -> AbstractContextManager:
+    """Autocast of the conv stacks only (`dtype` None = off): the linear heads, latents and losses stay float32."""
+    return torch.autocast(device_type, dtype=dtype or torch.bfloat16, enabled=dtype is not None)
+
+
+def set_conv_precision(module: nn.Module, dtype: torch.dtype | None) -> nn.Module:
+    """Run the conv stacks of every encoder / decoder inside `module` in `dtype` (e.g. bfloat16 on AMX CPUs)."""
+    for m in module.modules():
+        if isinstance(m, PosteriorEncoder | Decoder):
+            m.conv_dtype = dtype
+    return module
+
+
 class PosteriorEncoder(nn.Module):
     """q(z | image, attributes): (B,3,64,64) [0,1], (B,40) -> mu (B,D), logvar (B,D)."""
 
@@ -60,9 +74,12 @@ class PosteriorEncoder(nn.Module):
         self.conv = nn.Sequential(*layers)
         self.fc_mu = nn.Linear(c_in + cfg.n_attrs, cfg.latent_dim)
         self.fc_logvar = nn.Linear(c_in + cfg.n_attrs, cfg.latent_dim)
+        self.conv_dtype: torch.dtype | None = None  # runtime setting (set_conv_precision), not part of the config
 
     def forward(self, images: torch.Tensor, attrs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.conv(images).flatten(1)  # (B, C)
+        with conv_autocast(images.device.type, self.conv_dtype):
+            h = self.conv(images)
+        h = h.float().flatten(1)  # (B, C)
         h = torch.cat([h, attrs], dim=-1)
         return self.fc_mu(h), self.fc_logvar(h)
 
@@ -80,10 +97,15 @@ class Decoder(nn.Module):
             layers += [nn.ConvTranspose2d(c_in, c_out, 4, stride=2, padding=1), nn.BatchNorm2d(c_out), nn.LeakyReLU()]
         layers += [nn.ConvTranspose2d(chans[-1], 3, 3, stride=1, padding=1), nn.Sigmoid()]
         self.deconv = nn.Sequential(*layers)
+        self.conv_dtype: torch.dtype | None = None  # runtime setting (set_conv_precision), not part of the config
 
     def forward(self, z: torch.Tensor, attrs: torch.Tensor) -> torch.Tensor:
         h = self.fc(torch.cat([z, attrs], dim=-1)).view(-1, self.c0, 8, 8)
-        return self.deconv(h)
+        if self.conv_dtype is None:
+            return self.deconv(h)
+        with conv_autocast(h.device.type, self.conv_dtype):
+            logits = self.deconv[:-1](h)
+        return self.deconv[-1](logits.float())  # the output sigmoid in float32
 
 
 class AttributePrior(nn.Module):

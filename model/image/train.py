@@ -23,7 +23,8 @@ from model.image.celeba import CELEBA_ATTRIBUTES, CelebAConfig, ImageSet, load_c
 from model.image.configs import DataConfig, TrainConfig, get_config
 from model.image.cvae import ConditionalImageVAE
 from model.image.digits import load_digits_set
-from model.image.networks import init_weights
+from model.image.networks import init_weights, set_conv_precision
+from model.image.step import batch_images, make_optimizer, prepare_model, resident_images, train_step
 from model.image.xp import collect_encodings, fit_cxp, fit_xp
 
 CKPT = "checkpoint"
@@ -45,26 +46,32 @@ class TrainState:
     scheduler: torch.optim.lr_scheduler.ReduceLROnPlateau
     generator: torch.Generator
     epoch: int = 0
-    history: list[dict[str, float]] = field(default_factory=list)
+    history: list[dict[str, float]] = field(default_factory=list)  # one entry per finished epoch
     seconds: float = 0.0
+    curve: list[dict[str, float]] = field(default_factory=list)  # validation points (eval_every_batches)
+    perm: torch.Tensor | None = None  # the running epoch's order (mid-epoch resume)
+    batch_in_epoch: int = 0
+    sums: dict[str, float] = field(default_factory=dict)  # the running epoch's loss sums
 
 
 def new_state(cfg: TrainConfig) -> TrainState:
     gen = torch.Generator().manual_seed(cfg.seed)
-    model = init_weights(ConditionalImageVAE(cfg.model), gen)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=0.0)
+    model = prepare_model(init_weights(ConditionalImageVAE(cfg.model), gen), cfg.step)
+    opt = make_optimizer(model, cfg.lr, cfg.step)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=cfg.plateau_factor, patience=cfg.plateau_patience)
     return TrainState(model, opt, sched, gen)
 
 
 def save_checkpoint(out_dir: Path, state: TrainState, cfg: TrainConfig) -> None:
-    """Weights, Adam moments and the generator as safetensors; the rest as JSON (no pickle)."""
+    """Weights, Adam moments, the generator and the running epoch's order as safetensors; the rest as JSON."""
     tensors = {f"model.{k}": v.detach().contiguous() for k, v in state.model.state_dict().items()}
     opt_sd = state.optimizer.state_dict()
     for pid, st in opt_sd["state"].items():
         for key, val in st.items():
             tensors[f"opt.{pid}.{key}"] = torch.as_tensor(val).detach().contiguous()
     tensors["generator"] = state.generator.get_state()
+    if state.perm is not None:
+        tensors["perm"] = state.perm.contiguous()
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = out_dir / f"{CKPT}.tmp"
     save_file(tensors, str(tmp))
@@ -72,12 +79,15 @@ def save_checkpoint(out_dir: Path, state: TrainState, cfg: TrainConfig) -> None:
         "config": cfg.to_dict(),
         "epoch": state.epoch,
         "history": state.history,
+        "curve": state.curve,
+        "batch_in_epoch": state.batch_in_epoch,
+        "sums": state.sums,
         "seconds": state.seconds,
         "param_groups": opt_sd["param_groups"],
         "scheduler": {k: v for k, v in state.scheduler.state_dict().items() if isinstance(v, int | float | str)},
     }
-    (out_dir / f"{CKPT}.json").write_text(json.dumps(meta, indent=2))
     tmp.rename(out_dir / f"{CKPT}.safetensors")
+    (out_dir / f"{CKPT}.json").write_text(json.dumps(meta, indent=2))
 
 
 def load_checkpoint(out_dir: Path, cfg: TrainConfig) -> TrainState:
@@ -89,18 +99,38 @@ def load_checkpoint(out_dir: Path, cfg: TrainConfig) -> TrainState:
     state = new_state(cfg)
     tensors = load_file(str(out_dir / f"{CKPT}.safetensors"))
     state.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, strict=True)
+    state.model.to(memory_format=cfg.step.memory_format)
     opt_state: dict[int, dict[str, torch.Tensor]] = {}
     for k, v in tensors.items():
         if k.startswith("opt."):
             _, pid, key = k.split(".", 2)
             opt_state.setdefault(int(pid), {})[key] = v
-    state.optimizer.load_state_dict({"state": opt_state, "param_groups": meta["param_groups"]})
+    groups = [{**g, "fused": cfg.step.fused_adam or None} for g in meta["param_groups"]]
+    state.optimizer.load_state_dict({"state": opt_state, "param_groups": groups})
     sched_sd = state.scheduler.state_dict()
     sched_sd.update(meta["scheduler"])
     state.scheduler.load_state_dict(sched_sd)
     state.generator.set_state(tensors["generator"])
     state.epoch, state.history, state.seconds = meta["epoch"], meta["history"], meta["seconds"]
+    state.curve = meta.get("curve", [])
+    state.batch_in_epoch, state.sums = meta.get("batch_in_epoch", 0), meta.get("sums", {})
+    state.perm = tensors.get("perm") if state.batch_in_epoch > 0 else None
     return state
+
+
+@torch.no_grad()
+def validation_loss(model: ConditionalImageVAE, images: torch.Tensor, attrs: torch.Tensor, seed: int) -> dict:
+    """Mean loss parts on a fixed validation set (eval mode, fixed latent draws from `seed`), batches of 128."""
+    model.eval()
+    gen = torch.Generator().manual_seed(seed)
+    sums = {"loss": 0.0, "rec": 0.0, "reg": 0.0}
+    n = images.shape[0]
+    for i in range(0, n, 128):
+        parts = model.loss(images[i : i + 128], attrs[i : i + 128], gen)
+        for k in sums:
+            sums[k] += float(parts[k]) * min(128, n - i)
+    model.train()
+    return {f"valid_{k}": v / n for k, v in sums.items()}
 
 
 def train(
@@ -110,56 +140,100 @@ def train(
     resume: bool = False,
     log: Callable[[str], None] | None = None,
     device: str = "cpu",
+    valid_set: ImageSet | None = None,
 ) -> TrainState:
-    """Train `cfg.epochs` epochs (or until `cfg.seconds_budget`) on `train_set`; returns the final state."""
+    """Train `cfg.epochs` epochs (or until `cfg.seconds_budget`) on `train_set`; returns the final state.
+
+    With `valid_set` and cfg.eval_every_batches > 0, every that many batches the validation loss on the first
+    cfg.valid_images of `valid_set` joins state.curve, and (with `out_dir`) a checkpoint is written, so a run
+    resumes mid-epoch."""
     out = Path(out_dir) if out_dir is not None else None
     if resume and out is not None and (out / f"{CKPT}.json").is_file():
         state = load_checkpoint(out, cfg)
     else:
         state = new_state(cfg)
+    prepare_model(state.model, cfg.step)
     model = state.model.to(device)
     N = len(train_set)
     if N < cfg.batch_size:
         raise ValueError(f"training set has {N} images, fewer than the batch size {cfg.batch_size}")
+    images = resident_images(train_set.images, cfg.step).to(device)
+    attrs_all = train_set.attrs.to(device)
+    val = None
+    if valid_set is not None and cfg.eval_every_batches > 0:
+        n_val = min(cfg.valid_images, len(valid_set))
+        val = (resident_images(valid_set.images[:n_val], cfg.step).to(device), valid_set.attrs[:n_val].to(device))
     start = time.perf_counter() - state.seconds
     out_of_time = False
+    n_batches_epoch = N // cfg.batch_size  # drop the last partial batch (BatchNorm)
     while state.epoch < cfg.epochs and not out_of_time:
         model.train()
-        perm = torch.randperm(N, generator=state.generator)
-        sums = {"loss": 0.0, "rec": 0.0, "reg": 0.0}
-        n_batches = 0
-        for b in range(N // cfg.batch_size):  # drop the last partial batch (BatchNorm)
-            idx = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
-            x = train_set.images[idx].to(device).float() / 255.0
-            a = train_set.attrs[idx].to(device)
-            parts = model.loss(x, a, state.generator)
-            state.optimizer.zero_grad(set_to_none=True)
-            parts["loss"].backward()
-            state.optimizer.step()
+        if state.perm is None:
+            state.perm, state.batch_in_epoch, state.sums = torch.randperm(N, generator=state.generator), 0, {}
+        sums = {k: torch.zeros((), device=device) for k in ("loss", "rec", "reg")}
+        for b in range(state.batch_in_epoch, n_batches_epoch):
+            idx = state.perm[b * cfg.batch_size : (b + 1) * cfg.batch_size].to(device)
+            parts = train_step(model, state.optimizer, batch_images(images, idx, cfg.step), attrs_all[idx],
+                               state.generator)
             for k in sums:
-                sums[k] += float(parts[k].detach())
-            n_batches += 1
+                sums[k] += parts[k]
+            state.batch_in_epoch = b + 1
+            if val is not None and state.batch_in_epoch % cfg.eval_every_batches == 0:
+                _fold(state, sums)
+                _curve_point(state, cfg, model, val, start, n_batches_epoch, log)
+                if out is not None:
+                    save_checkpoint(out, state, cfg)
             if cfg.seconds_budget is not None and time.perf_counter() - start > cfg.seconds_budget:
                 out_of_time = True
                 break
-        means = {k: v / max(n_batches, 1) for k, v in sums.items()}
+        _fold(state, sums)
+        done = state.batch_in_epoch
+        if out_of_time and done < n_batches_epoch:
+            state.seconds = time.perf_counter() - start
+            if out is not None:
+                save_checkpoint(out, state, cfg)  # mid-epoch: a resumed run finishes this epoch
+            break
+        means = {k: state.sums.get(k, 0.0) / max(done, 1) for k in ("loss", "rec", "reg")}
         state.scheduler.step(means["loss"])
         state.epoch += 1
         state.seconds = time.perf_counter() - start
         entry = {
             "epoch": state.epoch,
-            "batches": n_batches,
+            "batches": done,
             "seconds": round(state.seconds, 1),
             "lr": state.optimizer.param_groups[0]["lr"],
             **means,
         }
         state.history.append(entry)
+        state.perm, state.batch_in_epoch, state.sums = None, 0, {}
         if log:
             log(json.dumps(entry))
         if out is not None:
             save_checkpoint(out, state, cfg)
+    set_conv_precision(model, None)  # the returned model (mixture fits, bundles) runs in float32
     model.eval()
     return state
+
+
+def _fold(state: TrainState, sums: dict[str, torch.Tensor]) -> None:
+    """Move the on-device loss sums into the state's running epoch sums (one host sync)."""
+    for k, v in sums.items():
+        state.sums[k] = state.sums.get(k, 0.0) + float(v)
+        v.zero_()
+
+
+def _curve_point(state, cfg, model, val, start, n_batches_epoch, log) -> None:
+    point = {
+        "epoch": round(state.epoch + state.batch_in_epoch / n_batches_epoch, 3),
+        "samples_seen": (state.epoch * n_batches_epoch + state.batch_in_epoch) * cfg.batch_size,
+        "seconds": round(time.perf_counter() - start, 1),
+        "train_loss": state.sums["loss"] / state.batch_in_epoch,  # running mean over this epoch so far
+        "train_rec": state.sums["rec"] / state.batch_in_epoch,
+        **validation_loss(model, val[0], val[1], cfg.seed + 7),
+    }
+    state.curve.append(point)
+    if log:
+        log(json.dumps(point))
 
 
 def fit_mixtures(model: ConditionalImageVAE, train_set: ImageSet, cfg: TrainConfig, device: str = "cpu"):
