@@ -32,7 +32,7 @@ from benchmarks.common import RESULTS_DIR, environment, write_result
 from model.image.bundle import load_image_bundle
 from model.image.classifier import AttributeClassifier, ClassifierConfig, faithfulness, train_classifier
 from model.image.configs import DataConfig, TrainConfig, get_config
-from model.image.evaluate import EvalProtocol, reconstruct_all, sample_all
+from model.image.evaluate import reconstruct_all, sample_all
 from model.image.fid import InceptionFeatures, compute_features, fid_from_features
 from model.image.grid import save_grid
 from model.image.step import FAST, REFERENCE, measure_throughput
@@ -82,6 +82,8 @@ class Budget:
     eval_every_batches: int = 30  # learning-curve point (validation loss on valid_images) and checkpoint
     valid_images: int = 256
     speed_steps: int = 2  # timed steps per recipe in the side-by-side throughput measurement
+    inception_precision: str = "bf16"  # FID features (fid.InceptionFeatures); the run measures its effect
+    precision_check_images: int = 200
 
 
 BUDGETS = {
@@ -95,6 +97,7 @@ BUDGETS = {
         classifier_epochs=1,
         classifier_seconds_cap=4.0,
         expost_samples_per_image=2,
+        precision_check_images=8,
         eval_every_batches=4,
         valid_images=64,
         speed_steps=1,
@@ -133,11 +136,60 @@ def grid_attrs(names: list[str], base: torch.Tensor) -> tuple[torch.Tensor, list
     return torch.stack(rows), labels
 
 
+TRAIN_FIELDS = (  # budget fields the trained models depend on; the others only change the evaluation
+    "data", "width", "epochs", "train_seconds_cap", "train_max", "expost_samples_per_image", "expost_max_iter",
+    "threads", "seed", "eval_every_batches", "valid_images", "speed_steps",
+)  # fmt: skip
+
+
+def reconcile_state(state: dict, budget: dict) -> dict:
+    """Keep what a changed budget leaves valid: everything if equal, the trained models (without their FIDs) if
+    only evaluation fields changed, nothing if a training field changed."""
+    fresh = {"budget": budget, "rows": {}, "models": {}, "timings": {}}
+    old = state.get("budget")
+    if old == budget:
+        return state
+    if old is None or any(old.get(f) != budget.get(f) for f in TRAIN_FIELDS):
+        return fresh
+    fresh["models"] = {
+        k: {kk: vv for kk, vv in v.items() if not kk.startswith("fid_recon")} for k, v in state["models"].items()
+    }
+    timings = state.get("timings", {})
+    fresh["timings"] = {k: timings[k] for k in ("train_stage_s_runs", "load_data_s") if k in timings}
+    if "train_speed" in state:
+        fresh["train_speed"] = state["train_speed"]
+    return fresh
+
+
 def _last(state, key: str) -> float:
     """The last training-loss part: the running epoch's mean when it stopped mid-epoch, else the last epoch's."""
     if state.batch_in_epoch > 0:
         return state.sums.get(key, 0.0) / state.batch_in_epoch
     return state.history[-1][key]
+
+
+def _six_mean(row: dict, six: list[str]) -> float | None:
+    vals = [row["attributes"][a]["balanced_accuracy"] for a in six]
+    vals = [v for v in vals if v is not None]
+    return sum(vals) / len(vals) if vals else None
+
+
+def orderings(rows: dict, six: list[str]) -> dict:
+    """The paper's orderings, as measured: which row samples best, and what XP / CXP do to the attributes (mean
+    balanced faithfulness over the six figure attributes, compared with the same model's latent-prior sampling)."""
+    by_fid = sorted(rows, key=lambda r: rows[r]["fid_sampling"])
+    out: dict = {
+        "sampling_fid_ranking": by_fid,
+        "cxp_cuae_best_sampling_fid": by_fid[0] == "CXP-CUAE",
+        "six_attribute_balanced_faithfulness": {r: _six_mean(rows[r], six) for r in rows},
+    }
+    six_f = out["six_attribute_balanced_faithfulness"]
+    for base in ("CVAE", "CUAE"):
+        out[f"xp_minus_prior_{base.lower()}"] = six_f[f"XP-{base}"] - six_f[base]
+        out[f"cxp_minus_prior_{base.lower()}"] = six_f[f"CXP-{base}"] - six_f[base]
+    out["xp_loses_attributes"] = all(out[f"xp_minus_prior_{b}"] < 0 for b in ("cvae", "cuae"))
+    out["cxp_keeps_more_than_xp"] = all(six_f[f"CXP-{b}"] > six_f[f"XP-{b}"] for b in ("CVAE", "CUAE"))
+    return out
 
 
 class Table:
@@ -147,8 +199,7 @@ class Table:
         self.work.mkdir(parents=True, exist_ok=True)
         self.state_path = work / "state.json"
         self.state = json.loads(self.state_path.read_text()) if self.state_path.is_file() else {}
-        if self.state.get("budget") != asdict(self.budget):
-            self.state = {"budget": asdict(self.budget), "rows": {}, "models": {}, "timings": {}}
+        self.state = reconcile_state(self.state, asdict(self.budget))
         self.name = "celeba_table" if mode == "full" else "celeba_table_quick"
 
     def save(self) -> None:
@@ -228,8 +279,13 @@ class Table:
         return load_image_bundle(bundle)
 
     def classifier(self, train_set) -> AttributeClassifier:
-        path = self.work / "classifier.safetensors"
-        cfg = ClassifierConfig(epochs=self.budget.classifier_epochs, seconds_budget=self.budget.classifier_seconds_cap)
+        b = self.budget
+        path = self.work / f"classifier_e{b.classifier_epochs}_s{b.classifier_seconds_cap:g}_balanced.safetensors"
+        cfg = ClassifierConfig(
+            epochs=self.budget.classifier_epochs,
+            seconds_budget=self.budget.classifier_seconds_cap,
+            balance_classes=True,
+        )
         clf = AttributeClassifier(cfg, train_set.attrs.shape[1])
         if path.is_file():
             clf.load_state_dict(load_file(str(path)))
@@ -242,6 +298,7 @@ class Table:
         return clf
 
     def features(self, tag: str, images: torch.Tensor, inception) -> torch.Tensor:
+        tag = f"{tag}_n{images.shape[0]}_{inception.precision}"
         path = self.work / f"feats_{tag}.safetensors"
         if path.is_file():
             return load_file(str(path))["f"]
@@ -268,18 +325,24 @@ class Table:
         self.train_models(train_set, valid)
         if stage == "train":
             return None
-        protocol = EvalProtocol(n_images=self.budget.fid_images, seed=0)
-        ref, query = protocol.split(valid)
-        q_images, q_attrs = valid.images[query], valid.attrs[query]
-        inception = InceptionFeatures()
-        ref_f = self.features("reference", valid.images[ref], inception)
-        floor_f = self.features("real_queries", q_images, inception)
+        t_eval = time.perf_counter()
+        n = min(self.budget.fid_images, len(valid), len(train_set))
+        # reference: the validation split (all of it at n = 1300); queries: its attribute vectors and images;
+        # floor: as many real training faces against the same reference
+        q_images, q_attrs = valid.images[:n], valid.attrs[:n]
+        names = list(valid.attribute_names)
+        six = [a for a, _ in GRID_ATTRIBUTES if a in names] or names[-6:]  # digits: its six colour attributes
+        inception = InceptionFeatures(precision=self.budget.inception_precision)
+        precision_check = self.precision_check(valid, train_set)
+        ref_f = self.features("reference_valid", q_images, inception)
+        floor_f = self.features("real_train", train_set.images[:n], inception)
+        real_floor = fid_from_features(floor_f, ref_f)
         clf = self.classifier(train_set)
-        ceiling = faithfulness(clf, q_images, q_attrs)["mean_accuracy"]
+        ceiling = faithfulness(clf, q_images, q_attrs, names, six)
         majority = float(torch.maximum(q_attrs.mean(0), 1 - q_attrs.mean(0)).mean())
         preds = {}
         for row, key, method in ROWS:
-            pred = preds.get(key) or self.model(key, train_set)
+            pred = preds.get(key) or self.model(key, train_set, valid)
             preds[key] = pred
             rec_key = f"fid_recon_{key}"
             if rec_key not in self.state["models"][key]:
@@ -294,16 +357,20 @@ class Table:
                 continue
             self.log(f"row {row}: sampling {len(q_attrs)} images ({method})")
             t0 = time.perf_counter()
-            samples = sample_all(pred, q_attrs, method, protocol.seed)
+            samples = sample_all(pred, q_attrs, method, 0)
             sample_s = time.perf_counter() - t0
             fid_s = fid_from_features(self.features(f"samples_{row}", samples, inception), ref_f)
+            faith = faithfulness(clf, samples, q_attrs, names, six)
             self.state["rows"][row] = {
                 "model": key,
                 "method": method,
                 "latent_sampling": pred.info["latent_method"],
                 "fid_recon": self.state["models"][key][rec_key],
                 "fid_sampling": fid_s,
-                "faithfulness": faithfulness(clf, samples, q_attrs)["mean_accuracy"],
+                "faithfulness": faith["mean_accuracy"],
+                "faithfulness_balanced": faith["mean_balanced_accuracy"],
+                "faithfulness_auc": faith["mean_auc"],
+                "attributes": faith["attributes"],
                 "sampling_seconds": round(sample_s, 1),
                 "paper_fid_recon": PAPER_FID[row][0],
                 "paper_fid_sampling": PAPER_FID[row][1],
@@ -311,30 +378,111 @@ class Table:
             self.save()
             self.log(f"row {row}: {json.dumps(self.state['rows'][row])}")
         grids = self.grids(preds, valid, q_attrs)
-        real_floor = fid_from_features(floor_f, ref_f)
+        curves = self.curves()
+        self.state["timings"]["eval_stage_s"] = round(time.perf_counter() - t_eval, 1)
+        self.save()
+        rows = {row: self.state["rows"][row] for row, _, _ in ROWS}
         result = {
             "mode": self.mode,
             "budget": asdict(self.budget),
             "environment": environment(),
             "protocol": {
-                "reference": f"valid[0:{ref.stop}] real images",
-                "queries": f"valid[{query.start}:{query.stop}]",
-                "n_images": int(q_images.shape[0]),
-                "feature_net": "FID-Inception default_1.pt (2048-d)",
+                "reference": f"valid[0:{n}] real images (the validation split)",
+                "queries": f"the attribute vectors (sampling) and images (reconstruction) of valid[0:{n}]",
+                "real_floor": f"train[0:{n}] real images against the reference",
+                "n_images": n,
+                "feature_net": f"FID-Inception default_1.pt (2048-d), {inception.precision}, channels-last",
                 "data": self.budget.data,
                 "n_train": len(train_set),
                 "n_valid": len(valid),
             },
+            "fid_images": n,
             "real_floor_fid": real_floor,
-            "faithfulness_ceiling_real": ceiling,
+            "fid_precision_check": precision_check,
+            "train": self.train_summary(),
+            "faithfulness_ceiling_real": ceiling["mean_accuracy"],
+            "faithfulness_ceiling_real_balanced": ceiling["mean_balanced_accuracy"],
+            "faithfulness_ceiling_real_auc": ceiling["mean_auc"],
+            "faithfulness_ceiling_attributes": ceiling["attributes"],
             "faithfulness_majority_floor": majority,
-            "rows": {row: self.state["rows"][row] for row, _, _ in ROWS},
-            "models": self.state["models"],
+            "rows": rows,
+            "orderings": orderings(rows, six),
+            "models": {k: {kk: vv for kk, vv in v.items() if kk != "curve"} for k, v in self.state["models"].items()},
             "timings": self.state["timings"],
             "grids": grids,
+            "curves": curves,
             "wall_seconds_this_run": round(time.perf_counter() - t_all, 1),
         }
         return result
+
+    def precision_check(self, valid, train_set) -> dict:
+        """FID of real train vs real valid faces on `precision_check_images` each, float32 vs the chosen precision."""
+        if "fid_precision_check" in self.state:
+            return self.state["fid_precision_check"]
+        m = self.budget.precision_check_images
+        out = {"n_images": m}
+        for prec in ("fp32", self.budget.inception_precision):
+            net = InceptionFeatures(precision=prec)
+            a = self.features("check_valid", valid.images[:m], net)
+            b = self.features("check_train", train_set.images[:m], net)
+            out[f"fid_{prec}"] = fid_from_features(a, b)
+        chosen = out[f"fid_{self.budget.inception_precision}"]
+        out["relative_difference"] = abs(chosen - out["fid_fp32"]) / out["fid_fp32"]
+        self.state["fid_precision_check"] = out
+        self.save()
+        return out
+
+    def train_summary(self) -> dict:
+        speed = self.state.get("train_speed", {})
+        models = self.state["models"]
+        return {
+            **speed,
+            "budget_seconds_per_model": self.budget.train_seconds_cap,
+            "train_seconds": {k: v["train_seconds"] for k, v in models.items()},
+            "epochs_reached": {k: v.get("epochs_fraction", v["epochs"]) for k, v in models.items()},
+            "train_stage_wall_s_runs": self.state["timings"].get("train_stage_s_runs", []),
+        }
+
+    def curves(self) -> list[str]:
+        """Learning curves of both models (validation and running training loss) as CSV + PNG in results."""
+        rows = [
+            {"model": key, **point}
+            for key in ("cvae", "cuae")
+            for point in self.state["models"].get(key, {}).get("curve", [])
+        ]
+        if not rows:
+            return []
+        stem = "celeba_curves" if self.mode == "full" else "celeba_table_quick_curves"
+        folder = RESULTS_DIR if self.mode == "full" else self.work
+        cols = list(rows[0])
+        csv_path = folder / f"{stem}.csv"
+        csv_path.write_text(
+            ",".join(cols) + "\n" + "".join(",".join(str(r.get(c, "")) for c in cols) + "\n" for r in rows)
+        )
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+        for key in ("cvae", "cuae"):
+            pts = [r for r in rows if r["model"] == key]
+            if not pts:
+                continue
+            ep = [r["epoch"] for r in pts]
+            axes[0].plot(ep, [r["valid_rec"] for r in pts], marker="o", label=f"{key} valid")
+            axes[0].plot(ep, [r["train_rec"] for r in pts], linestyle="--", label=f"{key} train (running)")
+            axes[1].plot(ep, [r["valid_reg"] for r in pts], marker="o", label=f"{key} valid KL")
+        axes[0].set(xlabel="epoch", ylabel="reconstruction MSE", title="reconstruction")
+        axes[1].set(xlabel="epoch", ylabel="KL(q || p) per image", title="latent regulariser")
+        for ax in axes:
+            ax.legend(fontsize=7)
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        png_path = folder / f"{stem}.png"
+        fig.savefig(png_path, dpi=110)
+        plt.close(fig)
+        return [csv_path.name, png_path.name]
 
     def grids(self, preds, valid, q_attrs) -> list[str]:
         names = list(valid.attribute_names)
@@ -359,42 +507,77 @@ class Table:
         return out
 
 
+def _f(v, fmt: str = ".3f") -> str:
+    return "-" if v is None else format(v, fmt)
+
+
 def markdown(result: dict) -> str:
-    b = result["budget"]
+    b, t, o = result["budget"], result["train"], result["orderings"]
+    six = [a for a, _ in GRID_ATTRIBUTES]
+    short = dict(GRID_ATTRIBUTES)
     lines = [
         "# CelebA table (paper Tab. III) under a CPU budget",
         "",
         f"Data: {result['protocol']['n_train']} training faces (shared subset, square centre crop, 64x64); "
-        f"models at width {b['width']} of the UAE channels, D = 64, {b['epochs']} epochs, 4 latent samples per image, "
-        f"{b['threads']} CPU thread. FID: FID-Inception on {result['protocol']['n_images']} images "
-        f"(reference {result['protocol']['reference']}, queries {result['protocol']['queries']}). "
-        f"Two real sets of this size score FID {result['real_floor_fid']:.1f} (the floor); "
-        "the paper used the full data, UAE channels, 100 epochs and the full test split, so compare orderings, "
+        f"models at width {b['width']} of the UAE channels, D = 64, 4 latent samples per image, KL weight 0.00025, "
+        f"Adam 5e-3, batch 64, {b['threads']} CPU thread, at most {b['train_seconds_cap']:.0f} s of training per "
+        f"model (epochs reached: {t['epochs_reached']}). "
+        f"FID: FID-Inception ({result['protocol']['feature_net']}) on {result['fid_images']} generated images "
+        f"against the {result['fid_images']} real validation images; {result['fid_images']} real training faces "
+        f"against the same reference score FID {result['real_floor_fid']:.1f} (the floor at this size). "
+        "The paper used the full 202,599 faces, UAE channels, 100 epochs and the test split: compare orderings, "
         "not values.",
         "",
-        "| Model | sampling | inference | FID recon (ours) | FID sampling (ours) | faithfulness (ours) "
+        f"Training step: {t.get('samples_per_s')} samples/s against {t.get('reference_samples_per_s')} for the "
+        f"previous recipe, measured side by side in the same run before training "
+        f"(x{t.get('speedup_vs_reference')}; model.image.step).",
+        "",
+        "| Model | sampling | inference | FID recon | FID sampling | balanced faithfulness (6 attrs) | AUC (40) "
         "| FID recon (paper) | FID sampling (paper) |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     inference = {"prior": "latent space", "xp": "ex-post", "cxp": "cond. ex-post"}
     for row, r in result["rows"].items():
         lines.append(
             f"| {row} | {r['latent_sampling']} | {inference[r['method']]} | {r['fid_recon']:.1f} | "
-            f"{r['fid_sampling']:.1f} | {r['faithfulness']:.3f} | {r['paper_fid_recon']} | {r['paper_fid_sampling']} |"
+            f"{r['fid_sampling']:.1f} | {_f(o['six_attribute_balanced_faithfulness'][row])} | "
+            f"{_f(r['faithfulness_auc'])} | {r['paper_fid_recon']} | {r['paper_fid_sampling']} |"
         )
+    ceil = result["faithfulness_ceiling_attributes"]
     lines += [
         "",
-        f"Faithfulness = mean accuracy over the 40 attributes of a classifier (trained on the train split) on the "
-        f"samples, against the queried attributes; on the real query images it reaches "
-        f"{result['faithfulness_ceiling_real']:.3f}, always predicting the majority class "
-        f"{result['faithfulness_majority_floor']:.3f}. Reconstruction FID depends only on the trained model, so "
-        "the three rows of a model share it.",
+        "Balanced faithfulness per attribute ((TPR + TNR) / 2 of a class-balanced attribute classifier on the "
+        "samples against the queried attributes; 0.5 = chance). Ceiling = the classifier on the real validation "
+        "faces:",
         "",
-        "Sample grids (columns: black hair, bangs, earrings, wavy hair, male, grey hair): "
-        + ", ".join(f"`{g}`" for g in result["grids"]),
+        "| Row | " + " | ".join(short[a] for a in six) + " |",
+        "|---|" + "---|" * len(six),
+        "| real (ceiling) | " + " | ".join(_f(ceil[a]["balanced_accuracy"]) for a in six) + " |",
+    ]
+    for row, r in result["rows"].items():
+        lines.append(f"| {row} | " + " | ".join(_f(r["attributes"][a]["balanced_accuracy"]) for a in six) + " |")
+    lines += [
         "",
-        "Command: `nice -n 10 .venv/bin/python -m benchmarks.celeba_table` (resumable; state in "
-        "/work/cache/celeba_table).",
+        f"Orderings as measured: sampling FID ranking {' < '.join(o['sampling_fid_ranking'])}; CXP-CUAE best: "
+        f"{o['cxp_cuae_best_sampling_fid']}. XP minus prior (six-attribute balanced faithfulness): CVAE "
+        f"{o['xp_minus_prior_cvae']:+.3f}, CUAE {o['xp_minus_prior_cuae']:+.3f}; CXP minus prior: CVAE "
+        f"{o['cxp_minus_prior_cvae']:+.3f}, CUAE {o['cxp_minus_prior_cuae']:+.3f}.",
+        "",
+        f"Plain accuracy over all 40 attributes: ceiling {result['faithfulness_ceiling_real']:.3f}, always the "
+        f"majority class {result['faithfulness_majority_floor']:.3f} (why it is not used). Reconstruction FID "
+        "depends only on the trained model, so the three rows of a model share it. "
+        f"FID features in {b['inception_precision']}: on {result['fid_precision_check']['n_images']} + "
+        f"{result['fid_precision_check']['n_images']} real faces it changes the FID by "
+        f"{100 * result['fid_precision_check']['relative_difference']:.2f} % against float32.",
+        "",
+        "Sample grids (generated faces only; columns: black hair, bangs, earrings, wavy hair, male, grey hair): "
+        + ", ".join(f"`{g}`" for g in result["grids"])
+        + ". Learning curves: "
+        + ", ".join(f"`{c}`" for c in result["curves"])
+        + ".",
+        "",
+        "Command: `nice -n 5 .venv/bin/python -m benchmarks.celeba_table --stage train` then "
+        "`nice -n 5 .venv/bin/python -m benchmarks.celeba_table` (resumable; state in /work/cache/celeba_table).",
     ]
     return "\n".join(lines) + "\n"
 
@@ -424,9 +607,9 @@ def main(argv: list[str] | None = None) -> int:
     result = table.run(args.stage)
     if result is None:
         return 0
+    write_result(table.name, result)
     if mode == "full":
         (RESULTS_DIR / "celeba_table.md").write_text(markdown(result))
-    write_result(table.name, result)
     return 0
 
 

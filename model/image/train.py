@@ -173,8 +173,9 @@ def train(
         sums = {k: torch.zeros((), device=device) for k in ("loss", "rec", "reg")}
         for b in range(state.batch_in_epoch, n_batches_epoch):
             idx = state.perm[b * cfg.batch_size : (b + 1) * cfg.batch_size].to(device)
-            parts = train_step(model, state.optimizer, batch_images(images, idx, cfg.step), attrs_all[idx],
-                               state.generator)
+            parts = train_step(
+                model, state.optimizer, batch_images(images, idx, cfg.step), attrs_all[idx], state.generator
+            )
             for k in sums:
                 sums[k] += parts[k]
             state.batch_in_epoch = b + 1
