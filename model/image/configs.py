@@ -90,6 +90,7 @@ PRESETS: dict[str, TrainConfig] = {
         0.0625,
         epochs=1,
         seconds_budget=300.0,
+        step=FAST,
         data=DataConfig(max_samples=4000),
         expost=ExPostConfig(samples_per_image=1, max_iter=30),
     ),
