@@ -36,7 +36,7 @@ from model.image.evaluate import reconstruct_all, sample_all
 from model.image.fid import InceptionFeatures, compute_features, fid_from_features
 from model.image.grid import save_grid
 from model.image.step import FAST, REFERENCE, measure_throughput
-from model.image.train import fit_mixtures, load_split, train, write_bundle
+from model.image.train import TrainState, fit_mixtures, load_split, train, write_bundle
 
 ROWS = [  # (row, model key, inference method)
     ("CVAE", "cvae", "prior"),
@@ -83,7 +83,11 @@ class Budget:
     valid_images: int = 256
     speed_steps: int = 2  # timed steps per recipe in the side-by-side throughput measurement
     inception_precision: str = "bf16"  # FID features (fid.InceptionFeatures); the run measures its effect
-    precision_check_images: int = 200
+    # XP/CXP refit in the evaluation stage with the shared pairing (model.expost.pair_latents), C = 10:
+    cxp_samples_per_image: int = 2  # posterior / prior draws per image, paired per image (EM cost grows with it)
+    cxp_pairing: str = "permutations"  # the authors' best of n random permutations
+    cxp_n_permutations: int = 1000
+    precision_check_images: int = 160
 
 
 BUDGETS = {
@@ -342,7 +346,7 @@ class Table:
         majority = float(torch.maximum(q_attrs.mean(0), 1 - q_attrs.mean(0)).mean())
         preds = {}
         for row, key, method in ROWS:
-            pred = preds.get(key) or self.model(key, train_set, valid)
+            pred = preds.get(key) or self.refit(key, self.model(key, train_set, valid), train_set)
             preds[key] = pred
             rec_key = f"fid_recon_{key}"
             if rec_key not in self.state["models"][key]:
@@ -414,6 +418,39 @@ class Table:
             "wall_seconds_this_run": round(time.perf_counter() - t_all, 1),
         }
         return result
+
+    def refit(self, key: str, pred, train_set):
+        """XP and CXP refitted with the budget's pairing and draws per image (once; the bundle is rewritten)."""
+        b = self.budget
+        want = {"samples_per_image": b.cxp_samples_per_image, "pairing": b.cxp_pairing,
+                "n_permutations": b.cxp_n_permutations}  # fmt: skip
+        entry = self.state["models"][key]
+        if entry.get("expost") == want:
+            return pred
+        cfg = model_config(b, key, self.data_root)
+        for k, v in want.items():
+            setattr(cfg.expost, k, v)
+        self.log(f"refitting XP/CXP of {key} ({json.dumps(want)})")
+        t0 = time.perf_counter()
+        xp, cxp = fit_mixtures(pred.model, train_set, cfg)
+        bundle = self.work / "bundles" / key
+        info = json.loads((bundle / "manifest.json").read_text()).get("extra", {})
+        state = TrainState(pred.model, None, None, None, info.get("epochs", 0), info.get("history", []),
+                           info.get("train_seconds", 0.0))  # fmt: skip
+        write_bundle(bundle, state, cfg, train_set, xp, cxp)
+        entry.update({
+            "expost": want,
+            "expost_fit_seconds": round(time.perf_counter() - t0, 1),
+            "xp_converged": bool(xp.converged),
+            "cxp_converged": bool(cxp.converged),
+            "xp_iters": int(xp.n_iter),
+            "cxp_iters": int(cxp.n_iter),
+        })  # fmt: skip
+        for k in [k for k in entry if k.startswith("fid_recon")]:
+            del entry[k]
+        self.state["rows"] = {r: v for r, v in self.state["rows"].items() if v["model"] != key}
+        self.save()
+        return load_image_bundle(bundle)
 
     def precision_check(self, valid, train_set) -> dict:
         """FID of real train vs real valid faces on `precision_check_images` each, float32 vs the chosen precision."""
