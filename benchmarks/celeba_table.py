@@ -72,9 +72,10 @@ class Budget:
     epochs: int = 30
     train_seconds_cap: float = 1230.0  # per model: 2 x 20.5 min of one process; the JSON records the epochs reached
     train_max: int | None = None
-    fid_images: int = 1300
+    fid_images: int = 500  # generated (and real-floor) images per FID: what the shared CPU allowed (see the notes)
+    fid_reference_images: int = 1300  # real reference: the whole validation split
     classifier_epochs: int = 3
-    classifier_seconds_cap: float = 240.0
+    classifier_seconds_cap: float = 150.0
     expost_samples_per_image: int = 1
     expost_max_iter: int = 30
     threads: int = 1  # measured: on the shared 2-core machine a second thread slows the step (train_speed.recipes)
@@ -87,7 +88,7 @@ class Budget:
     cxp_samples_per_image: int = 2  # posterior / prior draws per image, paired per image (EM cost grows with it)
     cxp_pairing: str = "permutations"  # the authors' best of n random permutations
     cxp_n_permutations: int = 1000
-    precision_check_images: int = 160
+    precision_check_images: int = 0  # > 0: FID of real faces with float32 vs the chosen precision features
 
 
 BUDGETS = {
@@ -331,14 +332,15 @@ class Table:
             return None
         t_eval = time.perf_counter()
         n = min(self.budget.fid_images, len(valid), len(train_set))
-        # reference: the validation split (all of it at n = 1300); queries: its attribute vectors and images;
-        # floor: as many real training faces against the same reference
+        n_ref = min(self.budget.fid_reference_images, len(valid))
+        # reference: the validation split (all of it at 1300); queries: the attribute vectors and images of its
+        # first n; floor: n real training faces against the same reference
         q_images, q_attrs = valid.images[:n], valid.attrs[:n]
         names = list(valid.attribute_names)
         six = [a for a, _ in GRID_ATTRIBUTES if a in names] or names[-6:]  # digits: its six colour attributes
         inception = InceptionFeatures(precision=self.budget.inception_precision)
-        precision_check = self.precision_check(valid, train_set)
-        ref_f = self.features("reference_valid", q_images, inception)
+        precision_check = self.precision_check(valid, train_set) if self.budget.precision_check_images > 0 else None
+        ref_f = self.features("reference_valid", valid.images[:n_ref], inception)
         floor_f = self.features("real_train", train_set.images[:n], inception)
         real_floor = fid_from_features(floor_f, ref_f)
         clf = self.classifier(train_set)
@@ -391,7 +393,7 @@ class Table:
             "budget": asdict(self.budget),
             "environment": environment(),
             "protocol": {
-                "reference": f"valid[0:{n}] real images (the validation split)",
+                "reference": f"valid[0:{n_ref}] real images (the validation split)",
                 "queries": f"the attribute vectors (sampling) and images (reconstruction) of valid[0:{n}]",
                 "real_floor": f"train[0:{n}] real images against the reference",
                 "n_images": n,
@@ -401,6 +403,7 @@ class Table:
                 "n_valid": len(valid),
             },
             "fid_images": n,
+            "fid_reference_images": n_ref,
             "real_floor_fid": real_floor,
             "fid_precision_check": precision_check,
             "train": self.train_summary(),
@@ -548,6 +551,18 @@ def _f(v, fmt: str = ".3f") -> str:
     return "-" if v is None else format(v, fmt)
 
 
+def _precision_note(b: dict, check: dict | None) -> str:
+    if check is None:
+        return (
+            f"FID features in {b['inception_precision']} (autocast, channels-last): on 16 images its features are "
+            "within 1.5 % of float32's (model.image.fid); its effect on the FID was not measured in this run."
+        )
+    return (
+        f"FID features in {b['inception_precision']}: on {check['n_images']} + {check['n_images']} real faces it "
+        f"changes the FID by {100 * check['relative_difference']:.2f} % against float32."
+    )
+
+
 def markdown(result: dict) -> str:
     b, t, o = result["budget"], result["train"], result["orderings"]
     six = [a for a, _ in GRID_ATTRIBUTES]
@@ -560,8 +575,9 @@ def markdown(result: dict) -> str:
         f"Adam 5e-3, batch 64, {b['threads']} CPU thread, at most {b['train_seconds_cap']:.0f} s of training per "
         f"model (epochs reached: {t['epochs_reached']}). "
         f"FID: FID-Inception ({result['protocol']['feature_net']}) on {result['fid_images']} generated images "
-        f"against the {result['fid_images']} real validation images; {result['fid_images']} real training faces "
-        f"against the same reference score FID {result['real_floor_fid']:.1f} (the floor at this size). "
+        f"against the {result['fid_reference_images']} real validation images; {result['fid_images']} real "
+        f"training faces against the same reference score FID {result['real_floor_fid']:.1f} (the floor at this "
+        "size). "
         "The paper used the full 202,599 faces, UAE channels, 100 epochs and the test split: compare orderings, "
         "not values.",
         "",
@@ -603,9 +619,7 @@ def markdown(result: dict) -> str:
         f"Plain accuracy over all 40 attributes: ceiling {result['faithfulness_ceiling_real']:.3f}, always the "
         f"majority class {result['faithfulness_majority_floor']:.3f} (why it is not used). Reconstruction FID "
         "depends only on the trained model, so the three rows of a model share it. "
-        f"FID features in {b['inception_precision']}: on {result['fid_precision_check']['n_images']} + "
-        f"{result['fid_precision_check']['n_images']} real faces it changes the FID by "
-        f"{100 * result['fid_precision_check']['relative_difference']:.2f} % against float32.",
+        + _precision_note(b, result["fid_precision_check"]),
         "",
         "Sample grids (generated faces only; columns: black hair, bangs, earrings, wavy hair, male, grey hair): "
         + ", ".join(f"`{g}`" for g in result["grids"])
