@@ -72,7 +72,7 @@ class Budget:
     epochs: int = 30
     train_seconds_cap: float = 1230.0  # per model: 2 x 20.5 min of one process; the JSON records the epochs reached
     train_max: int | None = None
-    fid_images: int = 500  # generated (and real-floor) images per FID: what the shared CPU allowed (see the notes)
+    fid_images: int = 200  # generated (and real-floor) images per FID: what the shared CPU allowed (see the notes)
     fid_reference_images: int = 1300  # real reference: the whole validation split
     classifier_epochs: int = 3
     classifier_seconds_cap: float = 150.0
