@@ -55,8 +55,14 @@ def test_replicas_behind_nginx(replicas, requests, tmp_path: Path):
         rolling = scale_out.rolling_restart(replicas[:1], lb.target, requests, clients=8, settle_s=1.0)
         assert rolling["ok"] > 0 and replicas[0].alive()
         assert set(rolling["failed_by_code"]) <= {"UNAVAILABLE", "CANCELLED"}, rolling["failure_details"]
-        late = scale_out.closed_loop_calls(lb.target, requests, 4, 1.5)
-        assert {c.upstream for c in late if c.ok} == {r.target for r in replicas}  # the restarted one is back
+        # the restarted one is back: nginx retries a replica it marked down after fail_timeout (10 s), so look for
+        # its answers in windows of 2 s for up to 16 s
+        answered: set[str] = set()
+        for _ in range(8):
+            answered |= {c.upstream for c in scale_out.closed_loop_calls(lb.target, requests, 4, 2.0) if c.ok}
+            if answered == {r.target for r in replicas}:
+                break
+        assert answered == {r.target for r in replicas}
 
         killed = scale_out.kill_one(replicas[0], lb.target, requests, clients=8, before_s=1.5, after_s=2.5)
         assert killed["from_dead_after_kill"] == 0
