@@ -49,3 +49,24 @@ def write_result(name: str, result: dict[str, Any]) -> None:
     (RESULTS_DIR / f"{name}.json").write_text(json.dumps(payload, sort_keys=True, indent=2) + "\n")
     sys.stdout.write(text + "\n")
     sys.stdout.flush()
+
+
+def claim(path: Path) -> bool:
+    """Take a job of a benchmark that several processes share: a pid file at `path`.
+
+    False when another live process holds it; a stale file (its process gone) is taken over.
+    """
+    import os
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        try:
+            pid = int(path.read_text())
+            if pid != os.getpid():
+                os.kill(pid, 0)
+                return False
+        except (ProcessLookupError, ValueError):
+            pass
+    path.write_text(str(os.getpid()))
+    return True
+

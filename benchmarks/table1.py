@@ -33,7 +33,7 @@ from typing import Any
 
 import torch
 
-from benchmarks.common import RESULTS_DIR, environment, write_result
+from benchmarks.common import RESULTS_DIR, claim, environment, write_result
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_RUNS = "/work/runs/table1b"
@@ -195,23 +195,6 @@ def markdown(results: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def claim(runs: Path, variant: str) -> bool:
-    """Mark `variant` as taken by this process (False when a live process holds it)."""
-    import os
-
-    runs.mkdir(parents=True, exist_ok=True)
-    path = runs / f"{variant}.claim"
-    if path.exists():
-        try:
-            os.kill(int(path.read_text()), 0)
-            if int(path.read_text()) != os.getpid():
-                return False
-        except (ProcessLookupError, ValueError):
-            pass
-    path.write_text(str(os.getpid()))
-    return True
-
-
 def store_row(path: Path, results: dict[str, Any], variant: str, row: dict[str, Any]) -> dict[str, Any]:
     """Merge one finished row into the JSON on disk under a file lock (several processes may fill the table)."""
     import fcntl
@@ -275,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         if variant in results["rows"]:
             print(f"[table1] {label}: done, skipped", flush=True)
             continue
-        if not claim(Path(args.runs), variant):
+        if not claim(Path(args.runs) / f"{variant}.claim"):
             print(f"[table1] {label}: being trained by another process, skipped", flush=True)
             continue
         t0 = time.perf_counter()

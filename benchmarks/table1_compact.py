@@ -20,13 +20,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from benchmarks.common import claim
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_RUNS = "/work/runs/table1_compact"
@@ -90,21 +91,6 @@ def job_rounds(runs: Path, row: str) -> int:
 
 def job_dir(runs: Path, row: str, seed: int) -> Path:
     return runs / f"{row}_compact_s{seed}"
-
-
-def claim(path: Path) -> bool:
-    """Take a job (a pid file); False when a live process holds it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.exists():
-        try:
-            pid = int(path.read_text())
-            if pid != os.getpid():
-                os.kill(pid, 0)
-                return False
-        except (ProcessLookupError, ValueError):
-            pass
-    path.write_text(str(os.getpid()))
-    return True
 
 
 def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
