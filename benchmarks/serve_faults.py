@@ -139,20 +139,10 @@ def tracebacks(log_path: Path) -> int:
 
 
 def make_scene(seed: int, n_agents: int = 8, n_lines: int = 8):
-    """One target (a0) among neighbours on a few lanes (seeded), as in benchmarks.serve_load."""
-    from cuae_proto.v1 import predictor_pb2 as pb
+    """One target (a0) among neighbours on a few lanes (seeded): benchmarks.serve_load's scenes."""
+    from benchmarks.serve_load import make_scene as load_scene
 
-    rng = np.random.default_rng(seed)
-    scene = pb.Scene(header=pb.Header(seq=seed), scene_id=f"faults-{seed}", target_ids=["a0"])
-    for i in range(n_agents):
-        x0, y0, v, h = rng.uniform(-30, 30), rng.uniform(-8, 8), rng.uniform(3, 15), rng.normal(0, 0.1)
-        states = [pb.AgentState(t_s=round(-0.1 * k, 6), x_m=x0 - v * 0.1 * k * np.cos(h),
-                                y_m=y0 - v * 0.1 * k * np.sin(h), heading_rad=h, speed_mps=v) for k in range(10)]
-        scene.agents.append(pb.Agent(agent_id=f"a{i}", agent_type="car", length_m=4.5, width_m=1.8, states=states))
-    for j in range(n_lines):
-        pts = [pb.Point2(x_m=float(x), y_m=-14 + 4.0 * j) for x in np.linspace(-60, 60, 30)]
-        scene.map.inline_map.polylines.append(pb.Polyline(type="solid" if j % 2 else "dashed", points=pts))
-    return scene
+    return load_scene(seed, n_agents, n_lines, prefix="faults")
 
 
 def future_of(agent, frames: int = 30):

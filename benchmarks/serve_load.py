@@ -45,12 +45,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "proto"))
 
 
-def make_scene(seed: int, n_agents: int = 8, n_lines: int = 8):
-    """One target (a0) among neighbours on a few lanes (seeded)."""
+def make_scene(seed: int, n_agents: int = 8, n_lines: int = 8, prefix: str = "load"):
+    """One target (a0) among neighbours on a few lanes (seeded); scene_id `<prefix>-<seed>`."""
     from cuae_proto.v1 import predictor_pb2 as pb
 
     rng = np.random.default_rng(seed)
-    scene = pb.Scene(header=pb.Header(seq=seed), scene_id=f"load-{seed}", target_ids=["a0"])
+    scene = pb.Scene(header=pb.Header(seq=seed), scene_id=f"{prefix}-{seed}", target_ids=["a0"])
     for i in range(n_agents):
         x0, y0, v, h = rng.uniform(-30, 30), rng.uniform(-8, 8), rng.uniform(3, 15), rng.normal(0, 0.1)
         states = [pb.AgentState(t_s=round(-0.1 * k, 6), x_m=x0 - v * 0.1 * k * np.cos(h),
