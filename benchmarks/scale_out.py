@@ -257,7 +257,10 @@ def main(argv: list[str] | None = None) -> int:
         bundle = make_random_bundle(Path(tmp) / "bundle", variant=args.variant, seed=0)
         # --quick warms up only the shape bucket its scenes use (n16_p128): a start costs less warm-up
         env = {"CUAE_NEIGHBOUR_BUCKETS": "[16]", "CUAE_POLYLINE_BUCKETS": "[128]"} if args.quick else {}
-        replicas = [Replica(bundle, threads=1, grace_s=5.0, env=env) for _ in range(n)]
+        # nginx (open source) has no active health checks and cannot fail over on a status inside the trailers: a
+        # replica keeps its port refusing connections until warm, so nginx moves on at the connect (issue 14)
+        replicas = [Replica(bundle, threads=1, grace_s=5.0, env=env, extra=["--listen-after-warm-up"])
+                    for _ in range(n)]
         try:
             startup_s = start_all(replicas)
             print(f"{n} replicas SERVING after {startup_s:.1f} s", flush=True)

@@ -43,10 +43,21 @@ class Admission:
             self.inflight = 0
             self._idle.set()
 
-    async def wait_idle(self, timeout_s: float) -> bool:
-        """True once no request is in flight (False when `timeout_s` passed first)."""
-        try:
-            await asyncio.wait_for(self._idle.wait(), timeout_s)
-            return True
-        except TimeoutError:
-            return False
+    async def wait_idle(self, timeout_s: float, quiet_s: float = 0.0) -> bool:
+        """True once no request has been in flight for `quiet_s` on end (False when `timeout_s` passed first).
+
+        The drain passes a quiet window: an RPC the transport accepted just before its listener closed reaches
+        `enter` a few milliseconds later (longer on a busy loop), and must not be cancelled as if it never came.
+        """
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            try:
+                await asyncio.wait_for(self._idle.wait(), max(0.0, deadline - loop.time()))
+            except TimeoutError:
+                return False
+            quiet_until = min(deadline, loop.time() + quiet_s)
+            while self.inflight == 0 and loop.time() < quiet_until:
+                await asyncio.sleep(min(0.01, quiet_until - loop.time()))
+            if self.inflight == 0:
+                return True

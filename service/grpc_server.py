@@ -7,10 +7,13 @@ pool), await the predictor, and serialize the response off the loop too. Bytes t
 are INVALID_ARGUMENT naming `request`, counted like any other answer, with no traceback (issue 11).
 `_handle` maps service errors to status codes once (service.errors) and records the latency/outcome metrics.
 
-Health answers NOT_SERVING until every bucket is warmed up. On SIGTERM (`stop`): NOT_SERVING on Check and Watch at
-once while serving on for `drain_delay_s` (load balancers move away), then the listener closes (new RPCs are
-refused: UNAVAILABLE, which clients retry elsewhere), requests in flight finish (up to `grace_s`), and then the
-server stops at once, cancelling what is left open (health Watch streams) instead of waiting the full grace.
+Health answers NOT_SERVING until every bucket is warmed up (or, with `listen_after_warm_up`, the bound port
+refuses connections until then, for balancers that fail over on a refused connect but not on a status). On SIGTERM
+(`stop`): NOT_SERVING on Check and Watch at once while serving on for `drain_delay_s` (load balancers move away),
+then the listener closes (new RPCs are refused: UNAVAILABLE, which clients retry elsewhere), requests in flight
+finish (up to `grace_s`; the drain ends after DRAIN_QUIET_S with nothing in flight, so an RPC accepted as the
+listener closed is not cancelled), and then the server stops at once, cancelling what is left open (health Watch
+streams) instead of waiting the full grace.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from service.predictor import Predictor
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
+DRAIN_QUIET_S = 0.25  # the drain ends after this long with nothing in flight (RPCs accepted at the close arrive)
 
 TRAJECTORY = pb.DESCRIPTOR.services_by_name["TrajectoryPredictor"]
 IMAGE = pb.DESCRIPTOR.services_by_name["ImagePredictor"]
@@ -237,11 +241,15 @@ class GrpcServer:
             await self.health.set(name, status)
 
     async def start(self) -> None:
-        """Listen at once (health answers NOT_SERVING), warm up, then report SERVING."""
+        """Listen at once (health answers NOT_SERVING), warm up, then report SERVING; or, with
+        `listen_after_warm_up`, warm up first (the bound port refuses connections meanwhile) and then listen."""
         await self._set_all(health_pb2.HealthCheckResponse.NOT_SERVING)
-        await self.server.start()
+        if not self.settings.listen_after_warm_up:
+            await self.server.start()
         if not self.predictor.ready:
             await self.predictor.start()
+        if self.settings.listen_after_warm_up:
+            await self.server.start()
         await self._set_all(health_pb2.HealthCheckResponse.SERVING)
 
     async def stop(self, grace_s: float | None = None, drain_delay_s: float | None = None) -> None:
@@ -252,7 +260,7 @@ class GrpcServer:
         log.info("NOT_SERVING; serving on for %.1f s, then draining for up to %.1f s", delay, grace)
         await asyncio.sleep(delay)
         closing = asyncio.create_task(self.server.stop(grace))  # closes the listener, new RPCs are refused
-        drained = await self.predictor.admission.wait_idle(grace)
+        drained = await self.predictor.admission.wait_idle(grace, quiet_s=min(DRAIN_QUIET_S, grace))
         if not drained:
             log.warning("%d requests still in flight after %.1f s; cancelling them",
                         self.predictor.admission.inflight, grace)

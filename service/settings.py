@@ -43,6 +43,10 @@ class Settings(BaseSettings):
     tls_client_ca: Path | None = None  # PEM CA: when set, clients must present a certificate it signed (mTLS)
     drain_delay_s: float = Field(default=2.0, ge=0)  # SIGTERM: NOT_SERVING but serving on this long (LBs move away)
     grace_s: float = Field(default=10.0, ge=0)  # then: new RPCs refused, in-flight work drained for up to this long
+    # False: listen at once, health NOT_SERVING while warming up (Kubernetes probes, compose healthchecks). True: the
+    # port refuses connections until warmed up, so a balancer without active health checks (open-source nginx) fails
+    # over on the refused connect instead of passing on the warming replica's UNAVAILABLE (issue 14)
+    listen_after_warm_up: bool = False
     max_body_bytes: int = Field(default=4 * 1024 * 1024, ge=1024)  # REST request bodies (413 beyond)
 
     # admission (before any parsing) and the threads that parse and convert off the event loop

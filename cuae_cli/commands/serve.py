@@ -56,6 +56,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="REST demo only")
     parser.add_argument("--no-batching", dest="batching", action="store_const", const=False, default=None,
                         help="every request runs alone (baseline)")
+    parser.add_argument("--listen-after-warm-up", dest="listen_after_warm_up", action="store_const", const=True,
+                        default=None, help="refuse connections until warmed up (balancers without health checks)")
     parser.add_argument("--log-level", default="INFO")
 
 
@@ -64,7 +66,7 @@ def settings_from_args(args: argparse.Namespace):
 
     from service.settings import Settings
 
-    names = [dest for _, dest, _ in _FLAGS] + ["enable_rest", "enable_grpc", "batching"]
+    names = [dest for _, dest, _ in _FLAGS] + ["enable_rest", "enable_grpc", "batching", "listen_after_warm_up"]
     overrides = {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
     try:
         return Settings(**overrides)

@@ -293,3 +293,42 @@ def test_not_serving_until_every_bucket_is_warmed_up(bundles):
 
 async def _build(cls, predictor, settings):
     return cls(predictor, settings)
+
+
+def test_listen_after_warm_up_refuses_connections_until_warm(bundles):
+    """For balancers without health checks (nginx): the port refuses until every bucket is warm, then SERVING."""
+    import asyncio
+    import threading
+
+    from model.trajectory.bundle import load_bundle
+    from service.grpc_server import GrpcServer
+    from service.predictor import Predictor
+    from service.settings import Settings
+    from tests.integration.service_helpers import SlowModel
+
+    settings = Settings(grpc_port=0, max_batch_size=2, listen_after_warm_up=True)
+    model = SlowModel(load_bundle(bundles[0]), delay_s=0.15)
+    predictor = Predictor(settings, model)
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    try:
+        server = asyncio.run_coroutine_threadsafe(_build(GrpcServer, predictor, settings), loop).result(10)
+        starting = asyncio.run_coroutine_threadsafe(server.start(), loop)
+        refused, answered_while_warming = 0, []
+        with CuaeClient(ClientConfig(f"127.0.0.1:{server.port}", timeout_s=5, retries=0)) as c:
+            while not starting.done():
+                try:
+                    answered_while_warming.append(c.health(timeout_s=0.5))
+                except grpc.RpcError as exc:
+                    assert exc.code() in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED)
+                    refused += 1
+                time.sleep(0.02)
+            starting.result()
+            assert c.health(timeout_s=5) == "SERVING"
+            assert c.predict(make_scene(3)).agents[0].modes  # serves once listening
+        assert refused > 0
+        assert answered_while_warming in ([], ["SERVING"])  # at most the last poll, racing the listener's start
+        asyncio.run_coroutine_threadsafe(server.stop(0.5), loop).result(10)
+    finally:
+        loop.call_soon_threadsafe(loop.stop)

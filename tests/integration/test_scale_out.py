@@ -28,7 +28,7 @@ def replicas(tmp_path_factory):
     from model.trajectory.bundle import make_random_bundle
 
     bundle = make_random_bundle(tmp_path_factory.mktemp("b") / "bundle", variant="tiny", seed=0)
-    reps = [Replica(bundle, threads=1, grace_s=5.0, env=QUICK_ENV) for _ in range(2)]
+    reps = [Replica(bundle, threads=1, grace_s=5.0, env=QUICK_ENV, extra=["--listen-after-warm-up"]) for _ in range(2)]
     try:
         scale_out.start_all(reps)
         yield reps
