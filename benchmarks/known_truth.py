@@ -78,7 +78,8 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
         args.scenarios, args.recording_s = ["intersection"], 15.0
         args.minutes, args.budget_min, args.train_samples, args.eval_samples = 0.5, 0.3, 32, 48
         args.cxp_iter, args.cxp_samples = 5, 64
-    return {"mode": "quick" if args.quick else "cpu", "training_wall_min_all_rows": args.budget_min,
+    return {"mode": "quick" if args.quick else "cpu", "backbone": args.backbone,
+            "training_wall_min_all_rows": args.budget_min,
             "training_wall_s_per_row": round(60.0 * args.budget_min / max(len(rows), 1), 1),
             "stop_after_epoch_crossing_share": args.stop_share,
             "train_samples_per_epoch": args.train_samples, "batch_size": args.batch_size, "lr": args.lr,
@@ -132,8 +133,11 @@ def row_config(name: str, args: argparse.Namespace):
     else:
         tiny = get_variant("tiny")
         cfg, backbone = get_variant(name).replace(encoder=tiny.encoder, decoder=tiny.decoder), "tiny encoder+decoder"
+    # the same schedule for every row and backbone: epochs of the fixed subset, constant lr, the wall-time stop
+    # (the compact configs' own rounds of 40,000 samples and plateau stop are for the real-data Table I)
     train = dataclasses.replace(cfg.train, epochs=10_000, max_samples=args.train_samples,
-                                batch_size=args.batch_size, lr=args.lr, milestones=(), gamma=0.5)
+                                batch_size=args.batch_size, lr=args.lr, milestones=(), gamma=0.5,
+                                schedule="milestones", round_samples=0)
     return cfg.replace(name=name, train=train), backbone
 
 
@@ -172,13 +176,16 @@ def score(predict, ds, idx: np.ndarray, fig_index: int) -> dict[str, Any]:
     return res
 
 
-def run_row(name: str, label: str, args, train_ds, val_ds, idx, fig_index, per_row_s: float) -> dict[str, Any]:
+def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s: float) -> dict[str, Any]:
     """Train one row (resuming its last epoch checkpoint), fit its CXP mixture where it has one, score it."""
+    from model.data.cache import open_split
     from model.trajectory.bundle import load_bundle
     from model.trajectory.fit_mixture import fit_bundle_mixture
     from model.trajectory.train import TrainOptions, train
 
     cfg, backbone = row_config(name, args)
+    # batches narrowed to the row's neighbours and map segments (the compact radius; the tiny rows keep all)
+    train_ds, val_ds = open_split(cache, "train", sample=cfg.sample), open_split(cache, "val", sample=cfg.sample)
     out = Path(args.root) / ("runs_quick" if args.quick else "runs") / name
     t0 = time.perf_counter()
     result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
@@ -400,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     root.mkdir(parents=True, exist_ok=True)
     cache, data_info = ensure_data(root, args)
     results["environment"], results["data"] = environment(), data_info
-    train_ds, val_ds = open_split(cache, "train"), open_split(cache, "val")
+    val_ds = open_split(cache, "val")
     idx = val_ds.alternatives_indices()
     if args.eval_samples and args.eval_samples < len(idx):
         idx = np.sort(np.random.default_rng(args.seed).choice(idx, size=args.eval_samples, replace=False))
@@ -419,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[known_truth] {labels[variant]}: done, skipped", flush=True)
             continue
         t0 = time.perf_counter()
-        row = run_row(variant, labels[variant], args, train_ds, val_ds, idx, fig_index, per_row_s)
+        row = run_row(variant, labels[variant], args, cache, idx, fig_index, per_row_s)
         row["row_wall_s"] = round(time.perf_counter() - t0, 1)
         results["rows"][variant] = row
         results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
