@@ -28,7 +28,7 @@ import torch
 
 from benchmarks.common import RESULTS_DIR, environment, write_result
 from benchmarks.paper_figures import PAPER_TABLE1
-from benchmarks.table1_compact import JOBS, ROUNDS, job_dir, open_data
+from benchmarks.table1_compact import JOBS, ROUNDS, job_dir, job_rounds, open_data
 
 TRAINED_FROM = {"cxp_cvae_clusters": "cvae_clusters", "cxp_cuae_clusters": "cuae_clusters"}
 # (label, row A, row B): "A better than B" is the paper's claim; the interval is of mean(A) - mean(B)
@@ -138,6 +138,7 @@ def unfinished_job(job: Path) -> dict[str, Any]:
 # inference-time variants of trained rows, scored like a row (no training): the sigma-selection rule
 INFER_VARIANTS: dict[str, tuple[str, dict[str, str]]] = {
     "cuae_k6@random_pairs": ("cuae_k6", {"infer_heuristic": "random_pairs"}),
+    "gmm_cuae@mean_random_pairs": ("gmm_cuae", {"infer_heuristic": "mean_random_pairs"}),
 }
 
 
@@ -157,7 +158,8 @@ def evaluate_infer_variant(key: str, args: argparse.Namespace) -> dict[str, Any]
     cfg = predictor.model.cfg
     predictor.model.cfg = cfg.replace(sampling=dataclasses.replace(cfg.sampling, **changes))
     val = open_split(args.cache, "val", sample=cfg.sample)
-    ev = evaluate_predictor(predictor, val, max_samples=args.eval_samples or None, scenarios=val.scenarios,
+    n_eval = args.subset_samples if row in args.subset_rows else args.eval_samples  # the row's own samples
+    ev = evaluate_predictor(predictor, val, max_samples=n_eval or None, scenarios=val.scenarios,
                             cxp_nll=False, keep_per_sample=True)
     return {"bundle": str(bundle), "eval": ev, "row": row, "changes": changes}
 
@@ -344,7 +346,8 @@ def base_cols_of(runs: Path) -> np.ndarray:
 
 def budget(args: argparse.Namespace) -> dict[str, Any]:
     return {"backbone": "_compact (model/trajectory/config.py)", "round_samples": args.round_samples,
-            "rounds": ROUNDS, "schedule": "AdamW lr 2e-4 at batch 128, halved when the selection minADE improves by"
+            "rounds": {row: job_rounds(Path(args.runs), row) for row in ROUNDS},
+            "schedule": "AdamW lr 2e-4 at batch 128, halved when the selection minADE improves by"
             " < 1 %, stop at the 3rd time or at the round budget", "selection": "6 seeded training recordings",
             "cxp_fit": {"samples": args.cxp_samples, "em_iter": args.cxp_iter},
             "jobs": [f"{r} seed {s}" for r, s in JOBS]}
