@@ -6,6 +6,7 @@ overload, graceful drain and bad input.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import signal
@@ -251,7 +252,10 @@ def test_subprocess_server_sigterm_drains_and_exits(bundles, tmp_path):
             proc.wait()
 
 
-def test_not_serving_until_every_bucket_is_warmed_up(bundles):
+@contextlib.contextmanager
+def _starting_server(bundle, **settings_kw):
+    """A GrpcServer over a slow-to-warm model, its start() running on a loop thread: yields (server, model, the
+    start future); stops the server and the loop afterwards."""
     import asyncio
     import threading
 
@@ -261,8 +265,8 @@ def test_not_serving_until_every_bucket_is_warmed_up(bundles):
     from service.settings import Settings
     from tests.integration.service_helpers import SlowModel
 
-    settings = Settings(grpc_port=0, max_batch_size=2)
-    model = SlowModel(load_bundle(bundles[0]), delay_s=0.15)
+    settings = Settings(grpc_port=0, max_batch_size=2, **settings_kw)
+    model = SlowModel(load_bundle(bundle), delay_s=0.15)
     predictor = Predictor(settings, model)
     loop = asyncio.new_event_loop()
     thread = threading.Thread(target=loop.run_forever, daemon=True)
@@ -270,6 +274,14 @@ def test_not_serving_until_every_bucket_is_warmed_up(bundles):
     try:
         server = asyncio.run_coroutine_threadsafe(_build(GrpcServer, predictor, settings), loop).result(10)
         starting = asyncio.run_coroutine_threadsafe(server.start(), loop)
+        yield server, model, predictor, starting
+        asyncio.run_coroutine_threadsafe(server.stop(0.5), loop).result(10)
+    finally:
+        loop.call_soon_threadsafe(loop.stop)
+
+
+def test_not_serving_until_every_bucket_is_warmed_up(bundles):
+    with _starting_server(bundles[0]) as (server, model, predictor, starting):
         seen = []
         with CuaeClient(ClientConfig(f"127.0.0.1:{server.port}", timeout_s=5, retries=0)) as c:
             while not starting.done():
@@ -285,10 +297,6 @@ def test_not_serving_until_every_bucket_is_warmed_up(bundles):
         assert len(model.batch_sizes) >= warm_forwards
         assert any(status == "NOT_SERVING" and n < warm_forwards for status, n in seen)  # seen mid warm-up
         assert all(n >= warm_forwards for status, n in seen if status == "SERVING")  # SERVING only after it
-        asyncio.run_coroutine_threadsafe(server.stop(0.5), loop).result(10)
-    finally:
-        loop.call_soon_threadsafe(loop.stop)
-        thread.join(5)
 
 
 async def _build(cls, predictor, settings):
@@ -297,24 +305,7 @@ async def _build(cls, predictor, settings):
 
 def test_listen_after_warm_up_refuses_connections_until_warm(bundles):
     """For balancers without health checks (nginx): the port refuses until every bucket is warm, then SERVING."""
-    import asyncio
-    import threading
-
-    from model.trajectory.bundle import load_bundle
-    from service.grpc_server import GrpcServer
-    from service.predictor import Predictor
-    from service.settings import Settings
-    from tests.integration.service_helpers import SlowModel
-
-    settings = Settings(grpc_port=0, max_batch_size=2, listen_after_warm_up=True)
-    model = SlowModel(load_bundle(bundles[0]), delay_s=0.15)
-    predictor = Predictor(settings, model)
-    loop = asyncio.new_event_loop()
-    thread = threading.Thread(target=loop.run_forever, daemon=True)
-    thread.start()
-    try:
-        server = asyncio.run_coroutine_threadsafe(_build(GrpcServer, predictor, settings), loop).result(10)
-        starting = asyncio.run_coroutine_threadsafe(server.start(), loop)
+    with _starting_server(bundles[0], listen_after_warm_up=True) as (server, _model, _predictor, starting):
         refused, answered_while_warming = 0, []
         with CuaeClient(ClientConfig(f"127.0.0.1:{server.port}", timeout_s=5, retries=0)) as c:
             while not starting.done():
@@ -329,6 +320,3 @@ def test_listen_after_warm_up_refuses_connections_until_warm(bundles):
             assert c.predict(make_scene(3)).agents[0].modes  # serves once listening
         assert refused > 0
         assert answered_while_warming in ([], ["SERVING"])  # at most the last poll, racing the listener's start
-        asyncio.run_coroutine_threadsafe(server.stop(0.5), loop).result(10)
-    finally:
-        loop.call_soon_threadsafe(loop.stop)
