@@ -35,11 +35,12 @@ SELECTION_FILES = 6
 SELECTION_SAMPLES = 1500
 
 # (trained row, seed), most important first: the K=6 pair, the clusters rows (and through them CXP), K=65, GMM;
-# then the extra seeds of the K=6 finding.
+# then the extra seeds of the K=6 finding, then those of the clusters rows (and through them CXP).
 JOBS: tuple[tuple[str, int], ...] = (
     ("cuae_k6", 0), ("cvae_k6", 0), ("cuae_clusters", 0), ("cvae_clusters", 0), ("cuae_k65", 0), ("cvae_k65", 0),
     ("gmm_cuae", 0), ("gmm_cvae", 0),
     ("cuae_k6", 1), ("cvae_k6", 1), ("cuae_k6", 2), ("cvae_k6", 2),
+    ("cuae_clusters", 1), ("cvae_clusters", 1), ("cuae_clusters", 2), ("cvae_clusters", 2),
 )
 # The budget of a job in rounds of --round-samples training samples, the same for both rows of each comparison of
 # the paper's findings (CVAE vs CUAE of one family); the rows that decode 65 or 390 latents per sample get fewer.

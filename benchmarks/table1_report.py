@@ -105,6 +105,7 @@ def evaluate_row(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any
         return None
     val = open_split(args.cache, "val", sample=cfg.sample)
     predictor = load_bundle(bundle)
+    rule = with_current_inference_rule(predictor, cfg)
     n_eval = args.subset_samples if row in args.subset_rows else args.eval_samples
     ev = evaluate_predictor(predictor, val, max_samples=n_eval or None, scenarios=val.scenarios,
                             cxp_nll=False, keep_per_sample=True)
@@ -113,7 +114,20 @@ def evaluate_row(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any
         ev["overall"].update({k: v for k, v in sub["overall"].items() if k.startswith("nll_cxp")})
         ev["cxp_nll_samples"] = sub["count"]
     job = job_dir(Path(args.runs), TRAINED_FROM.get(row, row), seed)
-    return {"bundle": str(bundle), "eval": ev, "job": job_info(job), "log": str(job / "log.csv")}
+    return {"bundle": str(bundle), "eval": ev, "job": job_info(job), "log": str(job / "log.csv"), **rule}
+
+
+def with_current_inference_rule(predictor, cfg) -> dict[str, Any]:
+    """Score with the row's inference-time sigma selection as the code has it now (it is not part of training: a
+    bundle trained under an earlier rule is scored under the current one, and says so)."""
+    import dataclasses
+
+    stored = predictor.model.cfg.sampling.infer_heuristic
+    if stored == cfg.sampling.infer_heuristic:
+        return {}
+    predictor.model.cfg = predictor.model.cfg.replace(
+        sampling=dataclasses.replace(predictor.model.cfg.sampling, infer_heuristic=cfg.sampling.infer_heuristic))
+    return {"infer_heuristic": {"bundle": stored, "scored_with": cfg.sampling.infer_heuristic}}
 
 
 def job_info(job: Path) -> dict[str, Any]:
@@ -137,7 +151,7 @@ def unfinished_job(job: Path) -> dict[str, Any]:
 
 # inference-time variants of trained rows, scored like a row (no training): the sigma-selection rule
 INFER_VARIANTS: dict[str, tuple[str, dict[str, str]]] = {
-    "cuae_k6@random_pairs": ("cuae_k6", {"infer_heuristic": "random_pairs"}),
+    "cuae_k6@top_variance_pairs": ("cuae_k6", {"infer_heuristic": "top_variance_pairs"}),
     "gmm_cuae@mean_random_pairs": ("gmm_cuae", {"infer_heuristic": "mean_random_pairs"}),
 }
 

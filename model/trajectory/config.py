@@ -190,8 +190,11 @@ def _variants() -> dict[str, ModelConfig]:
         "cvae_k65": ModelConfig("cvae_k65", sampling=_RANDOM65, inference=InferenceConfig("raw", 65)),
         "cuae_k6": ModelConfig(
             "cuae_k6",
+            # one rule in training and at inference (issue 9): random pairs, at inference from a per-sample seed (a
+            # function of the sample alone, so still deterministic); the paper's top-variance pairs scored 0.044 m
+            # [0.041, 0.047] worse minADE on the 31,686 held-out samples (benchmarks/results/table1.json)
             sampling=SamplingConfig(
-                method="sigma", num_samples=6, train_heuristic="random_pairs", infer_heuristic="top_variance_pairs"
+                method="sigma", num_samples=6, train_heuristic="random_pairs", infer_heuristic="random_pairs"
             ),
             loss=LossConfig(rec="dist"),
             inference=InferenceConfig("raw", 6),
