@@ -61,6 +61,11 @@ ROUTE_PROBS: dict[str, tuple[dict[str, float], ...]] = {
 MERGE_CHANGE_EDGE = ("b", "c")  # a merge-highway car that draws "change" switches lanes on entering this edge
 # A route is forked only where it parts from the observed one within reach over the horizon:
 # distance to the branch <= v T + a T^2 / 2 + margin (IDM's acceleration stays below 3 m/s^2 here)
+# A car stopped for longer than this leaves the scene (its track ends), as SUMO's time-to-teleport does: highway-env's
+# yield rules can deadlock the intersection (at 4 simulated minutes the share of stopped car-frames per 30 s recording
+# grew 9 %, 51 %, 76 %, 91 % ... 100 %: a frozen junction), which made most of its samples stationary.
+STUCK_S = 20.0
+STOPPED_MPS = 0.5
 REACH_ACCEL_MPS2 = 3.0
 REACH_MARGIN_M = 5.0
 
@@ -217,6 +222,7 @@ class _Traffic:
         self.ids: dict = {}  # vehicle object -> track id (keyed by the object: id() values are reused)
         self.entry_of: dict = {}  # vehicle -> entry index
         self.route_of: dict = {}  # vehicle -> drawn route label
+        self.stopped_s: dict = {}  # vehicle -> seconds it has been stopped on end (cleared when it moves)
         self.next_id = 1
 
     def frame(self, keep=None) -> None:
@@ -230,11 +236,14 @@ class _Traffic:
         for _ in range(SUBSTEPS):
             self.road.act()
             self.road.step(DT_S / SUBSTEPS)
-        alive = [v for v in self.road.vehicles if v is keep or not _leaving(v, self.spec)]
+        for v in self.road.vehicles:
+            self.stopped_s[v] = self.stopped_s.get(v, 0.0) + DT_S if v.speed < STOPPED_MPS else 0.0
+        alive = [v for v in self.road.vehicles
+                 if v is keep or not (_leaving(v, self.spec) or self.stopped_s.get(v, 0.0) > STUCK_S)]
         if len(alive) < len(self.road.vehicles):  # forget departed cars (a fork deep-copies these tables)
             gone = [v for v in self.road.vehicles if not any(v is a for a in alive)]
             for v in gone:
-                for table in (self.ids, self.entry_of, self.route_of):
+                for table in (self.ids, self.entry_of, self.route_of, self.stopped_s):
                     table.pop(v, None)
         self.road.vehicles = alive
 

@@ -125,3 +125,25 @@ def test_known_truth_root_gives_cache_samples_their_alternatives(tmp_path):
         assert alt["alt_route"][k][alt["alt_observed"][k]][0] == car["route"]
     with pytest.raises(ValueError, match="no known-truth alternatives"):
         open_split(tmp_path / "c", "train").get_alternatives(np.arange(2))
+
+
+def test_a_car_stopped_longer_than_the_teleport_time_leaves_and_a_moving_one_stays():
+    """SUMO-style time-to-teleport: a deadlocked junction must not freeze the recordings (it did at 4 minutes)."""
+    from model.data.simulate import STUCK_S
+
+    env, traffic = _traffic("intersection", 3)
+    try:
+        while len(traffic.road.vehicles) < 2:
+            traffic.frame()
+        stuck, moving = traffic.road.vehicles[:2]
+        stuck.speed, stuck.target_speed = 0.0, 0.0
+        traffic.stopped_s[stuck] = STUCK_S  # stopped this long already: one more stopped frame is over the limit
+        traffic.stopped_s[moving] = STUCK_S
+        moving.speed = 8.0
+        tid = traffic.ids[stuck]
+        traffic.frame()
+        assert not any(v is stuck for v in traffic.road.vehicles)
+        assert tid not in traffic.ids.values() and stuck not in traffic.stopped_s
+        assert any(v is moving for v in traffic.road.vehicles) and traffic.stopped_s[moving] == 0.0
+    finally:
+        env.close()
