@@ -135,6 +135,13 @@ def tracebacks(log_path: Path) -> int:
     return Path(log_path).read_text(errors="replace").count("Traceback")
 
 
+def first_traceback(log_path: Path, lines: int = 40) -> str:
+    """The first traceback of a server log and the lines after it ("" when there is none): what to look at."""
+    text = Path(log_path).read_text(errors="replace")
+    at = text.find("Traceback")
+    return "" if at < 0 else "\n".join(text[at:].splitlines()[:lines])
+
+
 # ---------------------------------------------------------------- requests
 
 
@@ -720,6 +727,7 @@ async def run_all(args, bundles, log_dir: Path) -> dict[str, Any]:
     finally:
         out["main_server_exit_code"] = stop_server(proc)
         out["tracebacks_in_server_log"] = tracebacks(main_log)
+        out["first_traceback"] = first_traceback(main_log)
     return out
 
 

@@ -40,5 +40,6 @@ def test_serve_faults_quick(tmp_path, monkeypatch):
     assert all(r["not_serving_after_ms"] is not None for r in result["drain"]["rounds"])  # seen on the Watch
     over = result["overload"]["at_4x"]["by_code"]
     assert set(over) <= {"OK", "RESOURCE_EXHAUSTED", "DEADLINE_EXCEEDED"}  # refused or answered, never lost
-    assert result["soak"]["errors"] == 0 and result["tracebacks_in_server_log"] == 0
+    assert result["soak"]["errors"] == 0
+    assert result["tracebacks_in_server_log"] == 0, result["first_traceback"]
     assert result["main_server_exit_code"] == 0
