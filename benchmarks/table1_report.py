@@ -152,7 +152,7 @@ def unfinished_job(job: Path) -> dict[str, Any]:
 # inference-time variants of trained rows, scored like a row (no training): the sigma-selection rule
 INFER_VARIANTS: dict[str, tuple[str, dict[str, str]]] = {
     "cuae_k6@top_variance_pairs": ("cuae_k6", {"infer_heuristic": "top_variance_pairs"}),
-    "gmm_cuae@mean_random_pairs": ("gmm_cuae", {"infer_heuristic": "mean_random_pairs"}),
+    "gmm_cuae@mean_top_variance_pairs": ("gmm_cuae", {"infer_heuristic": "mean_top_variance_pairs"}),
 }
 
 
@@ -405,12 +405,16 @@ def markdown(results: dict[str, Any]) -> str:
     lines.append(f"| Constant velocity | - | {_f(b['minADE'])} | {_f(b['minFDE'])} | {_f(b.get('miss'))} | "
                  f"{_f(b.get('nll_mix_3s'), 2)} | {_f(b.get('nll_win_3s'), 2)} | n/a | n/a |")
     lines += ["", "## The paper's findings, measured (difference of mean minADE, A - B, with its paired 95 % CI)", "",
-              "| claim (A better than B) | minADE diff [95 % CI] | verdict | minFDE diff [95 % CI] | verdict |",
-              "|---|---|---|---|---|"]
+              "| claim (A better than B) | minADE diff [95 % CI] | verdict | minFDE diff [95 % CI] | verdict "
+              "| minADE diff per seed (seed 0, 1, 2) |",
+              "|---|---|---|---|---|---|"]
     for f in results["findings"]:
         a, d = f["minADE"], f["minFDE"]
+        per_seed = f.get("seeds")
+        seeds = ("seed 0 only" if not per_seed else ", ".join(f"{x:+.3f}" for x in per_seed["minADE_diff_per_seed"])
+                 + (" (all agree)" if per_seed["all_seeds_agree"] else " (signs differ)"))
         lines.append(f"| {f['claim']} | {a['diff']:+.3f} [{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {a['verdict']} "
-                     f"| {d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] | {d['verdict']} |")
+                     f"| {d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] | {d['verdict']} | {seeds} |")
     if results.get("sigma_selection"):
         lines += ["", "## Sigma selection at inference (the trained rows, another rule; minADE diff vs the row's rule)",
                   "", "| row @ inference rule | minADE | minFDE | diff vs the row [95 % CI] |", "|---|---|---|---|"]

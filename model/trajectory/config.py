@@ -225,11 +225,14 @@ def _variants() -> dict[str, ModelConfig]:
         "gmm_cuae": ModelConfig(
             "gmm_cuae",
             latent=_GMM_LATENT,
+            # one rule in training and at inference, as for CUAE K=6: mean + random pairs per component (per-sample
+            # seeded at inference); the top-variance pairs scored 0.013 m [0.011, 0.014] worse minADE on the 5,000
+            # held-out samples of the GMM rows (benchmarks/results/table1.json, sigma_selection)
             sampling=SamplingConfig(
                 method="sigma",
                 num_samples=65,
                 train_heuristic="mean_random_pairs",
-                infer_heuristic="mean_top_variance_pairs",
+                infer_heuristic="mean_random_pairs",
             ),
             loss=_GMM_LOSS,
             inference=InferenceConfig("gmm", 6),

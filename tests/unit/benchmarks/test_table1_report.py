@@ -28,6 +28,7 @@ def test_a_bundle_trained_under_an_older_rule_is_scored_under_the_current_one_an
 
 def test_a_bundle_under_the_current_rule_is_left_alone():
     cfg = get_variant("gmm_cuae_compact")
+    assert cfg.sampling.infer_heuristic == cfg.sampling.train_heuristic == "mean_random_pairs"
     pred = _predictor_with(cfg)
     assert with_current_inference_rule(pred, cfg) == {}
     assert pred.model.cfg is cfg
