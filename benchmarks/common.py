@@ -70,3 +70,16 @@ def claim(path: Path) -> bool:
     path.write_text(str(os.getpid()))
     return True
 
+
+def resume_results(path: Path, budget: dict, discard: bool) -> dict:
+    """The results stored at `path` when they were made under `budget` (a benchmark resumes row by row); a fresh
+    dict when there are none or `discard` is set; SystemExit when they hold rows of another budget."""
+    results: dict = {"budget": budget, "rows": {}, "wall_s": 0.0}
+    if path.exists():
+        stored = json.loads(path.read_text())
+        if stored.get("budget") == budget:
+            return stored
+        if not discard:
+            raise SystemExit(f"{path} holds rows of another budget {stored.get('budget')}; pass --fresh to discard")
+    return results
+

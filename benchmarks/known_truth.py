@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import RESULTS_DIR, environment, write_result
+from benchmarks.common import RESULTS_DIR, environment, resume_results, write_result
 
 DEFAULT_ROOT = "/work/runs/known_truth"
 CACHE_STRIDE = 5
@@ -389,15 +389,10 @@ def main(argv: list[str] | None = None) -> int:
     budget = budget_of(args, names)
     name = "known_truth_quick" if args.quick else "known_truth"
     path = RESULTS_DIR / f"{name}.json"
-    results: dict[str, Any] = {"budget": budget, "rows": {}, "wall_s": 0.0}
-    if path.exists():
-        stored = json.loads(path.read_text())
-        if stored.get("budget") == budget:
-            results = stored
-        elif not args.fresh and not args.report_only:
-            raise SystemExit(f"{path} holds rows of another budget {stored.get('budget')}; pass --fresh to discard")
-        elif args.report_only:
-            results = stored
+    if args.report_only and path.exists():
+        results: dict[str, Any] = json.loads(path.read_text())
+    else:
+        results = resume_results(path, budget, discard=args.fresh)
     if args.report_only:
         (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
         figure(results, RESULTS_DIR / f"{name}.png")

@@ -33,7 +33,7 @@ from typing import Any
 
 import torch
 
-from benchmarks.common import RESULTS_DIR, claim, environment, write_result
+from benchmarks.common import RESULTS_DIR, claim, environment, resume_results, write_result
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_RUNS = "/work/runs/table1b"
@@ -232,13 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         args.runs = DEFAULT_RUNS + "_quick"  # never resume the full run's checkpoints with the smoke budget
     name = "table1_quick" if args.quick else "table1"
     path = RESULTS_DIR / f"{name}.json"
-    results: dict[str, Any] = {"budget": budget, "rows": {}, "wall_s": 0.0}
-    if path.exists():
-        stored = json.loads(path.read_text())
-        if stored.get("budget") == budget:
-            results = stored
-        elif not args.fresh:
-            raise SystemExit(f"{path} holds rows of another budget {stored.get('budget')}; pass --fresh to discard")
+    results: dict[str, Any] = resume_results(path, budget, discard=args.fresh)
     if args.report_only:
         results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
         if args.note:
