@@ -74,9 +74,11 @@ class Budget:
     data: str = "celeba"
     width: float = 0.25
     epochs: int = 30
-    train_seconds_cap: float = 1230.0  # per model: 2 x 20.5 min of one process; the JSON records the epochs reached
+    # per model, cumulative over resumed runs (session 2 trained 1230 s each on a shared machine, session 4 resumed
+    # to 3600 s); the two models train in parallel, one process and one thread each; the JSON records the epochs
+    train_seconds_cap: float = 3600.0
     train_max: int | None = None
-    fid_images: int = 200  # generated (and real-floor) images per FID: what the shared CPU allowed (see the notes)
+    fid_images: int = 1300  # generated (and real-floor) images per FID: the whole validation split
     fid_reference_images: int = 1300  # real reference: the whole validation split
     classifier_epochs: int = 3
     classifier_seconds_cap: float = 150.0
@@ -93,6 +95,7 @@ class Budget:
     cxp_pairing: str = "permutations"  # the authors' best of n random permutations
     cxp_n_permutations: int = 1000
     precision_check_images: int = 0  # > 0: FID of real faces with float32 vs the chosen precision features
+    parallel_train: bool = True  # train the CUAE in a child process beside the CVAE (one core each)
 
 
 BUDGETS = {
@@ -103,6 +106,7 @@ BUDGETS = {
         epochs=2,
         train_seconds_cap=8.0,
         fid_images=8,
+        parallel_train=False,
         classifier_epochs=1,
         classifier_seconds_cap=4.0,
         expost_samples_per_image=2,
@@ -318,11 +322,32 @@ class Table:
         self.save()
         return f
 
+    def train_checkpoint(self, key: str, train_set, valid) -> None:
+        """Only the training of `key` into its checkpoint folder (the child process of a parallel train stage;
+        it writes nothing else, so the parent's state file has one writer)."""
+        torch.set_num_threads(self.budget.threads)
+        cfg = model_config(self.budget, key, self.data_root)
+        self.log(
+            f"[child] training {key} ({cfg.epochs} epochs, width {cfg.model.net.width}) on {len(train_set)} images"
+        )
+        train(cfg, train_set, out_dir=self.work / "ckpt" / key, resume=True, log=self.log, valid_set=valid)
+
     def train_models(self, train_set, valid) -> None:
-        """Stage 1: the side-by-side speed measurement, then both models (resumable, timed in the state)."""
+        """Stage 1: the side-by-side speed measurement, then both models (resumable, timed in the state); with
+        `parallel_train` the CUAE trains in a child process while this one trains the CVAE, and its bundle is
+        written from the finished checkpoint afterwards."""
         self.speed(train_set)
         t0 = time.perf_counter()
+        child = None
+        pending = [k for k in ("cvae", "cuae") if k not in self.state["models"]]
+        if self.budget.parallel_train and len(pending) == 2:
+            import subprocess
+
+            cmd = [sys.executable, "-m", "benchmarks.celeba_table", "--data", self.data_root, "--work", str(self.work)]
+            child = subprocess.Popen([*cmd, "--train-checkpoint", "cuae"])
         for key in ("cvae", "cuae"):
+            if key == "cuae" and child is not None and child.wait() != 0:
+                raise RuntimeError(f"the cuae training process exited with {child.returncode}")
             self.model(key, train_set, valid)
         self.state["timings"].setdefault("train_stage_s_runs", []).append(round(time.perf_counter() - t0, 1))
         self.save()
@@ -358,7 +383,7 @@ class Table:
             if rec_key not in self.state["models"][key]:
                 recon = reconstruct_all(pred, q_images, q_attrs)
                 self.state["models"][key][rec_key] = fid_from_features(
-                    self.features(f"recon_{key}", recon, inception), ref_f
+                    self.features(f"recon_{key}_b{self.state['models'][key]['batches']}", recon, inception), ref_f
                 )
                 self.save()
                 if self.budget.data == "celeba":  # real faces: the grid stays outside the repo
@@ -369,7 +394,9 @@ class Table:
             t0 = time.perf_counter()
             samples = sample_all(pred, q_attrs, method, 0)
             sample_s = time.perf_counter() - t0
-            fid_s = fid_from_features(self.features(f"samples_{row}", samples, inception), ref_f)
+            fid_s = fid_from_features(
+                self.features(f"samples_{row}_b{self.state['models'][key]['batches']}", samples, inception), ref_f
+            )
             faith = faithfulness(clf, samples, q_attrs, names, six)
             self.state["rows"][row] = {
                 "model": key,
@@ -647,6 +674,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", default=None, help="cache/state folder (default /work/cache/celeba_table[_quick])")
     parser.add_argument("--fresh", action="store_true", help="ignore finished rows and cached models")
     parser.add_argument("--stage", choices=("train", "all"), default="all", help="train: only train the two models")
+    parser.add_argument("--train-checkpoint", choices=("cvae", "cuae"), help=argparse.SUPPRESS)  # parallel child
     args = parser.parse_args(argv)
     mode = "quick" if args.quick else "full"
     cache_root = Path(os.environ.get("CUAE_CACHE", "/work/cache"))
@@ -659,6 +687,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: CelebA not found at {args.data} (--data)", file=sys.stderr)
         return 2
     table = Table(mode, args.data, work)
+    if args.train_checkpoint:
+        table.train_checkpoint(args.train_checkpoint, *table.data())
+        return 0
     result = table.run(args.stage)
     if result is None:
         return 0

@@ -78,11 +78,11 @@ def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float) -> dict[s
     from model.trajectory.bundle import load_bundle
     from service.batching import choose_bucket, make_buckets, stack_requests
     from service.convert import trajectory_request_from_proto
-    from service.predictor import Predictor
+    from service.predictor import Predictor, trajectory_precision
     from service.settings import Settings
 
-    model = load_bundle(bundle)
     settings = Settings()
+    model = load_bundle(bundle, precision=trajectory_precision(settings, "cpu"))  # what the server runs
     pred = Predictor(settings, model)
     arrays = [pred.build_arrays(trajectory_request_from_proto(pb.PredictTrajectoriesRequest(scene=s),
                                                               model.sample_config, {}, settings)) for s in scenes]

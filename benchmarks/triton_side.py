@@ -55,12 +55,12 @@ def make_infer(bundle: Path):
     from model.trajectory.serving import scene_modes
     from service import convert
     from service.batching import choose_bucket
-    from service.predictor import Predictor
+    from service.predictor import Predictor, trajectory_precision
     from service.requests import Timing, TrajectoryResponse
     from service.settings import Settings
 
-    model = load_predictor(bundle, device="cpu", domain="trajectory")
     settings = Settings()
+    model = load_predictor(bundle, device="cpu", domain="trajectory", precision=trajectory_precision(settings, "cpu"))
     predictor = Predictor(settings, model)  # buckets, feature building; its batcher is not used
     cfg = model.sample_config
 

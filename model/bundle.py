@@ -28,14 +28,20 @@ def bundle_domain(path: str | Path) -> str:
     return str(read_manifest(path).get("domain", ""))
 
 
-def load_predictor(path: str | Path, device: str = "cpu", domain: str | None = None) -> Predictor:
+def load_predictor(
+    path: str | Path, device: str = "cpu", domain: str | None = None, precision: str | None = None
+) -> Predictor:
     """The ready predictor of the bundle at `path` on `device`, chosen by its manifest's domain.
 
     `domain` given ("trajectory" or "image"): that domain's loader runs, and it refuses a bundle of another domain
     with a BundleError naming the manifest (so `--trajectory-bundle IMAGE_BUNDLE` fails clearly).
+    `precision` ("float32" / "float64", trajectory bundles only; None = the loader's default): see
+    model.trajectory.predictor.
     """
     wanted = domain if domain is not None else bundle_domain(path)
     loader = LOADERS.get(wanted)
     if loader is None:
         raise BundleError(f"{Path(path) / MANIFEST}: unknown bundle domain {wanted!r} (known: {sorted(LOADERS)})")
+    if precision is not None and wanted == "trajectory":
+        return loader(path, device=device, precision=precision)
     return loader(path, device=device)

@@ -98,6 +98,13 @@ def resolve_device(device: str) -> str:
     raise ValueError(f"device must be cpu, cuda or auto, got {device!r}")
 
 
+def trajectory_precision(settings: Settings, device: str) -> str:
+    """settings.precision with "auto" resolved: float32 on CPU, float64 on CUDA."""
+    if settings.precision != "auto":
+        return settings.precision
+    return "float32" if device == "cpu" else "float64"
+
+
 def _timing(stats: BatchStats, received_s: float, bucket: str) -> Timing:
     return Timing(
         queue_us=int(stats.queue_s * 1e6), compute_us=int(stats.compute_s * 1e6),
@@ -141,7 +148,8 @@ class Predictor:
         device = resolve_device(settings.device)
         traj = image = None
         if settings.trajectory_bundle is not None:
-            traj = load_predictor(settings.trajectory_bundle, device=device, domain="trajectory")
+            traj = load_predictor(settings.trajectory_bundle, device=device, domain="trajectory",
+                                  precision=trajectory_precision(settings, device))
         if settings.image_bundle is not None:
             image = load_predictor(settings.image_bundle, device=device, domain="image")
         return cls(settings, traj, image, load_maps(settings.maps), device=device)

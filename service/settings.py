@@ -26,6 +26,10 @@ class Settings(BaseSettings):
     demo_scenes: Path | None = None  # JSON list of sample scenes for the REST page (written by `cuae demo`)
     device: Literal["cpu", "cuda", "auto"] = "cpu"  # explicit: "cuda" fails without a GPU, never a silent fallback
     torch_threads: int = Field(default=0, ge=0)  # 0 = leave torch's default
+    # trajectory network precision: "auto" = float32 on CPU (batch-invariant row-padded products, ~2x faster than
+    # float64 at batch 64), float64 on CUDA (cuBLAS float32 batch invariance is not verified); see
+    # model.trajectory.predictor
+    precision: Literal["auto", "float32", "float64"] = "auto"
 
     # transports
     host: str = "127.0.0.1"

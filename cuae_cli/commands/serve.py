@@ -27,6 +27,8 @@ _FLAGS: list[tuple[str, str, dict[str, Any]]] = [
     ("--demo-scenes", "demo_scenes", {"type": Path, "help": "JSON sample scenes for the REST page"}),
     ("--device", "device", {"choices": ["cpu", "cuda", "auto"], "help": "compute device (no silent fallback)"}),
     ("--torch-threads", "torch_threads", {"type": int}),
+    ("--precision", "precision", {"choices": ["auto", "float32", "float64"],
+                                  "help": "trajectory network: auto = float32 on CPU, float64 on CUDA"}),
     ("--host", "host", {}),
     ("--grpc-port", "grpc_port", {"type": int, "help": "0 = a free port"}),
     ("--metrics-port", "metrics_port", {"type": int, "help": "Prometheus port of the gRPC process (0 = free)"}),

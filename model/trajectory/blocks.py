@@ -22,6 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model.row_invariant import matmul_rows
+
 
 class BNMLP(nn.Module):
     """MLP with `Linear(no bias) -> BN -> ReLU` hidden layers and an optional final biased Linear."""
@@ -53,12 +55,12 @@ def _conv3_channels_last(x: torch.Tensor, weight: torch.Tensor, stride: int) -> 
     padded = F.pad(x, (0, 0, 1, 1))  # (R, L + 2, C)
     span = stride * (L_out - 1) + 1
     cols = torch.cat([padded[:, k : k + span : stride] for k in range(3)], -1)  # (R, L_out, 3 C), tap-major
-    return cols @ weight.permute(2, 1, 0).reshape(3 * C, -1)
+    return matmul_rows(cols, weight.permute(2, 1, 0).reshape(3 * C, -1))
 
 
 def _conv1_channels_last(x: torch.Tensor, weight: torch.Tensor, stride: int) -> torch.Tensor:
     """Conv1d(kernel 1, no padding, no bias). x (R, L, C_in), weight (C_out, C_in, 1) -> (R, L_out, C_out)."""
-    return x[:, ::stride] @ weight[:, :, 0].t()
+    return matmul_rows(x[:, ::stride], weight[:, :, 0].t())
 
 
 def _group_norm1_channels_last(x: torch.Tensor, norm: nn.GroupNorm) -> torch.Tensor:

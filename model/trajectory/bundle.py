@@ -117,11 +117,13 @@ def load_model(path: str | Path, require_mixture: bool = True) -> tuple[Trajecto
     return model, mixture, files.manifest, files.bundle_hash
 
 
-def load_bundle(path: str | Path, device: str = "cpu") -> TrajectoryPredictor:
-    """Load a bundle as a ready predictor; raises model.checkpoint.BundleError with the file and the mismatch."""
+def load_bundle(path: str | Path, device: str = "cpu", precision: str = "float64") -> TrajectoryPredictor:
+    """Load a bundle as a ready predictor (`precision`: see TrajectoryPredictor); raises
+    model.checkpoint.BundleError with the file and the mismatch."""
     model, mixture, manifest, bundle_hash = load_model(path)
     return TrajectoryPredictor(
-        model, mixture, version=manifest.get("code_version", CODE_VERSION), bundle_hash=bundle_hash, device=device
+        model, mixture, version=manifest.get("code_version", CODE_VERSION), bundle_hash=bundle_hash, device=device,
+        precision=precision,
     )
 
 

@@ -88,12 +88,13 @@ class TrajectoryCVAE(nn.Module):
     def decode(self, cond: torch.Tensor, z: torch.Tensor, batch: TrajectoryBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """cond (B, 2d), z (B, S, D) -> xy (B, S, T, 2), yaw (B, S, T); all B*S rows in one decoder call."""
         B, S, D = z.shape
-        rows = torch.cat([cond[:, None].expand(B, S, cond.shape[-1]), z], -1).reshape(B * S, -1)
-        speed = batch.speed[:, None].expand(B, S).reshape(-1)
-        length = batch.size[:, 0][:, None].expand(B, S).reshape(-1)
+        dtype = next(self.decoder.parameters()).dtype  # the decoder may run in its own precision (serving: float32)
+        rows = torch.cat([cond[:, None].expand(B, S, cond.shape[-1]), z], -1).reshape(B * S, -1).to(dtype)
+        speed = batch.speed[:, None].expand(B, S).reshape(-1).to(dtype)
+        length = batch.size[:, 0][:, None].expand(B, S).reshape(-1).to(dtype)
         out = self.decoder(rows, speed, length)
         T = out.xy.shape[1]
-        return out.xy.view(B, S, T, 2), out.yaw.view(B, S, T)
+        return out.xy.view(B, S, T, 2).to(cond.dtype), out.yaw.view(B, S, T).to(cond.dtype)
 
     def forward(self, batch: TrajectoryBatch, generator: torch.Generator) -> TrainOutputs:
         """Posterior path with the training sampling; the prior is only needed for the KL term."""

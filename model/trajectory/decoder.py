@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from model.kinematics import MAX_ACCEL_MPS2, MAX_STEER_RAD, rollout, rollout_parallel
+from model.row_invariant import pad_rows
 from model.trajectory.config import DecoderConfig
 
 
@@ -45,12 +46,13 @@ class _Trunk(nn.Module):
         self.future_frames = future_frames
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (R, in) -> (R, T, 2)
-        x = self.input(x)
+        R = x.shape[0]
+        x = self.input(pad_rows(x))  # rows are independent: padding gives few-row batches the kernels of many rows
         hidden = None
         for _ in range(self.loops):
             out, hidden = self.gru(x[:, None], hidden)
             x = self.loop_lin(out[:, 0])
-        return torch.tanh(self.out(x)).view(-1, self.future_frames, 2)
+        return torch.tanh(self.out(x[:R])).view(-1, self.future_frames, 2)
 
 
 class ActionDecoder(nn.Module):

@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from model.data.batch import NUM_MAP_TYPES, TrajectoryBatch
+from model.row_invariant import linear_rows, matmul_rows
 from model.trajectory.blocks import TempCNN
 from model.trajectory.config import EncoderConfig
 
@@ -40,6 +41,9 @@ class StarGAT(nn.Module):
         nn.init.xavier_uniform_(self.att_dst)
         self.out_dim = heads * d_head if concat else d_head
         self.fast = False  # True: attention logits from folded weights, aggregation by einsum (same maths)
+        # True (model.row_invariant.make_row_invariant, serving): the aggregation as an element-wise sum, since the
+        # einsum's batched product of 1-row slices picks its kernel by the number of slices (the batch)
+        self.row_invariant = False
 
     def _merge(self, h: torch.Tensor) -> torch.Tensor:  # (..., heads, d_head) -> (..., out_dim)
         return (h.flatten(-2) if self.concat else h.mean(-2)) + self.bias
@@ -66,15 +70,19 @@ class StarGAT(nn.Module):
         w_scores = torch.cat([torch.einsum("hdi,hd->hi", w, self.att_src), torch.einsum("hdi,hd->hi", w, self.att_dst)])
         hc = self.lin(centre).view(S, h, dh)
         ho = self.lin(outer).view(S, V, h, dh)
-        c_src, c_dst = (centre @ w_scores.t()).split(h, -1)  # (S, h) each
-        o_src, o_dst = (outer @ w_scores.t()).split(h, -1)  # (S, V, h) each
+        c_src, c_dst = matmul_rows(centre, w_scores.t()).split(h, -1)  # (S, h) each
+        o_src, o_dst = matmul_rows(outer, w_scores.t()).split(h, -1)  # (S, V, h) each
         e_outer = F.leaky_relu(torch.stack([o_dst + o_src, o_dst + c_src[:, None]], -1), 0.2)  # (S, V, h, 2)
         a_outer = e_outer.softmax(-1)
         new_outer = a_outer[..., 0:1] * ho + a_outer[..., 1:2] * hc[:, None]  # (S, V, h, dh)
         e_self = F.leaky_relu(c_dst + c_src, 0.2)[:, None]  # (S, 1, h)
         e_out = F.leaky_relu(c_dst[:, None] + o_src, 0.2).masked_fill(~mask[..., None], float("-inf"))  # (S, V, h)
         a_centre = torch.cat([e_self, e_out], 1).softmax(1)  # (S, 1+V, h)
-        new_centre = a_centre[:, 0, :, None] * hc + torch.einsum("svh,svhd->shd", a_centre[:, 1:], ho)  # (S, h, dh)
+        if self.row_invariant:
+            neighbours = (a_centre[:, 1:, :, None] * ho).sum(1)  # (S, h, dh)
+        else:
+            neighbours = torch.einsum("svh,svhd->shd", a_centre[:, 1:], ho)
+        new_centre = a_centre[:, 0, :, None] * hc + neighbours  # (S, h, dh)
         return self._merge(new_centre), self._merge(new_outer)
 
     def forward_reference(
@@ -110,6 +118,10 @@ class PolylineEncoder(nn.Module):
         self.norm2 = nn.LayerNorm(d_model)
         self.d_model = d_model
         self.fast = False  # True: the arg-max pool (see _masked_max)
+        # True (model.row_invariant.make_row_invariant, serving): ELU through float64, whose last bits round away;
+        # a float32 ELU computes a tensor's last elements (fewer than two SIMD vectors) by a scalar formula that
+        # differs in the last bit, and which rows are last depends on the batch
+        self.row_invariant = False
 
     def forward(
         self, target: torch.Tensor, map_xy: torch.Tensor, map_type: torch.Tensor, map_mask: torch.Tensor
@@ -129,13 +141,18 @@ class PolylineEncoder(nn.Module):
         feats = feats * vmask[..., None]
         outer = self.vector_in(feats)  # (S, L-1, d)
         centre = target[b_idx]  # (S, d)
+        elu = _elu_float64 if self.row_invariant else F.elu
         centre, outer = self.gat1(centre, outer, vmask)
-        centre, outer = F.elu(self.norm1(centre)), F.elu(self.norm1(outer))
+        centre, outer = elu(self.norm1(centre)), elu(self.norm1(outer))
         centre, outer = self.gat2(centre, outer, vmask)
-        centre, outer = F.elu(self.norm2(centre)), F.elu(self.norm2(outer))
+        centre, outer = elu(self.norm2(centre)), elu(self.norm2(outer))
         pooled = _masked_max(outer, vmask, self.fast)  # (S, d)
         tokens = tokens.index_put((b_idx, p_idx), torch.maximum(pooled, centre))
         return tokens, valid
+
+
+def _elu_float64(x: torch.Tensor) -> torch.Tensor:
+    return F.elu(x.double()).to(x.dtype)
 
 
 def _masked_max(x: torch.Tensor, mask: torch.Tensor, fast: bool) -> torch.Tensor:
@@ -156,15 +173,39 @@ class InteractionBlock(nn.Module):
         self.norm = nn.LayerNorm(d_model)
         self.attn = nn.MultiheadAttention(d_model, heads, batch_first=True)
         self.lin = nn.Linear(d_model, d_model)
+        # True (model.row_invariant.make_row_invariant, serving): the attention written out with row-padded
+        # projections, so a target's answer does not depend on its batch
+        self.row_invariant = False
 
     def forward(self, tokens: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """tokens (B, S, d), valid (B, S) with valid[:, 0] True -> the first token after the block (B, d)."""
         x = self.norm(tokens)
         query = x[:, :1]  # only the target token is read out; the others are keys/values only
-        attended, _ = self.attn(query, x, x, key_padding_mask=~valid, need_weights=False)
+        if self.row_invariant:
+            attended = self._attend(query, x, valid)
+        else:
+            attended, _ = self.attn(query, x, x, key_padding_mask=~valid, need_weights=False)
         out = tokens[:, :1] + attended  # (B, 1, d)
         out = out + self.lin(self.norm(out))
         return out[:, 0]
+
+    def _attend(self, query: torch.Tensor, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """nn.MultiheadAttention's maths for query (B, 1, d) over x (B, S, d) -> (B, 1, d), with the projections
+        as row-padded products (model.row_invariant) and the one query's scores and sum as element-wise products and
+        sums (a batched product of 1-row slices gave last-bit differences between batch sizes)."""
+        attn = self.attn
+        B, S, d = x.shape
+        h = attn.num_heads
+        dh = d // h
+        w_q, w_k, w_v = attn.in_proj_weight.chunk(3)
+        b_q, b_k, b_v = attn.in_proj_bias.chunk(3)
+        q = linear_rows(query, w_q, b_q).view(B, h, 1, dh)  # (B, h, 1, dh)
+        k = linear_rows(x, w_k, b_k).view(B, S, h, dh).transpose(1, 2)  # (B, h, S, dh)
+        v = linear_rows(x, w_v, b_v).view(B, S, h, dh).transpose(1, 2)
+        scores = ((q * dh**-0.5) * k).sum(-1)  # (B, h, S); element-wise, not a product whose kernel follows B
+        weights = scores.masked_fill(~valid[:, None, :], float("-inf")).softmax(-1)
+        out = (weights[..., None] * v).sum(2).reshape(B, 1, d)  # (B, 1, d)
+        return linear_rows(out, attn.out_proj.weight, attn.out_proj.bias)
 
 
 def history_channels(xy: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

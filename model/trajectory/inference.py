@@ -42,9 +42,16 @@ LATENT_QUANTUM = 1e-9  # prior latents are rounded to this grid before the CXP c
 _SEED_FIELDS = ("hist_xy", "hist_yaw", "hist_speed", "hist_mask", "size", "speed", "agent_type")
 
 
+def _as_float64(a: np.ndarray) -> np.ndarray:
+    return a.astype(np.float64) if a.dtype.kind == "f" else a
+
+
 def sample_seeds(batch: TrajectoryBatch, salt: int = 0) -> list[int]:
-    """One 63-bit seed per sample from a hash of its target arrays (batch-independent)."""
-    arrays = [getattr(batch, name).detach().cpu().numpy() for name in _SEED_FIELDS]
+    """One 63-bit seed per sample from a hash of its target arrays (batch-independent).
+
+    Float fields are hashed as float64 whatever the network's precision, so a float32 and a float64 predictor draw
+    the same latents for the same sample."""
+    arrays = [_as_float64(getattr(batch, name).detach().cpu().numpy()) for name in _SEED_FIELDS]
     seeds = []
     for b in range(batch.batch_size):
         h = hashlib.blake2b(digest_size=8, key=salt.to_bytes(8, "little"))
@@ -231,7 +238,9 @@ def predict_modes(
         z4 = infer_latents(cfg, dist, seeds)  # (B, C, K, D)
         z = z4.reshape(z4.shape[0], -1, z4.shape[-1])
     xy, yaw = model.decode(cond, z, batch)  # (B, S, T, 2)
-    xy, yaw = quantize(xy, QUANTUM_M), quantize(yaw, QUANTUM_M)
+    # the output stage (k-means, moments) runs in float64 whatever the network's precision: batched products of
+    # float32 pick kernels by the size of the whole batch, float64 ones' last bits are rounded away here
+    xy, yaw = quantize(xy.double(), QUANTUM_M), quantize(yaw.double(), QUANTUM_M)
     if method == "raw":
         return _raw_modes(cfg, xy, yaw)
     if method in ("clusters", "cxp"):

@@ -5,10 +5,15 @@ The service codes against this class: `.predict(batch)` (prior path, the predict
 and `.device`, with the stages of model.trajectory.serving around the forward; `.predict_scene(...)` is the
 whole serving call for one world-frame scene (no batcher). Outputs are deterministic: bit-identical on
 repeated calls, and independent of the batch a target is in (see model.trajectory.inference for how latents are
-chosen). For the batch independence, the network runs in float64 (`precision`, default) and decodes are rounded to
-1 um before clustering: float32 kernels give last-bit differences between batch sizes, and near-ties of symmetric
-sigma points in k-means would amplify them into
-different clusters. Outputs are float32.
+chosen). Near-ties of symmetric sigma points in k-means would amplify last-bit differences between batch sizes into
+different clusters, so the network's products must not depend on the batch. Two precisions give that:
+- "float64" (the default here, and the oracle): plain modules; decodes are rounded to 1 um before clustering, which
+  removes the last-bit differences of batch-dependent float64 kernels.
+- "float32" (what the service runs on CPU, about 2x faster at batch 64): the fast-path modules (matmul forms of the
+  temporal CNN and attention, see model.trajectory.blocks) with every 2-D product of at least 64 rows
+  (model.row_invariant), so each target's decodes are bit-identical alone or in any batch; the output stage
+  (k-means, moments) runs in float64. Decodes differ from float64 by float32 rounding (a few um).
+Outputs are float32.
 """
 
 from __future__ import annotations
@@ -19,8 +24,9 @@ import torch
 
 from model.data.batch import SampleConfig, TrajectoryBatch
 from model.data.scene import AgentHistory, MapPolylines
+from model.row_invariant import make_row_invariant
 from model.trajectory.config import ModelConfig
-from model.trajectory.cvae import TrajectoryCVAE
+from model.trajectory.cvae import TrajectoryCVAE, set_fast_path
 from model.trajectory.inference import cxp_component_modes, predict_modes
 from model.trajectory.serving import modes_to_numpy, scene_modes, scene_samples
 from model.types import AgentFuture, AgentModes, ModePrediction
@@ -40,7 +46,10 @@ class TrajectoryPredictor:
         if precision not in ("float64", "float32"):
             raise ValueError(f"precision must be 'float64' or 'float32', got {precision!r}")
         self.device = torch.device(device)
+        self.precision = precision
         self.model = model.to(self.device, getattr(torch, precision)).eval()
+        if precision == "float32":
+            make_row_invariant(set_fast_path(self.model, True))
         self.mixture = mixture  # FittedGMM (float64, CPU) or None; conditioning runs on its device
         self.cfg: ModelConfig = model.cfg
         self._version = version
@@ -63,6 +72,7 @@ class TrajectoryPredictor:
             "num_modes": cfg.inference.num_modes if cfg.inference.method != "raw" else cfg.sampling.num_samples,
             "latent_dim": cfg.latent.dim,
             "device": str(self.device),
+            "precision": self.precision,
         }
 
     def _run(self, batch: TrajectoryBatch, path: str) -> ModePrediction:

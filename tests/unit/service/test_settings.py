@@ -39,3 +39,17 @@ def test_flags_override_environment(monkeypatch):
     assert cli.settings_from_args(parser.parse_args([])).max_batch_size == 8
     with pytest.raises(UsageError, match="--grpc-port"):
         cli.settings_from_args(parser.parse_args(["--grpc-port", "70000"]))
+
+
+def test_trajectory_precision_resolves_auto_by_device():
+    from service.predictor import trajectory_precision
+
+    assert Settings().precision == "auto"
+    assert trajectory_precision(Settings(), "cpu") == "float32"
+    assert trajectory_precision(Settings(), "cuda:0") == "float64"
+    assert trajectory_precision(Settings(precision="float64"), "cpu") == "float64"
+    parser = argparse.ArgumentParser()
+    cli.configure(parser)
+    assert cli.settings_from_args(parser.parse_args(["--precision", "float64"])).precision == "float64"
+    with pytest.raises(ValidationError):
+        Settings(precision="bfloat16")

@@ -179,3 +179,57 @@ def test_gmm_sigma_selection_can_follow_the_training_rule(batch):
     assert torch.equal(full.xy, again.xy) and full.xy.shape == (6, 3, 30, 2)
     alone = pred.predict(batch.index([2]))
     assert (full.xy[2] - alone.xy[0]).abs().max() < 1e-5
+
+
+def _float32_predictor(name: str) -> TrajectoryPredictor:
+    return TrajectoryPredictor(init_model(get_variant(name), 0), precision="float32")
+
+
+@pytest.mark.parametrize("name", ["tiny", "tiny_cvae", "tiny_gmm", "cuae_clusters", "cuae_k6_compact"])
+def test_float32_serving_is_bitwise_batch_invariant(name, batch):
+    """The float32 serving path (fast modules, row-padded products): a target gets bit-identical modes alone, in
+    any sub-batch and in any order."""
+    pred = _float32_predictor(name)
+    full = pred.predict(batch)
+    for idx in ([0], [4], [5, 2], [1, 2, 3]):
+        part = pred.predict(batch.index(idx))
+        for field in ("xy", "yaw", "cov", "prob"):
+            assert torch.equal(getattr(part, field), getattr(full, field)[idx]), (name, idx, field)
+
+
+@pytest.mark.parametrize("name", ["tiny", "tiny_cvae", "tiny_gmm"])
+def test_float32_and_float64_serving_agree(name, batch):
+    """Same weights, same latents (seeds hash float64 values whatever the precision): decodes differ by float32
+    rounding only."""
+    a, b = _predictor(name).predict(batch), _float32_predictor(name).predict(batch)
+    assert (a.xy - b.xy).abs().max() < 1e-4
+    torch.testing.assert_close(a.prob, b.prob, atol=1e-6, rtol=0)
+    assert _float32_predictor(name).info["precision"] == "float32"
+
+
+def test_float32_serving_runs_no_product_with_few_rows(batch):
+    """Every 2-D product of the float32 forward of one target has at least MIN_ROWS rows (a new layer that skips
+    model.row_invariant shows up here before it breaks batch invariance)."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    from model.row_invariant import MIN_ROWS
+
+    aten = torch.ops.aten
+    few: list[tuple] = []
+
+    class Probe(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            if func in (aten.mm.default, aten.addmm.default):
+                a = args[0] if func is aten.mm.default else args[1]
+                if a.shape[0] < MIN_ROWS:
+                    few.append((str(func), tuple(a.shape)))
+            if func in (aten.mv.default, aten.addmv.default, aten.convolution.default):
+                few.append((str(func),))
+            return func(*args, **(kwargs or {}))
+
+    for name in ("tiny", "tiny_gmm", "cuae_k6"):
+        pred = _float32_predictor(name)
+        with Probe():
+            pred.predict(batch.index([0]))
+            pred.reconstruct(batch.index([0]))
+    assert few == []
