@@ -21,7 +21,10 @@ With the PyTriton venv present (`bash benchmarks/triton_setup.sh`; `--no-triton`
 0.7, dynamic batching up to 64, the project's own conversion and model in its bound function: benchmarks/triton_side.py)
 serves the same bundle and requests next to a cuae server, interleaved per client count (1, 8, 64; its load client
 is tritonclient's asyncio gRPC in its own process): `vs_triton.<clients>.throughput_ratio` (cuae over Triton),
-`p99_ratio`, and whether the first response's modes are bit-identical.
+`p99_ratio`, and whether the first response's modes are bit-identical; the full run repeats it with Triton serving
+the float64 network (`vs_triton_float64_network`, what cuae served before its float32 path). The server and the
+bare forward run the float32 network (Settings.precision "auto" on CPU); a float64 bare pass right after the last
+float32 one gives `float32_speedup_at_64` / `_at_1`.
 """
 
 from __future__ import annotations
@@ -70,8 +73,10 @@ def percentiles_ms(lat_s: list[float]) -> dict[str, float]:
             "p99_ms": float(np.percentile(a, 99))}
 
 
-def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float) -> dict[str, dict[str, float]]:
-    """targets/s and ms per batch of the predictor alone, on the bucket the server would use."""
+def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float, precision: str = "auto"
+                 ) -> dict[str, dict[str, float]]:
+    """targets/s and ms per batch of the predictor alone, on the bucket the server would use (`precision`
+    "auto": what the server runs)."""
     import torch
     from cuae_proto.v1 import predictor_pb2 as pb
 
@@ -81,8 +86,8 @@ def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float) -> dict[s
     from service.predictor import Predictor, trajectory_precision
     from service.settings import Settings
 
-    settings = Settings()
-    model = load_bundle(bundle, precision=trajectory_precision(settings, "cpu"))  # what the server runs
+    settings = Settings(precision=precision)
+    model = load_bundle(bundle, precision=trajectory_precision(settings, "cpu"))
     pred = Predictor(settings, model)
     arrays = [pred.build_arrays(trajectory_request_from_proto(pb.PredictTrajectoriesRequest(scene=s),
                                                               model.sample_config, {}, settings)) for s in scenes]
@@ -104,7 +109,8 @@ def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float) -> dict[s
         per_batch = float(np.median(times))
         out[str(B)] = {"ms_per_batch": per_batch * 1e3, "targets_per_s": B / per_batch, "reps": len(times),
                        "bucket": bucket.name}
-        print(f"bare B={B:3d}: {per_batch * 1e3:8.1f} ms/batch  {B / per_batch:8.1f} targets/s", flush=True)
+        print(f"bare B={B:3d} ({model.precision}): {per_batch * 1e3:8.1f} ms/batch  {B / per_batch:8.1f} targets/s",
+              flush=True)
     pred._executor.shutdown()
     return out
 
@@ -128,13 +134,14 @@ def start_server(bundle: Path, threads: int, batching: bool) -> tuple[subprocess
 TRITON_VENV = REPO / ".venv-triton"  # bash benchmarks/triton_setup.sh
 
 
-def start_triton(bundle: Path, threads: int, timeout_s: float = 300.0) -> tuple[subprocess.Popen, int]:
+def start_triton(bundle: Path, threads: int, precision: str = "auto", timeout_s: float = 300.0
+                 ) -> tuple[subprocess.Popen, int]:
     """benchmarks/triton_side.py serve under the PyTriton venv; Triton's own log shares stdout, so the ready line
     is looked for among its lines."""
     import select
 
     cmd = [str(TRITON_VENV / "bin" / "python"), str(REPO / "benchmarks" / "triton_side.py"), "serve", "--bundle",
-           str(bundle), "--threads", str(threads)]
+           str(bundle), "--threads", str(threads), "--precision", precision]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")])}
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
     deadline = time.monotonic() + timeout_s
@@ -174,8 +181,10 @@ async def cuae_closed(port: int, scenes, clients: int, duration_s: float) -> tup
         return await closed_loop(stub, requests, clients, duration_s), first.SerializeToString()
 
 
-def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s: float, tmp: Path) -> dict:
-    """cuae and Triton side by side on the same bundle and requests, interleaved per client count."""
+def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s: float, tmp: Path,
+              triton_precision: str = "auto") -> dict:
+    """cuae (its default precision) and Triton (`triton_precision`: "auto" = the same model as cuae's) side by
+    side on the same bundle and requests, interleaved per client count."""
     from cuae_proto.v1 import predictor_pb2 as pb
 
     from benchmarks.triton_side import write_requests
@@ -183,8 +192,8 @@ def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s
     requests_file = tmp / "triton_requests.bin"
     write_requests(requests_file, [pb.PredictTrajectoriesRequest(scene=s).SerializeToString() for s in scenes])
     proc_c, port_c = start_server(bundle, threads, batching=True)
-    proc_t, port_t = start_triton(bundle, threads)
-    out: dict = {}
+    proc_t, port_t = start_triton(bundle, threads, triton_precision)
+    out: dict = {"triton_precision": triton_precision}
     try:
         for c in clients:
             cuae, first = asyncio.run(cuae_closed(port_c, scenes, c, duration_s))
@@ -321,11 +330,16 @@ def main(argv: list[str] | None = None) -> int:
         # the CPU may be shared: measure the bare forward again after the load runs and keep, per batch size, the
         # fastest of the three passes (the strictest reference for served_vs_bare)
         bare_after = bare_forward(bundle, scenes, sizes, min_s=1.0 if args.quick else 4.0)
-        triton = None
+        # the float64 network the server ran before the float32 path, right after the float32 pass
+        bare_f64 = bare_forward(bundle, scenes, [1, 64], min_s=1.0 if args.quick else 4.0, precision="float64")
+        triton = triton_f64 = None
         if args.triton and (TRITON_VENV / "bin" / "python").exists():
             print("served vs Triton (interleaved per client count):", flush=True)
             triton = vs_triton(bundle, scenes, args.threads, [1, 8] if args.quick else [1, 8, 64], duration,
                                Path(tmp))
+            if not args.quick:  # Triton with the float64 network cuae served before the float32 path (issue 11)
+                print("served vs Triton with the float64 network:", flush=True)
+                triton_f64 = vs_triton(bundle, scenes, args.threads, [1, 8, 64], duration, Path(tmp), "float64")
     passes = (bare_before, bare_between, bare_after)
     bare = {b: min((p[b] for p in passes), key=lambda r: r["ms_per_batch"]) for b in bare_before}
     # the CPU is shared: the bare passes right before and right after the batching-on server saw the same load
@@ -348,7 +362,13 @@ def main(argv: list[str] | None = None) -> int:
         "single_overhead_ms_p50": results["batching_on"]["closed_loop"]["1"]["overhead_ms_p50"],
         "p50_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p50_ms"],
         "p99_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p99_ms"],
+        "precision": "float32 (Settings.precision auto on CPU)",
+        "bare_float64": bare_f64,
+        # per-target compute of the served float32 network against float64, passes adjacent in time
+        "float32_speedup_at_64": bare_after["64"]["targets_per_s"] / bare_f64["64"]["targets_per_s"],
+        "float32_speedup_at_1": bare_f64["1"]["ms_per_batch"] / bare_after["1"]["ms_per_batch"],
         "vs_triton": triton,
+        "vs_triton_float64_network": triton_f64,
         "targets": {"served_vs_bare_at_64": ">= 0.85", "batching_gain_at_64": ">= 1.0 (CPU), >= 5 (GPU)",
                     "single_p50_ms": "<= 1.2 * bare_single_ms + 1"},
     }

@@ -47,7 +47,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def make_infer(bundle: Path):
+def make_infer(bundle: Path, precision: str = "auto"):
     """The bound function: a batch of request bytes -> response bytes, via the project's own code."""
     from cuae_proto.v1 import predictor_pb2 as pb
 
@@ -59,7 +59,7 @@ def make_infer(bundle: Path):
     from service.requests import Timing, TrajectoryResponse
     from service.settings import Settings
 
-    settings = Settings()
+    settings = Settings(precision=precision)
     model = load_predictor(bundle, device="cpu", domain="trajectory", precision=trajectory_precision(settings, "cpu"))
     predictor = Predictor(settings, model)  # buckets, feature building; its batcher is not used
     cfg = model.sample_config
@@ -96,7 +96,7 @@ def serve(args) -> int:
 
     torch.set_num_threads(args.threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
-    run_batch = make_infer(Path(args.bundle))
+    run_batch = make_infer(Path(args.bundle), args.precision)
 
     @batch
     def infer(request: np.ndarray):
@@ -165,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("serve")
     s.add_argument("--bundle", required=True)
     s.add_argument("--threads", type=int, default=1)
+    s.add_argument("--precision", choices=("auto", "float32", "float64"), default="auto",
+                   help="the trajectory network's precision (service.settings.Settings.precision)")
     lo = sub.add_parser("load")
     lo.add_argument("--port", type=int, required=True)
     lo.add_argument("--clients", type=int, required=True)

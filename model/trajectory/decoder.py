@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from model.kinematics import MAX_ACCEL_MPS2, MAX_STEER_RAD, rollout, rollout_parallel
-from model.row_invariant import pad_rows
+from model.row_invariant import MIN_ROWS, pad_rows
 from model.trajectory.config import DecoderConfig
 
 
@@ -47,12 +47,14 @@ class _Trunk(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (R, in) -> (R, T, 2)
         R = x.shape[0]
-        x = self.input(pad_rows(x))  # rows are independent: padding gives few-row batches the kernels of many rows
+        # rows are independent: padding gives few-row batches the kernels of many rows, and a multiple of 8 rows
+        # keeps the (rows, T * 2) tanh free of a scalar tail (its last elements would depend on the batch)
+        x = self.input(pad_rows(x, max(MIN_ROWS, -(-R // 8) * 8)))
         hidden = None
         for _ in range(self.loops):
             out, hidden = self.gru(x[:, None], hidden)
             x = self.loop_lin(out[:, 0])
-        return torch.tanh(self.out(x[:R])).view(-1, self.future_frames, 2)
+        return torch.tanh(self.out(x))[:R].view(-1, self.future_frames, 2)
 
 
 class ActionDecoder(nn.Module):
