@@ -87,7 +87,7 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "cxp_em_iter": args.cxp_iter, "cxp_fit_samples": args.cxp_samples, "seed": args.seed,
             "minutes_per_scenario": args.minutes, "scenarios": list(args.scenarios),
             "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
-            "process": "one process, nice -n 5, 1 torch thread, beside other jobs on a shared 2-core CPU"}
+            "process": f"one process, {args.threads} torch thread(s)"}
 
 
 # ------------------------------------------------------------------------------------------------ data
@@ -102,6 +102,8 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
 
     data, cache = root / "data", root / "cache"
     summary_path = data / "simulate.json"
+    wanted = {"minutes": args.minutes, "seed": args.seed, "recording_s": args.recording_s, "stride": args.alt_stride,
+              "scenarios": list(args.scenarios)}
     if not summary_path.exists():
         t = time.perf_counter()
         quick = {"warmup_s": 5.0} if args.quick else {}
@@ -109,8 +111,12 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
                            recording_s=args.recording_s,
                            stride=args.alt_stride, scenarios=tuple(args.scenarios), **quick)
         summary["seconds"] = round(time.perf_counter() - t, 1)
+        summary["arguments"] = wanted
         summary_path.write_text(json.dumps(summary, indent=1) + "\n")
     summary = json.loads(summary_path.read_text())
+    if summary.get("arguments", wanted) != wanted:
+        raise SystemExit(f"{summary_path}: simulated with {summary['arguments']}, this run asks for {wanted}; "
+                         "use another --root")
     test_files = tuple(sorted(str(p.relative_to(data)).replace("_alternatives.npz", ".csv")
                               for p in data.glob("train/*/*_alternatives.npz")))
     if not test_files:

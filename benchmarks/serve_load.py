@@ -251,20 +251,29 @@ async def open_loop(stub, requests, rate_per_s: float, duration_s: float, seed: 
     gaps = rng.exponential(1.0 / rate_per_s, size=max(1, int(rate_per_s * duration_s * 1.5) + 10))
     arrivals = np.cumsum(gaps)
     arrivals = arrivals[arrivals < duration_s]
+    import grpc
+
     lat: list[float] = []
+    refused: list[float] = []  # RESOURCE_EXHAUSTED: the server's admission bound (an offered rate above capacity)
     start = time.perf_counter()
 
     async def one(i: int, at: float) -> None:
         delay = start + at - time.perf_counter()
         if delay > 0:
             await asyncio.sleep(delay)
-        await stub.Predict(requests[i % len(requests)], timeout=120)
+        try:
+            await stub.Predict(requests[i % len(requests)], timeout=120)
+        except grpc.aio.AioRpcError as exc:
+            if exc.code() != grpc.StatusCode.RESOURCE_EXHAUSTED:
+                raise
+            refused.append(time.perf_counter() - (start + at))
+            return
         lat.append(time.perf_counter() - (start + at))  # from the scheduled arrival
 
     await asyncio.gather(*(one(i, float(a)) for i, a in enumerate(arrivals)))
     elapsed = time.perf_counter() - start
     return {"offered_per_s": rate_per_s, "requests": len(lat), "targets_per_s": len(lat) / elapsed,
-            **percentiles_ms(lat)}
+            "refused": len(refused), **percentiles_ms(lat)}
 
 
 async def served(port: int, scenes, concurrency: list[int], rates: list[float], duration_s: float) -> dict:
@@ -286,7 +295,7 @@ async def served(port: int, scenes, concurrency: list[int], rates: list[float], 
         for rate in rates:
             opened[f"{rate:.1f}"] = res = await open_loop(stub, requests, rate, duration_s, seed=int(rate * 10))
             print(f"  open {rate:6.1f}/s: {res['targets_per_s']:8.1f} targets/s  p50 {res['p50_ms']:7.1f} ms  "
-                  f"p99 {res['p99_ms']:7.1f} ms", flush=True)
+                  f"p99 {res['p99_ms']:7.1f} ms  refused {res['refused']}", flush=True)
     return {"closed_loop": closed, "open_loop": opened}
 
 
