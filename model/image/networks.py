@@ -33,8 +33,13 @@ class NetConfig:
     n_attrs: int = N_ATTRS
     prior_hidden: int = 64
     image_size: int = IMAGE_SIZE
+    # the decoder's last activation: "sigmoid" (ours, the [0, 1] pixel range) or "tanh" (the UAE's, whose outputs
+    # reach below 0; measured against each other by benchmarks.celeba_deviation)
+    output: str = "sigmoid"
 
     def __post_init__(self) -> None:
+        if self.output not in ("sigmoid", "tanh"):
+            raise ValueError(f"output must be 'sigmoid' or 'tanh'; got {self.output!r}")
         if self.image_size != IMAGE_SIZE:
             raise ValueError(f"image_size must be {IMAGE_SIZE} (six stride-2 convs to 1x1); got {self.image_size}")
         if not self.width > 0:
@@ -95,7 +100,8 @@ class Decoder(nn.Module):
         layers: list[nn.Module] = []
         for c_in, c_out in zip(chans[:-1], chans[1:], strict=True):
             layers += [nn.ConvTranspose2d(c_in, c_out, 4, stride=2, padding=1), nn.BatchNorm2d(c_out), nn.LeakyReLU()]
-        layers += [nn.ConvTranspose2d(chans[-1], 3, 3, stride=1, padding=1), nn.Sigmoid()]
+        layers += [nn.ConvTranspose2d(chans[-1], 3, 3, stride=1, padding=1),
+                   nn.Sigmoid() if cfg.output == "sigmoid" else nn.Tanh()]
         self.deconv = nn.Sequential(*layers)
         self.conv_dtype: torch.dtype | None = None  # runtime setting (set_conv_precision), not part of the config
 
@@ -105,7 +111,7 @@ class Decoder(nn.Module):
             return self.deconv(h)
         with conv_autocast(h.device.type, self.conv_dtype):
             logits = self.deconv[:-1](h)
-        return self.deconv[-1](logits.float())  # the output sigmoid in float32
+        return self.deconv[-1](logits.float())  # the output activation in float32
 
 
 class AttributePrior(nn.Module):

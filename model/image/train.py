@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from safetensors.torch import load_file, save_file
 from model.image.bundle import save_image_bundle
 from model.image.celeba import CELEBA_ATTRIBUTES, CelebAConfig, ImageSet, load_celeba
 from model.image.configs import DataConfig, TrainConfig, get_config
-from model.image.cvae import ConditionalImageVAE
+from model.image.cvae import ConditionalImageVAE, CVAEConfig
 from model.image.digits import load_digits_set
 from model.image.networks import init_weights, set_conv_precision
 from model.image.step import batch_images, make_optimizer, prepare_model, resident_images, train_step
@@ -95,7 +95,8 @@ def load_checkpoint(out_dir: Path, cfg: TrainConfig) -> TrainState:
     """Restore a state written by save_checkpoint; ValueError naming the file if it belongs to another config."""
     meta_path = out_dir / f"{CKPT}.json"
     meta = json.loads(meta_path.read_text())
-    if meta["config"]["model"] != cfg.to_dict()["model"]:
+    stored = asdict(CVAEConfig.from_dict(dict(meta["config"]["model"])))  # fields added since get their defaults
+    if stored != cfg.to_dict()["model"]:
         raise ValueError(f"{meta_path}: checkpoint was trained with another model config; use a fresh --out")
     state = new_state(cfg)
     tensors = load_file(str(out_dir / f"{CKPT}.safetensors"))
