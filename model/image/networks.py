@@ -7,7 +7,8 @@ UAE setup (reference-implementation.md section 9), with channels scaled by `widt
     decoder            [z ; attributes] -> Linear -> (1024*width, 8, 8) -> 3 x [ConvT k4 s2 p1 -> BN -> LeakyReLU]
                        (8 -> 16 -> 32 -> 64) -> ConvT k3 s1 p1 -> 3 channels -> Sigmoid.
                        The UAE ends in Tanh although its data lie in [0, 1]; a Sigmoid matches the [0, 1] pixel range
-                       (documented deviation).
+                       (documented deviation, `NetConfig.output`; measured by benchmarks.celeba_deviation: the Tanh's
+                       validation MSE was 1.106x the Sigmoid's at 77-85 k samples seen).
     prior              MLP [64, 64] over the 40 attributes with a shared first layer: Linear(40, 64) -> LeakyReLU,
                        then per head (mu, logvar) Linear(64, 64) -> LeakyReLU -> Linear(64, D).
 """
