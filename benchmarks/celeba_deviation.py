@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import sys
 import time
 from dataclasses import replace
@@ -22,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from benchmarks.celeba_table import BUDGETS, model_config
+from benchmarks.celeba_table import BUDGETS, add_data_argument, missing_data, model_config, work_dir
 from benchmarks.common import RESULTS_DIR, environment, write_result
 from model.image.train import load_split, train
 
@@ -67,20 +66,15 @@ def compare(tanh: list[dict], sigmoid: list[dict]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="digits set, both activations, a few seconds each")
-    parser.add_argument(
-        "--data",
-        default=os.environ.get("CUAE_CELEBA", str(Path(__file__).resolve().parents[2] / "shared" / "data" / "celeba")),
-    )
+    add_data_argument(parser)
     parser.add_argument("--seconds", type=float, default=1800.0, help="training seconds of the Tanh CUAE (in all)")
     parser.add_argument("--work", default=None, help="state folder (default /work/cache/celeba_deviation[_quick])")
     args = parser.parse_args(argv)
     mode = "quick" if args.quick else "full"
     budget = BUDGETS[mode]
-    if mode == "full" and not Path(args.data).is_dir():
-        print(f"error: CelebA not found at {args.data} (--data)", file=sys.stderr)
+    if missing_data(mode, args.data):
         return 2
-    cache_root = Path(os.environ.get("CUAE_CACHE", "/work/cache"))
-    work = Path(args.work) if args.work else cache_root / ("celeba_deviation" + ("_quick" if args.quick else ""))
+    work = work_dir(args.work, "celeba_deviation", args.quick)
     torch.set_num_threads(budget.threads)
     cfg = model_config(budget, "cuae", args.data)
     train_set, valid = load_split(cfg.data, "train", cfg.data.max_samples), load_split(cfg.data, "valid")

@@ -664,27 +664,45 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="digits set, tiny budget (about a minute)")
+def add_data_argument(parser: argparse.ArgumentParser) -> None:
+    """--data: the CelebA folder (CUAE_CELEBA, else ../shared/data/celeba beside the repository)."""
     parser.add_argument(
         "--data",
         default=os.environ.get("CUAE_CELEBA", str(Path(__file__).resolve().parents[2] / "shared" / "data" / "celeba")),
     )
+
+
+def missing_data(mode: str, data: str) -> bool:
+    """True (with the message on stderr) when a full run has no CelebA folder at `data`."""
+    if mode == "full" and not Path(data).is_dir():
+        print(f"error: CelebA not found at {data} (--data)", file=sys.stderr)
+        return True
+    return False
+
+
+def work_dir(arg: str | None, name: str, quick: bool) -> Path:
+    """The state folder: `arg`, else CUAE_CACHE (default /work/cache) / name[_quick]."""
+    if arg:
+        return Path(arg)
+    return Path(os.environ.get("CUAE_CACHE", "/work/cache")) / (name + ("_quick" if quick else ""))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="digits set, tiny budget (about a minute)")
+    add_data_argument(parser)
     parser.add_argument("--work", default=None, help="cache/state folder (default /work/cache/celeba_table[_quick])")
     parser.add_argument("--fresh", action="store_true", help="ignore finished rows and cached models")
     parser.add_argument("--stage", choices=("train", "all"), default="all", help="train: only train the two models")
     parser.add_argument("--train-checkpoint", choices=("cvae", "cuae"), help=argparse.SUPPRESS)  # parallel child
     args = parser.parse_args(argv)
     mode = "quick" if args.quick else "full"
-    cache_root = Path(os.environ.get("CUAE_CACHE", "/work/cache"))
-    work = Path(args.work) if args.work else cache_root / ("celeba_table" if mode == "full" else "celeba_table_quick")
+    work = work_dir(args.work, "celeba_table", args.quick)
     if args.fresh and work.exists():
         import shutil
 
         shutil.rmtree(work)
-    if mode == "full" and not Path(args.data).is_dir():
-        print(f"error: CelebA not found at {args.data} (--data)", file=sys.stderr)
+    if missing_data(mode, args.data):
         return 2
     table = Table(mode, args.data, work)
     if args.train_checkpoint:

@@ -18,6 +18,8 @@ mix with real ones) and costs at most MIN_ROWS rows per product; with many rows 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -33,20 +35,21 @@ def pad_rows(x: torch.Tensor, rows: int = MIN_ROWS) -> torch.Tensor:
     return torch.cat([x, x.new_zeros((rows - m, *x.shape[1:]))])
 
 
+def _on_padded_rows(x: torch.Tensor, product: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
+    """`product` of x (..., K) flattened to rows and padded to at least MIN_ROWS, the real rows reshaped back."""
+    flat = x.reshape(-1, x.shape[-1])
+    out = product(pad_rows(flat))[: flat.shape[0]]
+    return out.reshape(*x.shape[:-1], out.shape[-1])
+
+
 def matmul_rows(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     """x (..., K) @ weight (K, N) -> (..., N), as one 2-D product of at least MIN_ROWS rows."""
-    lead = x.shape[:-1]
-    flat = x.reshape(-1, x.shape[-1])
-    m = flat.shape[0]
-    return (pad_rows(flat) @ weight)[:m].reshape(*lead, weight.shape[-1])
+    return _on_padded_rows(x, lambda rows: rows @ weight)
 
 
 def linear_rows(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
     """F.linear(x, weight, bias) as one 2-D product of at least MIN_ROWS rows."""
-    lead = x.shape[:-1]
-    flat = x.reshape(-1, x.shape[-1])
-    m = flat.shape[0]
-    return F.linear(pad_rows(flat), weight, bias)[:m].reshape(*lead, weight.shape[0])
+    return _on_padded_rows(x, lambda rows: F.linear(rows, weight, bias))
 
 
 class RowInvariantLinear(nn.Linear):

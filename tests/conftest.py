@@ -31,5 +31,14 @@ def celeba_root() -> Path:
 
 
 @pytest.fixture()
+def one_torch_thread():
+    """One torch thread for the test (fast on a shared CPU, and the thread count the serving checks assume)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture()
 def gen() -> torch.Generator:
     return torch.Generator().manual_seed(0)

@@ -10,12 +10,7 @@ from model.row_invariant import MIN_ROWS, RowInvariantLinear, linear_rows, make_
 SHAPES = [(11, 128), (32, 64), (96, 32), (128, 128), (256, 768), (384, 128)]  # (in, out) of the models' products
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize("k,n", SHAPES)
