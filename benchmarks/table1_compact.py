@@ -127,10 +127,23 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     return summary
 
 
+def selected_jobs(args: argparse.Namespace) -> tuple[tuple[str, int], ...]:
+    """`--jobs ROW:SEED ...` when given (a long-budget table of a few rows), else JOBS (its first --max-jobs)."""
+    if args.jobs:
+        out = []
+        for spec in args.jobs:
+            row, _, seed = spec.partition(":")
+            if row not in ROUNDS or not seed.isdigit():
+                raise SystemExit(f"--jobs {spec!r}: expected ROW:SEED with ROW one of {sorted(ROUNDS)}")
+            out.append((row, int(seed)))
+        return tuple(out)
+    return JOBS[: args.max_jobs] if args.max_jobs else JOBS
+
+
 def stage_train(args: argparse.Namespace) -> list[dict[str, Any]]:
     runs = Path(args.runs)
     summaries = []
-    jobs = JOBS[: args.max_jobs] if args.max_jobs else JOBS
+    jobs = selected_jobs(args)
     for row, seed in jobs:
         out = job_dir(runs, row, seed)
         if (out / "done.json").exists():
@@ -159,6 +172,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--round-samples", type=int, default=20_000, help="training samples per round (0: config's)")
     p.add_argument("--selection-samples", type=int, default=SELECTION_SAMPLES)
     p.add_argument("--max-jobs", type=int, default=0, help="only the first N jobs of JOBS (0: all)")
+    p.add_argument("--jobs", nargs="*", default=[], help="train only these ROW:SEED jobs, in this order")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="a smoke budget (two short jobs, own runs dir)")
     return p.parse_args(argv)

@@ -95,20 +95,27 @@ def row_bundle(row: str, seed: int, args: argparse.Namespace, train_view) -> Pat
 def evaluate_row(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any] | None:
     from model.data.cache import open_split
     from model.trajectory.bundle import load_bundle
+    from model.trajectory.calibration import fit_predictor_temperature
     from model.trajectory.config import get_variant
     from model.trajectory.evaluate import evaluate_predictor
 
     cfg = get_variant(f"{row}_compact")
-    train_view, _ = open_data(args.cache, cfg.sample)
+    train_view, selection_view = open_data(args.cache, cfg.sample)
     bundle = row_bundle(row, seed, args, train_view)
     if bundle is None:
         return None
     val = open_split(args.cache, "val", sample=cfg.sample)
     predictor = load_bundle(bundle)
     rule = with_current_inference_rule(predictor, cfg)
+    calibration = None
+    if args.calibration_samples and cfg.inference.method != "raw":  # weighted modes: fit T on the selection files
+        calibration = fit_predictor_temperature(predictor, selection_view, args.calibration_samples)
     n_eval = args.subset_samples if row in args.subset_rows else args.eval_samples
     ev = evaluate_predictor(predictor, val, max_samples=n_eval or None, scenarios=val.scenarios,
-                            cxp_nll=False, keep_per_sample=True)
+                            cxp_nll=False, keep_per_sample=True,
+                            weight_temperature=calibration["temperature"] if calibration else None)
+    if calibration:
+        ev["tempered"]["fit"] = calibration
     if row in TRAINED_FROM and args.cxp_nll_samples:
         sub = evaluate_predictor(predictor, val, max_samples=args.cxp_nll_samples, cxp_nll=True)
         ev["overall"].update({k: v for k, v in sub["overall"].items() if k.startswith("nll_cxp")})
@@ -283,7 +290,9 @@ def stage_eval(args: argparse.Namespace) -> int:
         return draws_cache[size]
 
     results: dict[str, Any] = {"environment": environment(), "rows": {}, "findings": [], "budget": budget(args),
-                               "eval_samples": n, "bootstrap_resamples": args.bootstrap}
+                               "eval_samples": n, "bootstrap_resamples": args.bootstrap, "runs": str(runs)}
+    if args.name != "table1":
+        results["title"] = f": {args.name}, the jobs under {runs.name}"
     for row in [v for v, _, _ in PAPER_TABLE1]:
         if f"{row}_s0" not in stored:
             continue
@@ -306,12 +315,21 @@ def stage_eval(args: argparse.Namespace) -> int:
                 entry["seeds"][f"{k}_mean"], entry["seeds"][f"{k}_std"] = float(arr.mean()), float(arr.std(ddof=1))
             for s in extra[1:]:
                 save_curves(row, s, Path(stored[f"{row}_s{s}"]["log"]), curves_dir)
+        tempered = res["eval"].get("tempered")
+        if tempered:
+            entry["calibrated"] = {k: tempered.get(k) for k in ("temperature", "ece_top", "brier", "nll_mix_3s",
+                                                                "winner_prob", "fit")}
         cal = res["eval"]["calibration"]
         if cal.get("weighted"):
             reliability_dir.mkdir(parents=True, exist_ok=True)
             png = plot_reliability(cal["top_mode_bins"], reliability_dir / f"{row}.png", title=labels[row],
                                    ece=res["eval"]["overall"].get("ece_top"), weighted=True)
             entry["reliability_png"] = str(Path(png).relative_to(RESULTS_DIR.parent.parent))
+            if tempered:
+                png = plot_reliability(tempered["top_mode_bins"], reliability_dir / f"{row}_calibrated.png",
+                                       title=f"{labels[row]}, T = {tempered['temperature']:.2f}",
+                                       ece=tempered["ece_top"], weighted=True)
+                entry["calibrated"]["reliability_png"] = str(Path(png).relative_to(RESULTS_DIR.parent.parent))
         results["rows"][row] = entry
     base = stored["baseline"]["eval"]
     base_cols = dict(np.load(runs / "baseline_eval.npz"))
@@ -364,7 +382,13 @@ def budget(args: argparse.Namespace) -> dict[str, Any]:
             "schedule": "AdamW lr 2e-4 at batch 128, halved when the selection minADE improves by"
             " < 1 %, stop at the 3rd time or at the round budget", "selection": "6 seeded training recordings",
             "cxp_fit": {"samples": args.cxp_samples, "em_iter": args.cxp_iter},
-            "jobs": [f"{r} seed {s}" for r, s in JOBS]}
+            "jobs": [f"{r} seed {s}" for r, s in trained_jobs(Path(args.runs))]}
+
+
+def trained_jobs(runs: Path) -> list[tuple[str, int]]:
+    """The (row, seed) jobs that have a run directory under `runs` (JOBS order, then any others, e.g. --jobs)."""
+    found = {(row, seed) for row in ROUNDS for seed in range(10) if (job_dir(runs, row, seed) / "log.csv").exists()}
+    return [j for j in JOBS if j in found] + sorted(found - set(JOBS))
 
 
 def _f(v: Any, digits: int = 3) -> str:
@@ -375,7 +399,7 @@ def _f(v: Any, digits: int = 3) -> str:
 
 def markdown(results: dict[str, Any]) -> str:
     lines = [
-        "# Table I on INTERACTION, compact backbone (ours; the paper's in parentheses)",
+        f"# Table I on INTERACTION, compact backbone (ours; the paper's in parentheses){results.get('title', '')}",
         "",
         f"Rows scored on all {results['eval_samples']} samples of the held-out validation recordings (the GMM rows, "
         "which decode 390 latents per sample, on a seeded subset: see `count`); "
@@ -415,6 +439,13 @@ def markdown(results: dict[str, Any]) -> str:
                  + (" (all agree)" if per_seed["all_seeds_agree"] else " (signs differ)"))
         lines.append(f"| {f['claim']} | {a['diff']:+.3f} [{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {a['verdict']} "
                      f"| {d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] | {d['verdict']} | {seeds} |")
+    calibrated = {r["label"]: r["calibrated"] for r in results["rows"].values() if r.get("calibrated")}
+    if calibrated:
+        lines += ["", "## Mode weights calibrated by one temperature (fitted on the selection recordings; modes and "
+                  "minADE unchanged)", "", "| Model | T | top-mode ECE | Brier | mixNLL 3s |", "|---|---|---|---|---|"]
+        for label, c in calibrated.items():
+            lines.append(f"| {label} | {_f(c['temperature'], 2)} | {_f(c['ece_top'])} | {_f(c['brier'])} | "
+                         f"{_f(c['nll_mix_3s'], 2)} |")
     if results.get("sigma_selection"):
         lines += ["", "## Sigma selection at inference (the trained rows, another rule; minADE diff vs the row's rule)",
                   "", "| row @ inference rule | minADE | minFDE | diff vs the row [95 % CI] |", "|---|---|---|---|"]
@@ -448,6 +479,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--partial", action="store_true", help="also score jobs still training (their best so far)")
     p.add_argument("--name", default="table1", help="results/NAME.json, NAME.md, NAME_curves/, NAME_reliability/")
     p.add_argument("--eval-samples", type=int, default=0, help="score a seeded subset of this many (0: all)")
+    p.add_argument("--calibration-samples", type=int, default=0,
+                   help="weighted rows: fit the mode-weight temperature on this many selection samples (held-out "
+                   "training recordings) and report the calibrated weights beside the paper's (0: off)")
     p.add_argument("--threads", type=int, default=1)
     return p.parse_args(argv)
 

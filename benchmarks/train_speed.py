@@ -14,6 +14,11 @@ and this process's CPU time (`time.process_time`, one torch thread). On a shared
 code's throughput when it has a core to itself; `speedup_vs_reference` is the ratio of those, and the wall-clock
 figures and the load average are recorded beside it. Data loading is not timed (training prefetches it in a worker
 thread while the step runs).
+
+Both cores (`two_cores`, for the `_k6_compact` rows, wall clock, after the one-thread round so nothing else runs):
+the fast step with two torch threads in one process, and two DDP processes (gloo, one thread each, as `torchrun
+--nproc-per-node 2 ... cuae train` runs them) that each step on half of the training batch, so the global batch and
+the optimizer steps are one process's (model.trajectory.ddp.rank_batch); samples/s = global batch / median step.
 """
 
 from __future__ import annotations
@@ -84,6 +89,77 @@ class Setup:
                 "samples_per_s_wall": self.batch_size / float(np.median(self.wall))}
 
 
+def _ddp_worker(rank: int, world: int, port: int, name: str, steps: int, cache: str, out_file: str) -> None:
+    """One rank of the two-process measurement: DDP over gloo, one torch thread, half the batch per rank."""
+    import json
+
+    import torch.distributed as dist
+
+    from model.trajectory.bundle import init_model
+    from model.trajectory.config import get_variant
+    from model.trajectory.cvae import set_fast_path
+    from model.trajectory.losses import compute_loss
+
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    try:
+        cfg = get_variant(name)
+        per_rank = cfg.train.batch_size // world
+        core = set_fast_path(init_model(cfg, 0), True).train()
+        model = torch.nn.parallel.DistributedDataParallel(core)
+        opt = torch.optim.AdamW(core.parameters(), lr=cfg.train.lr, fused=True)
+        gen = torch.Generator().manual_seed(rank)
+        batches, _ = _batches(cache, cfg.sample, steps + 1, per_rank, seed=rank)
+        walls = []
+        for batch in batches:
+            dist.barrier()
+            w0 = time.perf_counter()
+            out = model(batch, gen)
+            loss, _ = compute_loss(cfg, out, batch.fut_xy, batch.fut_mask)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(core.parameters(), cfg.train.grad_clip)
+            opt.step()
+            dist.barrier()
+            walls.append(time.perf_counter() - w0)
+        if rank == 0:
+            Path(out_file).write_text(json.dumps({"per_rank_batch": per_rank, "step_s": walls[1:]}))
+    finally:
+        dist.destroy_process_group()
+
+
+def two_core_figures(name: str, args: argparse.Namespace) -> dict[str, Any]:
+    """Samples/s of `name`'s fast step on both cores: two threads in one process, and two DDP processes."""
+    import json
+    import socket
+    import tempfile
+
+    import torch.multiprocessing as mp
+
+    setup = Setup(name, True, fast_batch(name, args), args)
+    torch.set_num_threads(2)
+    try:
+        walls = []
+        for i in range(args.steps + 1):
+            w0 = time.perf_counter()
+            setup.step(i, record=False)
+            walls.append(time.perf_counter() - w0)
+    finally:
+        torch.set_num_threads(1)
+    threads2 = setup.batch_size / float(np.median(walls[1:]))
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        out_file = str(Path(tmp) / "rank0.json")
+        mp.spawn(_ddp_worker, args=(2, port, name, args.steps, args.cache, out_file), nprocs=2, join=True)
+        ddp = json.loads(Path(out_file).read_text())
+    ddp2 = setup.batch_size / float(np.median(ddp["step_s"]))
+    return {"global_batch": setup.batch_size, "threads2_samples_per_s": threads2,
+            "ddp2_samples_per_s": ddp2, "ddp2_per_rank_batch": ddp["per_rank_batch"],
+            "train_samples_per_s": max(threads2, ddp2), "best": "ddp2" if ddp2 >= threads2 else "threads2"}
+
+
 def fast_batch(name: str, args: argparse.Namespace) -> int:
     from model.trajectory.config import get_variant
 
@@ -123,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
             "speedup_vs_reference_wall": f["samples_per_s_wall"] / r["samples_per_s_wall"],
             "params": sum(q.numel() for q in fast.model.parameters()),
         }
+    for name in [n for n in names if n.endswith("_k6_compact")]:
+        result["variants"][name]["two_cores"] = two_core_figures(name, args)
+    result["load_average"].append(os.getloadavg()[0])
     write_result("train_speed_quick" if args.quick else "train_speed", result)
     return 0
 

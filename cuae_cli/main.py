@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "viz": ("cuae_cli.commands.viz", "render a trajectory sample (and predictions) to PNG"),
     "train": ("cuae_cli.commands.train", "train a model from a named config"),
     "fit-mixture": ("cuae_cli.commands.fit_mixture", "fit the XP/CXP ex-post mixture of a trained bundle"),
+    "calibrate": ("cuae_cli.commands.calibrate", "fit the mode-weight temperature of a trajectory bundle"),
     "evaluate": ("cuae_cli.commands.evaluate", "evaluate a bundle (minADE/minFDE/MR/NLL or FID)"),
     "serve": ("cuae_cli.commands.serve", "run the gRPC server and the REST demo"),
     "predict": ("cuae_cli.commands.predict", "call a running server with a scene from a recording"),

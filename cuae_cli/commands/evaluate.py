@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     set_threads(args.threads)
     predictor, label = _predictor(args)
     default_cache = Path(args.bundle).parent / "cache" if args.bundle else Path("runs/eval_cache")
-    ds = open_split(cache_path(args, default_cache), args.split)
+    ds = open_split(cache_path(args, default_cache), args.split, getattr(predictor, "sample_config", None))
     max_samples = args.max_samples or (256 if args.quick else None)
     out = Path(args.out) if args.out else (Path(args.bundle) / f"eval_{args.split}.json" if args.bundle else None)
     png = args.reliability_png or (str(out.with_name(out.stem + "_reliability.png")) if out is not None else None)

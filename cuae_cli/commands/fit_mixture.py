@@ -13,6 +13,7 @@ from pathlib import Path
 from cuae_cli.commands.model_flags import (
     add_data_flags,
     add_image_flags,
+    bundle_sample_config,
     cache_path,
     delegate_image,
     open_split,
@@ -50,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from model.trajectory.fit_mixture import fit_bundle_mixture
 
     set_threads(args.threads)
-    train_ds = open_split(cache_path(args, bundle.parent / "cache"), "train")
+    train_ds = open_split(cache_path(args, bundle.parent / "cache"), "train", bundle_sample_config(bundle))
 
     def on_iter(it: int, loglik: float) -> None:
         if not args.no_progress:

@@ -80,10 +80,29 @@ def cache_path(args: argparse.Namespace, default_cache: Path) -> Path:
     return default_cache
 
 
-def open_split(cache: Path, split: str) -> Any:
+def bundle_sample_config(bundle: Path) -> Any:
+    """The SampleConfig in a trajectory bundle's config.json (None when it has none that parses)."""
+    from model.data.batch import SampleConfig
+
+    try:
+        return SampleConfig(**json.loads((Path(bundle) / "config.json").read_text())["sample"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def open_split(cache: Path, split: str, sample: Any = None) -> Any:
+    """A split of the cache. `sample` (a model's SampleConfig) narrows its batches to what the model was built for
+    when the cache holds more (e.g. a `_compact` model on a cache cut with the paper's 64 neighbours / 128 segments:
+    the 16 / 48 nearest within its radii, as in training); a cache that holds less is read as stored."""
     from model.data.cache import open_split as _open
 
     try:
+        if sample is not None:
+            try:
+                return _open(cache, split, sample=sample)
+            except ValueError as exc:
+                if "sample config" not in str(exc):
+                    raise
         return _open(cache, split)
     except ValueError as exc:
         raise UsageError(f"--cache {cache}: {exc}") from None

@@ -60,9 +60,9 @@ def run(args: argparse.Namespace) -> int:
     set_threads(args.threads)
     out = Path(args.out or f"runs/{args.config}")
     cache = cache_path(args, out / "cache")
-    train_ds = open_split(cache, "train")
+    train_ds = open_split(cache, "train", cfg.sample)
     try:
-        val_ds = open_split(cache, "val")
+        val_ds = open_split(cache, "val", cfg.sample)
     except UsageError:  # e.g. a small simulated root with too few recordings for a held-out split
         print(f"note: {cache} has no 'val' split; training without per-epoch validation", flush=True)
         val_ds = None

@@ -86,6 +86,8 @@ class InferenceConfig:
     cxp_max_pairs: int = 200_000  # cap on collected [posterior; prior] pairs for the EM fit
     cxp_pairing: str = "independent"  # model.expost.pair_latents: "independent" | "permutations" (authors) | "index"
     cxp_permutations: int = 1000  # candidates of the authors' "permutations" pairing (best by summed L2 distance)
+    # mode weights w^(1/T), T fitted on held-out training recordings (model.trajectory.calibration); 1 = the paper's
+    weight_temperature: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,10 @@
 
 `setup()` reads torchrun's environment (RANK, WORLD_SIZE, LOCAL_RANK); with WORLD_SIZE <= 1 (a plain run) nothing
 is initialised and every helper is a no-op. Backend: nccl on CUDA, gloo on CPU (the tests run two CPU processes).
-Each rank trains on its own contiguous share of every epoch's (identically seeded) permutation, trimmed to equal
-length so that all ranks run the same number of steps.
+The config's batch size is the global batch: each rank steps on `rank_batch` = batch / world samples, so a DDP run
+takes the optimizer steps of one process at the same learning rate (BatchNorm statistics are per rank, over that
+rank's share). Each rank trains on its own contiguous share of every epoch's (identically seeded) permutation,
+trimmed to equal length so that all ranks run the same number of steps.
 """
 
 from __future__ import annotations
@@ -60,6 +62,11 @@ def shard(order: np.ndarray, info: DistInfo) -> np.ndarray:
         return order
     per_rank = len(order) // info.world_size
     return order[info.rank * per_rank : (info.rank + 1) * per_rank]
+
+
+def rank_batch(batch_size: int, info: DistInfo) -> int:
+    """This rank's share of the global `batch_size` (at least 2: BatchNorm needs two samples in training)."""
+    return max(2, batch_size // info.world_size) if info.enabled else batch_size
 
 
 def barrier(info: DistInfo) -> None:

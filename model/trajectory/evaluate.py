@@ -37,6 +37,7 @@ from model.metrics import (
     top_mode_terms,
     trajectory_metrics,
 )
+from model.trajectory.calibration import tempered
 from model.types import ModePrediction
 
 
@@ -126,8 +127,13 @@ def evaluate_predictor(
     scenarios: np.ndarray | None = None,
     cxp_nll: bool = True,
     keep_per_sample: bool = False,
+    weight_temperature: float | None = None,
 ) -> dict[str, Any]:
     """Metrics overall and per scenario (means over samples) plus calibration and timing.
+
+    weight_temperature: also score the predictor's weights tempered by T (model.trajectory.calibration; the modes
+    are the same, so only the weight-dependent metrics change): `result["tempered"]` holds T, the overall means,
+    ECEs and the reliability bins under those weights.
 
     `result["calibration"]["top_mode_bins"]` is what model.viz.reliability.plot_reliability draws.
     keep_per_sample: also return `result["per_sample"]`, every per-sample column as a numpy array in the order of
@@ -147,6 +153,9 @@ def evaluate_predictor(
         batch = ds.get_batch(rows)
         pred = predictor.predict(batch)
         terms = _per_sample(pred.to("cpu"), batch, dt_s)
+        if weight_temperature is not None:
+            terms.update({f"{TEMPERED}{k}": v for k, v in _per_sample(
+                tempered(pred.to("cpu"), weight_temperature), batch, dt_s).items() if k in TEMPERED_KEYS})
         comps = predictor.cxp_components(batch) if cxp_nll and hasattr(predictor, "cxp_components") else None
         if comps is not None:
             terms.update(cxp_mixture_nll(comps.to("cpu"), batch))
@@ -162,6 +171,7 @@ def evaluate_predictor(
         bar.close()
     wall = time.perf_counter() - t0
     data = {k: np.concatenate(v) for k, v in columns.items()}
+    tempered_data = {k[len(TEMPERED):]: data.pop(k) for k in list(data) if k.startswith(TEMPERED)}
     p, hit = data.pop("_p", np.zeros(0)), data.pop("_hit", np.zeros(0))
     top_p, uniform = data.pop("_top_prob", np.zeros(0)), data.pop("_uniform", np.zeros(0))
     top_hit = data["top1_is_winner"] if "top1_is_winner" in data else np.zeros(0)
@@ -190,10 +200,29 @@ def evaluate_predictor(
         "predict_s": wall,
         "samples_per_s": len(idx) / wall if wall > 0 else math.nan,
     }
+    if weight_temperature is not None:
+        result["tempered"] = _tempered_summary(tempered_data, weight_temperature)
     if keep_per_sample:
         result["per_sample"] = {**data, "top_prob": top_p}
         result["indices"] = idx
     return result
+
+
+def _tempered_summary(data: dict[str, np.ndarray], temperature: float) -> dict[str, Any]:
+    """The weight-dependent metrics under tempered weights (the `tempered` entry of evaluate_predictor)."""
+    top_p, top_hit = data.pop("_top_prob"), data["top1_is_winner"]
+    out: dict[str, Any] = {"temperature": float(temperature)}
+    out.update({k: float(np.mean(v)) for k, v in data.items() if not k.startswith("_")})
+    out["ece"] = expected_calibration_error(data["_p"], data["_hit"])
+    out["ece_top"] = top_mode_ece(top_p, top_hit)
+    out["top_mode_bins"] = calibration_bins(top_p, top_hit)
+    return out
+
+
+# the per-sample columns that depend on the weights (scored again under tempered weights)
+TEMPERED = "tempered:"
+TEMPERED_KEYS = ("nll_mix_1s", "nll_mix_2s", "nll_mix_3s", "winner_prob", "top1_is_winner", "brier", "_top_prob", "_p",
+                 "_hit")
 
 
 METRIC_ORDER = ("minADE", "minFDE", "miss", "nll_mix_1s", "nll_mix_2s", "nll_mix_3s", "nll_win_1s", "nll_win_2s",

@@ -31,6 +31,7 @@ import torch
 from model.clustering import cluster_trajectories
 from model.data.batch import TrajectoryBatch
 from model.sampling import sample_sigma
+from model.trajectory.calibration import tempered
 from model.trajectory.config import ModelConfig
 from model.trajectory.cvae import TrajectoryCVAE
 from model.trajectory.heads import LatentDist
@@ -244,12 +245,15 @@ def predict_modes(
     if method == "raw":
         return _raw_modes(cfg, xy, yaw)
     if method in ("clusters", "cxp"):
-        return _cluster_modes(cfg, xy, "cxp+clusters" if method == "cxp" and path == "prior" else "clusters")
-    if method == "gmm":
+        modes = _cluster_modes(cfg, xy, "cxp+clusters" if method == "cxp" and path == "prior" else "clusters")
+    elif method == "gmm":
         B, S, T, _ = xy.shape
         C = dist.components
-        return _gmm_modes(cfg, xy.view(B, C, S // C, T, 2), dist)
-    raise ValueError(f"inference.method must be raw, clusters, cxp or gmm; got {method!r}")
+        modes = _gmm_modes(cfg, xy.view(B, C, S // C, T, 2), dist)
+    else:
+        raise ValueError(f"inference.method must be raw, clusters, cxp or gmm; got {method!r}")
+    # the fitted weight temperature (model.trajectory.calibration; 1 = the paper's weights)
+    return tempered(modes, cfg.inference.weight_temperature)
 
 
 @torch.no_grad()

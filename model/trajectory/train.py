@@ -231,10 +231,12 @@ def train_epoch(
     bar_desc: str,
     show: bool,
     on_batch: Callable[[dict[str, float]], None] | None = None,
+    batch_size: int | None = None,
 ) -> dict[str, float]:
-    """One pass over `order` (this rank's indices); returns the mean of every loss term."""
+    """One pass over `order` (this rank's indices) in batches of `batch_size` (default: the config's); returns the
+    mean of every loss term."""
     model.train()
-    bs = cfg.train.batch_size
+    bs = batch_size or cfg.train.batch_size
     sums: dict[str, float] = {}
     n_batches = 0
     bar = _progress(math.ceil(len(order) / bs), bar_desc, show)
@@ -355,7 +357,8 @@ def train(
         order = ddp.shard(epoch_order(indices, epoch, cfg.train.round_samples, opts.seed), dist)
         t0 = time.perf_counter()
         logs = train_epoch(model, core, train_ds, order, opt, cfg, gen, device,
-                           f"{cfg.name} epoch {epoch + 1}/{cfg.train.epochs}", opts.progress and is_main)
+                           f"{cfg.name} epoch {epoch + 1}/{cfg.train.epochs}", opts.progress and is_main,
+                           batch_size=ddp.rank_batch(cfg.train.batch_size, dist))
         t_train += time.perf_counter() - t0
         n_seen += len(order)
         sched.step()

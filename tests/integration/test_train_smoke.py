@@ -47,6 +47,13 @@ def test_train_fit_evaluate_on_simulated_scenes(sim_cache, capsys):
         fit = _last_json(capsys)
         assert fit["components"] == 4 and fit["pairs"] == 64 * 17 and len(fit["loglik_history"]) >= 1
 
+        assert main(["calibrate", "--bundle", str(runs / "tiny" / "bundle"), "--cache", str(cache), "--split",
+                     "train", "--samples", "64"]) == 0
+        cal = _last_json(capsys)
+        assert cal["samples"] == 64 and cal["temperature"] > 0 and cal["winner_nll_after"] <= cal["winner_nll_before"]
+        config = json.loads((runs / "tiny" / "bundle" / "config.json").read_text())
+        assert config["inference"]["weight_temperature"] == cal["temperature"]
+
         for bundle in (runs / "tiny" / "bundle", runs / "cxp" / "bundle"):
             assert main(["evaluate", "--bundle", str(bundle), "--cache", str(cache), "--max-samples", "64",
                          "--no-progress"]) == 0
@@ -71,3 +78,34 @@ def test_bad_input_exits_with_code_2(tmp_path, capsys):
     assert main(["evaluate", "--bundle", str(tmp_path), "--cache", str(tmp_path)]) == 2
     assert "manifest.json missing" in capsys.readouterr().err
     assert main(["train", "--config", "tiny", "--epochs", "0", "--cache", str(tmp_path)]) == 2
+
+
+@pytest.mark.integration
+def test_the_cli_narrows_a_cache_to_the_model_sample_config(sim_cache):
+    """A model built for fewer neighbours / segments (the `_compact` configs) reads them narrowed, as in training;
+    a model that wants more than the cache holds reads it as stored."""
+    import dataclasses
+
+    from cuae_cli.commands.model_flags import open_split
+
+    cache = sim_cache / "cache"
+    stored = open_split(cache, "train")
+    narrow = dataclasses.replace(stored.cfg, max_neighbours=4, neighbour_radius_m=30.0, max_segments=6)
+    batch = open_split(cache, "train", narrow).get_batch([0, 1])
+    assert batch.neigh_xy.shape[1] == 4 and batch.map_xy.shape[1] == 6
+    wide = dataclasses.replace(stored.cfg, max_neighbours=stored.cfg.max_neighbours + 1)
+    assert open_split(cache, "train", wide).get_batch([0]).neigh_xy.shape[1] == stored.cfg.max_neighbours
+
+
+@pytest.mark.integration
+def test_calibrate_refuses_bad_input_with_code_2(sim_cache, tmp_path, capsys):
+    from model.trajectory.bundle import make_random_bundle
+
+    cache = sim_cache / "cache"
+    raw = make_random_bundle(tmp_path / "raw", "tiny_cvae")
+    assert main(["calibrate", "--bundle", str(raw), "--cache", str(cache), "--split", "train"]) == 2
+    assert "uniform weights" in capsys.readouterr().err
+    assert main(["calibrate", "--bundle", str(raw), "--cache", str(cache), "--split", "train", "--samples", "0"]) == 2
+    assert "--samples" in capsys.readouterr().err
+    assert main(["calibrate", "--bundle", str(tmp_path), "--cache", str(cache), "--split", "train"]) == 2
+    assert "manifest.json missing" in capsys.readouterr().err

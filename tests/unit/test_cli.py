@@ -7,4 +7,5 @@ def test_no_command_prints_help_and_exits_2(capsys):
 
 
 def test_every_subcommand_is_listed():
-    assert {"data", "train", "fit-mixture", "evaluate", "viz", "serve", "predict", "demo"} <= set(SUBCOMMANDS)
+    expected = {"data", "train", "fit-mixture", "calibrate", "evaluate", "viz", "serve", "predict", "demo"}
+    assert expected <= set(SUBCOMMANDS)

@@ -39,3 +39,28 @@ def test_round_budget_reads_the_override_file(tmp_path):
     (tmp_path / "rounds.json").write_text(json.dumps({"gmm_cuae": 1}))
     assert job_rounds(tmp_path, "gmm_cuae") == 1
     assert job_rounds(tmp_path, "cuae_k6") == ROUNDS["cuae_k6"]
+
+
+def test_jobs_option_selects_rows_and_seeds_and_refuses_unknown_rows():
+    import pytest
+
+    from benchmarks.table1_compact import JOBS, parse_args, selected_jobs
+
+    assert selected_jobs(parse_args([])) == JOBS
+    assert selected_jobs(parse_args(["--max-jobs", "2"])) == JOBS[:2]
+    chosen = selected_jobs(parse_args(["--jobs", "cuae_clusters:0", "cvae_clusters:3"]))
+    assert chosen == (("cuae_clusters", 0), ("cvae_clusters", 3))
+    for bad in ("cxp_cuae_clusters:0", "cuae_k6", "cuae_k6:x"):
+        with pytest.raises(SystemExit, match="--jobs"):
+            selected_jobs(parse_args(["--jobs", bad]))
+
+
+def test_the_budget_lists_the_jobs_that_have_run_directories(tmp_path):
+    from benchmarks.table1_compact import job_dir
+    from benchmarks.table1_report import trained_jobs
+
+    for row, seed in (("cvae_clusters", 0), ("cuae_clusters", 0), ("cuae_k6", 4)):
+        job_dir(tmp_path, row, seed).mkdir()
+        (job_dir(tmp_path, row, seed) / "log.csv").write_text("epoch\n")
+    job_dir(tmp_path, "cuae_k6", 0).mkdir()  # claimed, never logged a round: not listed
+    assert trained_jobs(tmp_path) == [("cuae_clusters", 0), ("cvae_clusters", 0), ("cuae_k6", 4)]

@@ -28,3 +28,12 @@ def test_two_gloo_processes_train_identical_replicas(tmp_path):
     digests = [(tmp_path / f"rank{r}.txt").read_text() for r in (0, 1)]
     assert digests[0] == digests[1]  # gradients were all-reduced: both replicas hold the same weights
     assert (tmp_path / "bundle" / "manifest.json").is_file()  # written by rank 0
+
+
+def test_the_config_batch_is_the_global_batch_split_over_ranks():
+    from model.trajectory.ddp import DistInfo, rank_batch
+
+    assert rank_batch(128, DistInfo()) == 128  # one process: the config's batch
+    assert rank_batch(128, DistInfo(rank=1, world_size=2)) == 64
+    assert rank_batch(129, DistInfo(rank=0, world_size=4)) == 32
+    assert rank_batch(4, DistInfo(rank=0, world_size=4)) == 2  # BatchNorm needs two samples

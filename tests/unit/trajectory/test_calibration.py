@@ -1,0 +1,106 @@
+"""model.trajectory.calibration: the weight temperature is fitted by the winner's NLL, tempers only the weights, and
+travels in the bundle's config."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from model.trajectory.bundle import load_bundle, make_random_bundle
+from model.trajectory.calibration import calibrate_bundle, fit_temperature, temper, winner_nll
+from model.trajectory.synthetic import synthetic_batch
+from tests.unit.trajectory.conftest import SMALL
+
+
+def _categorical(n: int, m: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """True probabilities (n, m) and winners drawn from them (seeded)."""
+    rng = np.random.default_rng(seed)
+    p = np.exp(rng.normal(size=(n, m)))
+    p /= p.sum(1, keepdims=True)
+    return p, np.asarray([rng.choice(m, p=row) for row in p])
+
+
+def test_the_fit_recovers_the_temperature_of_over_and_under_confident_weights():
+    p, winner = _categorical(20_000, 6, seed=0)
+    assert fit_temperature(p, winner) == pytest.approx(1.0, abs=0.05)  # calibrated weights are left as they are
+    over = p**2 / (p**2).sum(1, keepdims=True)  # p^(1/0.5): tempering by T = 2 undoes it
+    assert fit_temperature(over, winner) == pytest.approx(2.0, rel=0.05)
+    under = np.sqrt(p) / np.sqrt(p).sum(1, keepdims=True)
+    assert fit_temperature(under, winner) == pytest.approx(0.5, rel=0.05)
+
+
+def test_the_fitted_temperature_minimises_the_winner_nll():
+    p, winner = _categorical(3000, 6, seed=1)
+    w = p**3 / (p**3).sum(1, keepdims=True)
+    t = fit_temperature(w, winner)
+    log_w = np.log(w)
+    best = winner_nll(log_w, winner, 1.0 / t)
+    for other in (0.8 * t, 0.95 * t, 1.05 * t, 1.25 * t, 1.0):
+        assert best <= winner_nll(log_w, winner, 1.0 / other) + 1e-9
+
+
+def test_temper_keeps_order_zeros_and_normalisation_and_refuses_bad_temperatures():
+    prob = torch.tensor([[0.5, 0.3, 0.2, 0.0], [0.25, 0.25, 0.25, 0.25]], dtype=torch.float64)
+    assert temper(prob, 1.0) is prob
+    for t in (0.3, 3.0):
+        out = temper(prob, t)
+        assert torch.allclose(out.sum(-1), torch.ones(2, dtype=torch.float64))
+        assert out[0, 3] == 0 and torch.equal(out[0].argsort(), prob[0].argsort())
+        assert torch.allclose(out[1], prob[1])  # uniform weights stay uniform
+    assert temper(prob, 3.0)[0, 0] < 0.5 < temper(prob, 0.3)[0, 0]  # T > 1 flattens, T < 1 sharpens
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="weight_temperature"):
+            temper(prob, bad)
+
+
+class _DS:
+    def __init__(self, n: int) -> None:
+        self.b = synthetic_batch(n, torch.Generator().manual_seed(3), SMALL)
+
+    def __len__(self) -> int:
+        return self.b.batch_size
+
+    def get_batch(self, idx):
+        return self.b.index(torch.as_tensor(np.asarray(idx)))
+
+
+def test_a_calibrated_bundle_keeps_its_modes_and_tempers_its_weights(tmp_path):
+    bundle = make_random_bundle(tmp_path / "b", "tiny")  # clusters: weighted modes
+    ds = _DS(24)
+    before = load_bundle(bundle).predict(ds.get_batch(np.arange(8)))
+    summary = calibrate_bundle(bundle, ds, n=24)
+    assert summary["samples"] == 24 and summary["temperature"] > 0
+    assert summary["winner_nll_after"] <= summary["winner_nll_before"] + 1e-12
+    predictor = load_bundle(bundle)
+    t = predictor.model.cfg.inference.weight_temperature
+    assert t == pytest.approx(summary["temperature"])
+    after = predictor.predict(ds.get_batch(np.arange(8)))
+    assert torch.equal(after.xy, before.xy) and torch.equal(after.cov, before.cov)
+    expected = temper(before.prob.double(), t).float()
+    assert torch.allclose(after.prob, expected, atol=1e-6)
+
+
+def test_a_raw_sample_bundle_has_nothing_to_calibrate(tmp_path):
+    bundle = make_random_bundle(tmp_path / "b", "tiny_cvae")
+    with pytest.raises(ValueError, match="uniform weights"):
+        calibrate_bundle(bundle, _DS(8), n=8)
+
+
+def test_evaluation_scores_tempered_weights_beside_the_predictor_weights(tmp_path):
+    from model.trajectory.evaluate import evaluate_predictor
+
+    predictor = load_bundle(make_random_bundle(tmp_path / "b", "tiny"))
+    ds = _DS(16)
+    plain = evaluate_predictor(predictor, ds, batch_size=8)
+    both = evaluate_predictor(predictor, ds, batch_size=8, weight_temperature=2.5)
+    assert both["overall"] == plain["overall"]  # the predictor's own weights are scored as before
+    t = both["tempered"]
+    assert t["temperature"] == 2.5 and sum(t["top_mode_bins"]["count"]) == 16
+    predictor.model.cfg = predictor.model.cfg.replace(
+        inference=predictor.model.cfg.inference.__class__(**{**vars(predictor.model.cfg.inference),
+                                                            "weight_temperature": 2.5}))
+    direct = evaluate_predictor(predictor, ds, batch_size=8)["overall"]  # the same weights, tempered in the model
+    for k in ("brier", "winner_prob", "nll_mix_3s", "ece_top", "ece"):
+        assert t[k] == pytest.approx(direct[k], rel=1e-5, abs=1e-6), k
+    assert direct["minADE"] == plain["overall"]["minADE"]
