@@ -101,7 +101,8 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     cfg = get_variant(f"{row}_compact")
     rounds = max(1, round(job_rounds(Path(args.runs), row) * args.rounds_scale))
     cfg = cfg.replace(train=dataclasses.replace(cfg.train, epochs=rounds,
-                                                round_samples=args.round_samples or cfg.train.round_samples))
+                                                round_samples=args.round_samples or cfg.train.round_samples,
+                                                plateau_patience=args.patience or cfg.train.plateau_patience))
     train_ds, sel_ds = open_data(args.cache, cfg.sample)
     out = job_dir(Path(args.runs), row, seed)
     done = out / "done.json"
@@ -172,6 +173,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--round-samples", type=int, default=20_000, help="training samples per round (0: config's)")
     p.add_argument("--selection-samples", type=int, default=SELECTION_SAMPLES)
     p.add_argument("--max-jobs", type=int, default=0, help="only the first N jobs of JOBS (0: all)")
+    p.add_argument("--patience", type=int, default=0,
+                   help="stop at this many stale rounds (< 1 %% better than the best before; 0: the config's 3)")
     p.add_argument("--jobs", nargs="*", default=[], help="train only these ROW:SEED jobs, in this order")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="a smoke budget (two short jobs, own runs dir)")

@@ -184,9 +184,10 @@ def load_train_state(path: Path, opt: torch.optim.Optimizer, sched: Any) -> dict
 
 
 def _without_schedule(cfg: ModelConfig) -> dict[str, Any]:
-    """The config minus the epoch count (a resumed run may train longer)."""
+    """The config minus the epoch count and the plateau patience (a resumed run may train longer, or stop later)."""
     d = cfg.to_dict()
     d["train"].pop("epochs")
+    d["train"].pop("plateau_patience")
     return d
 
 

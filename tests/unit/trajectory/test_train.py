@@ -74,6 +74,19 @@ def test_resume_refuses_another_config(tmp_path):
         train(get_variant("tiny_cvae"), ds, None, tmp_path, _opts(epochs=1, resume=True))
 
 
+def test_resume_may_change_the_stop_rule_patience_but_not_the_lr(tmp_path):
+    import dataclasses
+
+    ds = _DS(16, 3)
+    cfg = get_variant("tiny")
+    train(cfg, ds, None, tmp_path, _opts(epochs=1))
+    patient = cfg.replace(train=dataclasses.replace(cfg.train, plateau_patience=7))
+    assert len(train(patient, ds, None, tmp_path, _opts(epochs=2, resume=True)).history) == 2
+    other_lr = cfg.replace(train=dataclasses.replace(cfg.train, lr=cfg.train.lr / 2))
+    with pytest.raises(ValueError, match="different config"):
+        train(other_lr, ds, None, tmp_path, _opts(epochs=3, resume=True))
+
+
 def test_overrides_and_subsets_are_deterministic():
     cfg = effective_config(get_variant("tiny"), TrainOptions(epochs=7, max_samples=5, batch_size=3))
     assert (cfg.train.epochs, cfg.train.max_samples, cfg.train.batch_size) == (7, 5, 3)
