@@ -120,7 +120,8 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     summary = {"row": row, "seed": seed, "config": cfg.name, "rounds": len(hist), "round_budget": rounds,
                "train_s": spent,
                "train_samples_seen": len(hist) * cfg.train.round_samples, "samples_per_s": result.samples_per_s,
-               "stopped_by": stopped_by, "selection_minADE": [h["val_minADE"] for h in hist],
+               "stopped_by": stopped_by, "plateau_patience": cfg.train.plateau_patience,
+               "selection_minADE": [h["val_minADE"] for h in hist],
                "best_bundle": str(result.best_bundle)}
     (out / "spent.json").write_text(json.dumps({"train_s": spent}))
     if stopped_by != "time cap" or (args.job_cap_s and spent >= args.job_cap_s):

@@ -304,7 +304,8 @@ def stage_eval(args: argparse.Namespace) -> int:
                  "ci95": {k: interval(cols[k], draws_for(len(cols[k]))) for k in ("minADE", "minFDE", "miss")},
                  "epochs": job.get("rounds"), "round_samples": args.round_samples,
                  "train_samples_seen": job.get("train_samples_seen"), "train_s": job.get("train_s"),
-                 "stopped_by": job.get("stopped_by"), "selection_minADE": job.get("selection_minADE"),
+                 "stopped_by": job.get("stopped_by"), "plateau_patience": job.get("plateau_patience"),
+                 "selection_minADE": job.get("selection_minADE"),
                  "curve": save_curves(row, 0, Path(res["log"]), curves_dir)}
         extra = [s for s in seeds if f"{row}_s{s}" in stored]
         if len(extra) > 1:
@@ -379,8 +380,9 @@ def base_cols_of(runs: Path) -> np.ndarray:
 def budget(args: argparse.Namespace) -> dict[str, Any]:
     return {"backbone": "_compact (model/trajectory/config.py)", "round_samples": args.round_samples,
             "rounds": {row: job_rounds(Path(args.runs), row) for row in ROUNDS},
-            "schedule": "AdamW lr 2e-4 at batch 128, halved when the selection minADE improves by"
-            " < 1 %, stop at the 3rd time or at the round budget", "selection": "6 seeded training recordings",
+            "schedule": "AdamW lr 2e-4 at batch 128, halved after every round whose selection minADE is not 1 %"
+            " below the best before it, stopped at the P-th such round (P = plateau_patience per job: 3 unless"
+            " --patience) or at the round budget", "selection": "6 seeded training recordings",
             "cxp_fit": {"samples": args.cxp_samples, "em_iter": args.cxp_iter},
             "jobs": [f"{r} seed {s}" for r, s in trained_jobs(Path(args.runs))]}
 
@@ -408,7 +410,8 @@ def markdown(results: dict[str, Any]) -> str:
         f"Budget: {results['budget']['schedule']}; rounds of {results['budget']['round_samples']:,} training samples "
         f"(training split minus the {results['budget']['selection']} used for model selection); the best round "
         "on the selection recordings is scored. Per row: "
-        + "; ".join(f"{r['label']} {r['epochs']} rounds in {(r['train_s'] or 0) / 60:.0f} min ({r['stopped_by']})"
+        + "; ".join(f"{r['label']} {r['epochs']} rounds in {(r['train_s'] or 0) / 60:.0f} min ({r['stopped_by']}"
+                    f"{', P = ' + str(r['plateau_patience']) if r.get('plateau_patience') else ''})"
                     for r in results["rows"].values() if r.get("train_s")) + ".",
         "",
         "| Model | rounds | minADE [95 % CI] | minFDE [95 % CI] | MR | mixNLL 3s | winNLL 3s | top-mode ECE | Brier |",

@@ -184,10 +184,14 @@ def load_train_state(path: Path, opt: torch.optim.Optimizer, sched: Any) -> dict
 
 
 def _without_schedule(cfg: ModelConfig) -> dict[str, Any]:
-    """The config minus the epoch count and the plateau patience (a resumed run may train longer, or stop later)."""
+    """What a resumed run must share with its checkpoint: the config minus the epoch count and the plateau patience
+    (it may train longer, or stop later) and minus the inference-time settings (inference.*, the sampling rule at
+    inference: they change no trained parameter, only how the selection minADE and the bundle predict)."""
     d = cfg.to_dict()
     d["train"].pop("epochs")
     d["train"].pop("plateau_patience")
+    d.pop("inference")
+    d["sampling"].pop("infer_heuristic")
     return d
 
 

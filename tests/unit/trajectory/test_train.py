@@ -74,13 +74,15 @@ def test_resume_refuses_another_config(tmp_path):
         train(get_variant("tiny_cvae"), ds, None, tmp_path, _opts(epochs=1, resume=True))
 
 
-def test_resume_may_change_the_stop_rule_patience_but_not_the_lr(tmp_path):
+def test_resume_may_change_the_patience_and_inference_settings_but_not_the_lr(tmp_path):
     import dataclasses
 
     ds = _DS(16, 3)
     cfg = get_variant("tiny")
     train(cfg, ds, None, tmp_path, _opts(epochs=1))
-    patient = cfg.replace(train=dataclasses.replace(cfg.train, plateau_patience=7))
+    patient = cfg.replace(train=dataclasses.replace(cfg.train, plateau_patience=7),
+                          inference=dataclasses.replace(cfg.inference, weight_temperature=2.0),
+                          sampling=dataclasses.replace(cfg.sampling, infer_heuristic="top_variance_pairs"))
     assert len(train(patient, ds, None, tmp_path, _opts(epochs=2, resume=True)).history) == 2
     other_lr = cfg.replace(train=dataclasses.replace(cfg.train, lr=cfg.train.lr / 2))
     with pytest.raises(ValueError, match="different config"):
