@@ -20,19 +20,21 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from benchmarks.common import environment, write_result
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_RUNS = "/work/runs/gmm_loss"
-# name -> LossConfig changes; "paper" is the default config
+# name -> the three GMM loss switches (model/trajectory/config.py LossConfig); each variant changes the paper's
+PAPER = {"gmm_component_kl": "all", "gmm_weight_kl_detach": False, "gmm_onehot_kl": "weights_to_onehot"}
 VARIANTS: dict[str, dict[str, Any]] = {
-    "paper": {},
+    "paper": PAPER,
     "authors": {"gmm_component_kl": "winner", "gmm_weight_kl_detach": True, "gmm_onehot_kl": "onehot_to_weights"},
-    "winner_kl": {"gmm_component_kl": "winner"},
-    "detached_weights": {"gmm_weight_kl_detach": True},
-    "no_onehot": {"gmm_onehot_kl": "none"},
+    "winner_kl": {**PAPER, "gmm_component_kl": "winner"},
+    "detached_weights": {**PAPER, "gmm_weight_kl_detach": True},
+    "no_onehot": {**PAPER, "gmm_onehot_kl": "none"},
 }
 
 
@@ -62,12 +64,23 @@ def train_variant(name: str, args: argparse.Namespace, train_view, sel_view) -> 
     return summary
 
 
-def score(bundle: str, sel_view, n: int) -> dict[str, Any]:
+def score(bundle: str, sel_view, n: int) -> tuple[dict[str, Any], np.ndarray]:
+    """The overall selection metrics of a bundle and its per-sample minADE (the same seeded samples for all)."""
     from model.trajectory.bundle import load_bundle
     from model.trajectory.evaluate import evaluate_predictor
 
-    ev = evaluate_predictor(load_bundle(bundle), sel_view, max_samples=n, cxp_nll=False)
-    return {k: ev["overall"][k] for k in ("minADE", "minFDE", "miss", "nll_mix_3s", "ece_top", "brier")}
+    ev = evaluate_predictor(load_bundle(bundle), sel_view, max_samples=n, cxp_nll=False, keep_per_sample=True)
+    overall = {k: ev["overall"][k] for k in ("minADE", "minFDE", "miss", "nll_mix_3s", "ece_top", "brier")}
+    return overall, ev["per_sample"]["minADE"]
+
+
+def paired_ci(a: np.ndarray, b: np.ndarray, resamples: int = 1000) -> dict[str, Any]:
+    """Mean of a - b with its paired-bootstrap 95 % interval (benchmarks.table1_report's rule and verdict)."""
+    from benchmarks.table1_report import bootstrap_indices, interval, verdict
+
+    diff = a - b
+    ci = interval(diff, bootstrap_indices(len(diff), resamples))
+    return {"diff": float(diff.mean()), "ci95": ci, "verdict": verdict(ci)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,10 +106,16 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     train_view, sel_view = open_data(args.cache, get_variant("gmm_cuae_compact").sample)
     rows: dict[str, Any] = {}
+    per_sample: dict[str, np.ndarray] = {}
     for name in args.variants:
         summary = train_variant(name, args, train_view, sel_view)
-        rows[name] = {**summary, "selection": score(summary["best_bundle"], sel_view, args.selection_samples)}
-        print(f"[gmm_loss] {name}: selection minADE {rows[name]['selection']['minADE']:.3f}", flush=True)
+        overall, per_sample[name] = score(summary["best_bundle"], sel_view, args.selection_samples)
+        rows[name] = {**summary, "loss": VARIANTS[name], "selection": overall}
+        print(f"[gmm_loss] {name}: selection minADE {overall['minADE']:.3f}", flush=True)
+    if "paper" in per_sample:  # "variant beats the paper's loss": the interval of mean(variant) - mean(paper)
+        for name in rows:
+            if name != "paper":
+                rows[name]["minADE_vs_paper"] = paired_ci(per_sample[name], per_sample["paper"])
     best = min(rows, key=lambda k: rows[k]["selection"]["minADE"])
     result = {"config": "gmm_cuae_compact", "rounds": args.rounds, "round_samples": args.round_samples,
               "selection_samples": args.selection_samples, "scored_on": "selection recordings (held out of training)",

@@ -179,7 +179,13 @@ _SIGMA65 = SamplingConfig(method="sigma", num_samples=65, train_heuristic="all",
 _RANDOM65 = SamplingConfig(method="random", num_samples=65)
 _GMM_TRAIN = TrainConfig(epochs=40, milestones=(20, 25, 30, 35))
 _GMM_LATENT = LatentConfig(kind="gmm", dim=64, components=6)
-_GMM_LOSS = LossConfig(rec="gmm", beta=1.0, rec_weight=0.1)
+# The GMM rows train with the authors' GMM loss (winner-only component KL, detached posterior weights in the weight
+# KL, KL(onehot || w) / C), not the paper's (all components, undetached, KL(w || onehot): LossConfig's defaults):
+# chosen on the selection recordings (python -m benchmarks.gmm_loss, gmm_cuae_compact, 2 rounds of 8,000 samples):
+# minADE 0.765 against the paper's 0.822, paired difference -0.057 m [-0.071, -0.043]; the winner-only KL alone
+# -0.054 [-0.066, -0.043]; detaching alone +0.019 [+0.004, +0.032] (worse)
+_GMM_LOSS = LossConfig(rec="gmm", beta=1.0, rec_weight=0.1, gmm_component_kl="winner", gmm_weight_kl_detach=True,
+                       gmm_onehot_kl="onehot_to_weights")
 
 
 def _variants() -> dict[str, ModelConfig]:

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import torch
 
-from model.trajectory.config import get_variant
+from model.trajectory.config import LossConfig, get_variant
 from model.trajectory.cvae import TrainOutputs
 from model.trajectory.heads import LatentDist
 from model.trajectory.losses import cluster_moments, component_moments, compute_loss, trajectory_nll
@@ -80,7 +80,11 @@ def test_gmm_loss_terms_by_hand():
     xy = torch.zeros(1, C, K, T, 2)
     xy[0, 1] += 5.0  # component 1 is 5 m off in x and y; component 0 is exact with zero spread
     gt, mask = torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool)
-    cfg = get_variant("gmm_cuae")
+    base = get_variant("gmm_cuae")
+    paper = LossConfig()  # the paper's GMM loss (the GMM rows train with the authors': see the variants test)
+    cfg = base.replace(loss=base.loss.__class__(**{**vars(base.loss), "gmm_component_kl": paper.gmm_component_kl,
+                                                   "gmm_weight_kl_detach": paper.gmm_weight_kl_detach,
+                                                   "gmm_onehot_kl": paper.gmm_onehot_kl}))
     out = _outputs(xy, C=C)
     _, logs = compute_loss(cfg, out, gt, mask)
     var = cfg.loss.gmm_min_var_m2  # the winner (component 0) has covariance var * I and zero error
@@ -207,7 +211,12 @@ def test_gmm_weight_kl_detach_stops_the_posterior_weight_gradient():
     from model.trajectory.losses import gmm_losses
 
     base = get_variant("gmm_cuae")
-    assert base.loss.gmm_weight_kl_detach is False and base.loss.gmm_onehot_kl == "weights_to_onehot"
+    # the GMM rows use the authors' loss, chosen by benchmarks.gmm_loss; LossConfig's defaults stay the paper's
+    assert (base.loss.gmm_component_kl, base.loss.gmm_weight_kl_detach, base.loss.gmm_onehot_kl) == (
+        "winner", True, "onehot_to_weights")
+    paper = LossConfig()
+    assert (paper.gmm_component_kl, paper.gmm_weight_kl_detach, paper.gmm_onehot_kl) == (
+        "all", False, "weights_to_onehot")
     for detach in (False, True):
         cfg = base.replace(loss=replace(base.loss, gmm_weight_kl_detach=detach, gmm_component_kl="winner"))
         lw_q = torch.log(torch.tensor([[0.5, 0.5]])).requires_grad_(True)
