@@ -61,6 +61,19 @@ def _cancelled(context: grpc.aio.ServicerContext) -> Callable[[], bool]:
     return lambda: context.cancelled()
 
 
+async def _abort(context: grpc.aio.ServicerContext, status: grpc.StatusCode, details: str) -> None:
+    """context.abort, or a quiet end when the call is already over: a deadline that passed while the request was
+    handled (gRPC has sent DEADLINE_EXCEEDED itself) or a client that left makes the abort's send fail inside grpc
+    (an ExecuteBatchError), which grpc would log as an unexpected servicer error."""
+    try:
+        await context.abort(status, details)
+    except grpc.aio.AbortError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - grpc's internal error types are private (grpc._cython)
+        log.debug("%s not sent, the call is already over: %s (%s)", status.name, details, type(exc).__name__)
+        raise asyncio.CancelledError() from None
+
+
 async def _handle(method: str, context: grpc.aio.ServicerContext, call: Callable[[float], Awaitable[Any]]) -> Any:
     """Run one RPC body with error mapping and metrics."""
     received = time.monotonic()
@@ -71,7 +84,7 @@ async def _handle(method: str, context: grpc.aio.ServicerContext, call: Callable
     except ServiceError as exc:
         status = grpc_code(exc)
         code = status.name
-        await context.abort(status, str(exc))
+        await _abort(context, status, str(exc))
     except asyncio.CancelledError:
         code = "CANCELLED"
         raise
@@ -80,7 +93,7 @@ async def _handle(method: str, context: grpc.aio.ServicerContext, call: Callable
             raise
         log.exception("%s failed", method)
         code = "INTERNAL"
-        await context.abort(grpc.StatusCode.INTERNAL, f"internal error: {type(exc).__name__}")
+        await _abort(context, grpc.StatusCode.INTERNAL, f"internal error: {type(exc).__name__}")
     finally:
         metrics.INFLIGHT.labels("grpc").dec()
         metrics.REQUESTS_TOTAL.labels("grpc", method, code).inc()
