@@ -52,6 +52,19 @@ def _batches(cache: str, sample_cfg, n: int, batch_size: int, seed: int) -> tupl
     return [synthetic_batch(batch_size, g, sample_cfg, neighbours=12, segments=48) for _ in range(n)], "synthetic"
 
 
+def optimizer_step(model, core, opt, batch, gen) -> None:
+    """One training step: forward on the posterior path (`model`: the core or its DDP wrapper), loss, backward,
+    clipping of the core's gradients, optimizer step."""
+    from model.trajectory.losses import compute_loss
+
+    out = model(batch, gen)
+    loss, _ = compute_loss(core.cfg, out, batch.fut_xy, batch.fut_mask)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(core.parameters(), core.cfg.train.grad_clip)
+    opt.step()
+
+
 class Setup:
     """One model + optimizer + batches, stepped and timed."""
 
@@ -70,16 +83,8 @@ class Setup:
         self.cpu: list[float] = []
 
     def step(self, i: int, record: bool) -> None:
-        from model.trajectory.losses import compute_loss
-
-        batch = self.batches[i]
         w0, c0 = time.perf_counter(), time.process_time()
-        out = self.model(batch, self.gen)
-        loss, _ = compute_loss(self.model.cfg, out, batch.fut_xy, batch.fut_mask)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.model.cfg.train.grad_clip)
-        self.opt.step()
+        optimizer_step(self.model, self.model, self.opt, self.batches[i], self.gen)
         if record:
             self.wall.append(time.perf_counter() - w0)
             self.cpu.append(time.process_time() - c0)
@@ -98,7 +103,6 @@ def _ddp_worker(rank: int, world: int, port: int, name: str, steps: int, cache: 
     from model.trajectory.bundle import init_model
     from model.trajectory.config import get_variant
     from model.trajectory.cvae import set_fast_path
-    from model.trajectory.losses import compute_loss
 
     torch.set_num_threads(1)
     dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
@@ -114,12 +118,7 @@ def _ddp_worker(rank: int, world: int, port: int, name: str, steps: int, cache: 
         for batch in batches:
             dist.barrier()
             w0 = time.perf_counter()
-            out = model(batch, gen)
-            loss, _ = compute_loss(cfg, out, batch.fut_xy, batch.fut_mask)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(core.parameters(), cfg.train.grad_clip)
-            opt.step()
+            optimizer_step(model, core, opt, batch, gen)
             dist.barrier()
             walls.append(time.perf_counter() - w0)
         if rank == 0:

@@ -97,15 +97,15 @@ def open_split(cache: Path, split: str, sample: Any = None) -> Any:
     from model.data.cache import open_split as _open
 
     try:
-        if sample is not None:
-            try:
-                return _open(cache, split, sample=sample)
-            except ValueError as exc:
-                if "sample config" not in str(exc):
-                    raise
-        return _open(cache, split)
+        ds = _open(cache, split)
     except ValueError as exc:
         raise UsageError(f"--cache {cache}: {exc}") from None
+    if sample is not None:
+        try:
+            ds.narrow(sample)
+        except ValueError:  # the cache holds less than the model's config (or another layout): read as stored
+            pass
+    return ds
 
 
 def set_threads(threads: int | None) -> None:

@@ -331,9 +331,10 @@ class TrajectoryDataset:
         self.cache_dir = Path(cache_dir)
         self.manifest = _read_manifest(self.cache_dir)
         self.cfg = SampleConfig(**self.manifest["sample_config"])  # how the stored samples were cut
+        # what get_batch returns: the stored layout narrowed to this config (None: as stored)
+        self.sample: SampleConfig | None = None
         if sample is not None:
-            check_restrictable(self.cfg, sample)
-        self.sample = sample  # what get_batch returns: the stored layout narrowed to this config (None: as stored)
+            self.narrow(sample)
         specs = field_specs(self.cfg)
         for name, (shape, dt) in self.manifest["fields"].items():
             if name not in specs or tuple(specs[name][0]) != tuple(shape) or np.dtype(specs[name][1]).name != dt:
@@ -357,6 +358,12 @@ class TrajectoryDataset:
         self.shard_of = np.repeat(np.arange(len(self.shards)), counts)  # (n,)
         self.scenarios = np.repeat(np.asarray([s.entry["scenario"] for s in self.shards], dtype=object), counts)
         self.files = np.repeat(np.asarray([s.entry["file"] for s in self.shards], dtype=object), counts)
+
+    def narrow(self, sample: SampleConfig) -> None:
+        """Narrow every later batch to `sample` (its nearest neighbours / segments within its radii); ValueError
+        naming the field when the stored samples cannot be narrowed to it."""
+        check_restrictable(self.cfg, sample)
+        self.sample = sample
 
     def __len__(self) -> int:
         return int(self.starts[-1])

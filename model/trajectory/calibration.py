@@ -59,17 +59,23 @@ def winner_nll(log_prob: np.ndarray, winner: np.ndarray, beta: float) -> float:
     return float(np.mean(lse - scaled[np.arange(len(winner)), winner]))
 
 
-def fit_temperature(prob: np.ndarray, winner: np.ndarray, iters: int = 80) -> float:
-    """The T minimising the winner's mean categorical NLL under prob^(1/T) (golden-section search on 1/T, whose
-    objective is convex); prob (N, M) rows of weights, winner (N,) indices. Deterministic."""
+def winner_log_prob(prob: np.ndarray, winner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(log w (N', M), winner (N',)) of the samples whose winner has a non-zero weight (a zero-weight winner has an
+    infinite NLL at any T); prob (N, M) rows of weights, winner (N,) indices."""
     prob = np.asarray(prob, dtype=np.float64)
     winner = np.asarray(winner, dtype=np.int64)
     if prob.ndim != 2 or winner.shape != (prob.shape[0],) or prob.shape[0] == 0:
         raise ValueError(f"fit_temperature: need prob (N, M) and winner (N,), N > 0; got {prob.shape}, {winner.shape}")
     with np.errstate(divide="ignore"):
         log_prob = np.log(prob / prob.sum(1, keepdims=True))
-    keep = np.isfinite(log_prob[np.arange(len(winner)), winner])  # a zero-weight winner has infinite NLL at any T
-    log_prob, winner = log_prob[keep], winner[keep]
+    keep = np.isfinite(log_prob[np.arange(len(winner)), winner])
+    return log_prob[keep], winner[keep]
+
+
+def fit_temperature(prob: np.ndarray, winner: np.ndarray, iters: int = 80) -> float:
+    """The T minimising the winner's mean categorical NLL under prob^(1/T) (golden-section search on log(1/T); the
+    objective is convex in 1/T); prob (N, M) rows of weights, winner (N,) indices. Deterministic."""
+    log_prob, winner = winner_log_prob(prob, winner)
     if len(winner) == 0:
         return 1.0
     lo, hi = (math.log(b) for b in BETA_RANGE)
@@ -116,12 +122,10 @@ def fit_predictor_temperature(predictor: Any, ds: _Dataset, n: int) -> dict[str,
     finally:
         predictor.model.cfg = cfg
     temperature = fit_temperature(prob, winner)
-    with np.errstate(divide="ignore"):
-        log_prob = np.log(prob / prob.sum(1, keepdims=True))
-    ok = np.isfinite(log_prob[np.arange(len(winner)), winner])
+    log_prob, scored = winner_log_prob(prob, winner)
     return {"temperature": temperature, "samples": int(len(winner)),
-            "winner_nll_before": winner_nll(log_prob[ok], winner[ok], 1.0),
-            "winner_nll_after": winner_nll(log_prob[ok], winner[ok], 1.0 / temperature)}
+            "winner_nll_before": winner_nll(log_prob, scored, 1.0),
+            "winner_nll_after": winner_nll(log_prob, scored, 1.0 / temperature)}
 
 
 def calibrate_predictor(predictor: Any, ds: _Dataset, n: int) -> dict[str, Any]:

@@ -183,7 +183,7 @@ def load_train_state(path: Path, opt: torch.optim.Optimizer, sched: Any) -> dict
 # ------------------------------------------------------------------------------------------------------- the loop
 
 
-def _without_schedule(cfg: ModelConfig) -> dict[str, Any]:
+def _resume_identity(cfg: ModelConfig) -> dict[str, Any]:
     """What a resumed run must share with its checkpoint: the config minus the epoch count and the plateau patience
     (it may train longer, or stop later) and minus the inference-time settings (inference.*, the sampling rule at
     inference: they change no trained parameter, only how the selection minADE and the bundle predict)."""
@@ -342,7 +342,7 @@ def train(
     start_epoch, best, history = 0, math.inf, []
     if opts.resume and (last_dir / f"{TRAIN_STATE}.json").is_file():
         core, _, _, _ = load_model(last_dir, require_mixture=False)
-        if _without_schedule(core.cfg) != _without_schedule(cfg):
+        if _resume_identity(core.cfg) != _resume_identity(cfg):
             raise ValueError(f"--resume: {last_dir} was trained with a different config; use a new --out")
     core.to(device)
     model = ddp.wrap(core, dist, device)

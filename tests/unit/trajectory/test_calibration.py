@@ -3,6 +3,8 @@ travels in the bundle's config."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -97,9 +99,8 @@ def test_evaluation_scores_tempered_weights_beside_the_predictor_weights(tmp_pat
     assert both["overall"] == plain["overall"]  # the predictor's own weights are scored as before
     t = both["tempered"]
     assert t["temperature"] == 2.5 and sum(t["top_mode_bins"]["count"]) == 16
-    predictor.model.cfg = predictor.model.cfg.replace(
-        inference=predictor.model.cfg.inference.__class__(**{**vars(predictor.model.cfg.inference),
-                                                            "weight_temperature": 2.5}))
+    cfg = predictor.model.cfg
+    predictor.model.cfg = cfg.replace(inference=dataclasses.replace(cfg.inference, weight_temperature=2.5))
     direct = evaluate_predictor(predictor, ds, batch_size=8)["overall"]  # the same weights, tempered in the model
     for k in ("brier", "winner_prob", "nll_mix_3s", "ece_top", "ece"):
         assert t[k] == pytest.approx(direct[k], rel=1e-5, abs=1e-6), k

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -82,9 +83,9 @@ def test_gmm_loss_terms_by_hand():
     gt, mask = torch.zeros(1, T, 2), torch.ones(1, T, dtype=torch.bool)
     base = get_variant("gmm_cuae")
     paper = LossConfig()  # the paper's GMM loss (the GMM rows train with the authors': see the variants test)
-    cfg = base.replace(loss=base.loss.__class__(**{**vars(base.loss), "gmm_component_kl": paper.gmm_component_kl,
-                                                   "gmm_weight_kl_detach": paper.gmm_weight_kl_detach,
-                                                   "gmm_onehot_kl": paper.gmm_onehot_kl}))
+    cfg = base.replace(loss=dataclasses.replace(base.loss, gmm_component_kl=paper.gmm_component_kl,
+                                                gmm_weight_kl_detach=paper.gmm_weight_kl_detach,
+                                                gmm_onehot_kl=paper.gmm_onehot_kl))
     out = _outputs(xy, C=C)
     _, logs = compute_loss(cfg, out, gt, mask)
     var = cfg.loss.gmm_min_var_m2  # the winner (component 0) has covariance var * I and zero error
