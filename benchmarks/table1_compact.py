@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -102,7 +103,9 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     rounds = max(1, round(job_rounds(Path(args.runs), row) * args.rounds_scale))
     cfg = cfg.replace(train=dataclasses.replace(cfg.train, epochs=rounds,
                                                 round_samples=args.round_samples or cfg.train.round_samples,
-                                                plateau_patience=args.patience or cfg.train.plateau_patience))
+                                                plateau_patience=args.patience or cfg.train.plateau_patience,
+                                                **schedule_overrides(args)))
+    source = warm_source(args, row, seed)
     train_ds, sel_ds = open_data(args.cache, cfg.sample)
     out = job_dir(Path(args.runs), row, seed)
     done = out / "done.json"
@@ -112,7 +115,8 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     t0 = time.perf_counter()
     result = train(cfg, train_ds, sel_ds, out, TrainOptions(
         device="cpu", seed=seed, resume=True, val_samples=args.selection_samples, progress=False,
-        time_budget_s=max(args.job_cap_s - spent, 1.0) if args.job_cap_s else None))
+        time_budget_s=max(args.job_cap_s - spent, 1.0) if args.job_cap_s else None,
+        init_from=str(source) if source else None))
     spent += time.perf_counter() - t0
     hist = result.history
     stopped_by = "plateau rule" if hist and hist[-1].get("stop") else (
@@ -122,11 +126,43 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
                "train_samples_seen": len(hist) * cfg.train.round_samples, "samples_per_s": result.samples_per_s,
                "stopped_by": stopped_by, "plateau_patience": cfg.train.plateau_patience,
                "selection_minADE": [h["val_minADE"] for h in hist],
-               "best_bundle": str(result.best_bundle)}
+               "best_bundle": str(result.best_bundle), "schedule": cfg.train.schedule}
+    if source:
+        summary["warm_start"] = warm_start_info(source)
     (out / "spent.json").write_text(json.dumps({"train_s": spent}))
     if stopped_by != "time cap" or (args.job_cap_s and spent >= args.job_cap_s):
         done.write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def schedule_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """--schedule / --lr / --lr-min, where given: the TrainConfig fields they replace."""
+    out: dict[str, Any] = {}
+    if args.schedule:
+        out["schedule"] = args.schedule
+    if args.lr:
+        out["lr"] = args.lr
+    if args.lr_min is not None:
+        out["lr_min"] = args.lr_min
+    return out
+
+
+def warm_source(args: argparse.Namespace, row: str, seed: int) -> Path | None:
+    """The checkpoint a job starts from under --warm-start RUNS: the same job's selected (best) round there."""
+    if not args.warm_start:
+        return None
+    src = job_dir(Path(args.warm_start), row, seed) / "checkpoints" / "best"
+    if not (src / "manifest.json").exists():
+        raise SystemExit(f"--warm-start {args.warm_start}: {src} has no checkpoint to start {row} seed {seed} from")
+    return src
+
+
+def warm_start_info(source: Path) -> dict[str, Any]:
+    """Where a warm-started job began: the source job's rounds, samples seen and training time (its done.json)."""
+    done = source.parent.parent / "done.json"
+    info = json.loads(done.read_text()) if done.exists() else {}
+    return {"from": str(source), "rounds": info.get("rounds"), "train_samples_seen": info.get("train_samples_seen"),
+            "train_s": info.get("train_s"), "selection_minADE_best": min(info.get("selection_minADE") or [math.nan])}
 
 
 def selected_jobs(args: argparse.Namespace) -> tuple[tuple[str, int], ...]:
@@ -142,8 +178,23 @@ def selected_jobs(args: argparse.Namespace) -> tuple[tuple[str, int], ...]:
     return JOBS[: args.max_jobs] if args.max_jobs else JOBS
 
 
+def schedule_record(args: argparse.Namespace) -> dict[str, Any]:
+    """What --schedule / --lr / --lr-min / --warm-start changed, for RUNS/schedule.json (read by the report)."""
+    rec: dict[str, Any] = dict(schedule_overrides(args))
+    if args.warm_start:
+        rec["warm_start"] = str(args.warm_start)
+    return rec
+
+
 def stage_train(args: argparse.Namespace) -> list[dict[str, Any]]:
     runs = Path(args.runs)
+    record = schedule_record(args)
+    if record:
+        runs.mkdir(parents=True, exist_ok=True)
+        stored = runs / "schedule.json"
+        if stored.exists() and json.loads(stored.read_text()) != record:
+            raise SystemExit(f"{stored}: these runs were trained with {stored.read_text().strip()}, not {record}")
+        stored.write_text(json.dumps(record, sort_keys=True))
     summaries = []
     jobs = selected_jobs(args)
     for row, seed in jobs:
@@ -177,6 +228,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--patience", type=int, default=0,
                    help="stop at this many stale rounds (< 1 %% better than the best before; 0: the config's 3)")
     p.add_argument("--jobs", nargs="*", default=[], help="train only these ROW:SEED jobs, in this order")
+    p.add_argument("--schedule", choices=("plateau", "cosine"), default="",
+                   help="replace the config's lr schedule (cosine: lr -> --lr-min over the round budget)")
+    p.add_argument("--lr", type=float, default=0.0, help="replace the config's (peak) lr (0: the config's)")
+    p.add_argument("--lr-min", type=float, default=None, help="the cosine schedule's last lr (default 0)")
+    p.add_argument("--warm-start", default="",
+                   help="a runs dir of an earlier table: each job starts from that job's best checkpoint")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="a smoke budget (two short jobs, own runs dir)")
     return p.parse_args(argv)

@@ -380,11 +380,26 @@ def base_cols_of(runs: Path) -> np.ndarray:
 def budget(args: argparse.Namespace) -> dict[str, Any]:
     return {"backbone": "_compact (model/trajectory/config.py)", "round_samples": args.round_samples,
             "rounds": {row: job_rounds(Path(args.runs), row) for row in ROUNDS},
-            "schedule": "AdamW lr 2e-4 at batch 128, halved after every round whose selection minADE is not 1 %"
-            " below the best before it, stopped at the P-th such round (P = plateau_patience per job: 3 unless"
-            " --patience) or at the round budget", "selection": "6 seeded training recordings",
+            "schedule": schedule_text(Path(args.runs)), "selection": "6 seeded training recordings",
             "cxp_fit": {"samples": args.cxp_samples, "em_iter": args.cxp_iter},
             "jobs": [f"{r} seed {s}" for r, s in trained_jobs(Path(args.runs))]}
+
+
+def schedule_text(runs: Path) -> str:
+    """The training schedule of the jobs under `runs`: the compact configs' plateau rule, or what
+    table1_compact's --schedule / --lr / --warm-start recorded in RUNS/schedule.json."""
+    rec = json.loads((runs / "schedule.json").read_text()) if (runs / "schedule.json").exists() else {}
+    if rec.get("schedule", "plateau") == "plateau":
+        text = (f"AdamW lr {rec.get('lr', 2e-4):g} at batch 128, halved after every round whose selection minADE is "
+                "not 1 % below the best before it, stopped at the P-th such round (P = plateau_patience per job: 3 "
+                "unless --patience) or at the round budget")
+    else:
+        text = (f"AdamW at batch 128, lr {rec.get('lr', 2e-4):g} down to {rec.get('lr_min', 0.0):g} by a cosine over "
+                "the round budget (one step per round; no stop rule)")
+    if rec.get("warm_start"):
+        text += (f", each job a warm restart (fresh optimizer) from the best round of the same job under "
+                 f"{Path(rec['warm_start']).name} (its rounds are not counted here)")
+    return text
 
 
 def trained_jobs(runs: Path) -> list[tuple[str, int]]:

@@ -102,10 +102,12 @@ class TrainConfig:
     max_samples: int = 0  # 0 = whole training split
     # "milestones" (the paper: MultiStepLR at the 1-based epochs above) | "plateau" (halve the lr when the
     # validation minADE improves by less than plateau_min_rel on the best; stop at the plateau_patience-th time)
+    # | "cosine" (from lr down to lr_min over the `epochs` epochs, one step per epoch: no stop rule)
     schedule: str = "milestones"
     plateau_min_rel: float = 0.01
     plateau_patience: int = 3
     round_samples: int = 0  # > 0: an "epoch" is a round of this many samples drawn without repeats from the split
+    lr_min: float = 0.0  # the cosine schedule's last lr
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,9 @@ class TrainOptions:
     val_samples: int = 512  # fixed validation subset scored every epoch
     progress: bool = True
     time_budget_s: float | None = None  # stop after the epoch that crosses this wall time (for benchmarks)
+    # a warm start: a bundle or checkpoint of the same architecture whose weights start the run (the optimizer and
+    # the schedule start afresh); ignored when resuming this run's own checkpoint
+    init_from: str | None = None
     data_manifest: dict[str, Any] = field(default_factory=dict)
 
 
@@ -136,6 +139,8 @@ def make_optimizer(model: torch.nn.Module, cfg: ModelConfig) -> tuple[torch.opti
     # fused: one kernel per parameter instead of a dozen small ops (the same update rule)
     opt = torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay,
                             fused=next(model.parameters()).device.type in ("cpu", "cuda"))
+    if t.schedule == "cosine":  # one step per epoch: epoch e (0-based) trains at lr_min + (lr - lr_min)(1 + cos(pi e / E)) / 2
+        return opt, torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(t.epochs, 1), eta_min=t.lr_min)
     # MultiStepLR steps once per epoch; our milestones are 1-based epochs (halve *at* epoch 10 -> after 9 steps)
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[m - 1 for m in t.milestones], gamma=t.gamma)
     return opt, sched
@@ -188,11 +193,31 @@ def _resume_identity(cfg: ModelConfig) -> dict[str, Any]:
     (it may train longer, or stop later) and minus the inference-time settings (inference.*, the sampling rule at
     inference: they change no trained parameter, only how the selection minADE and the bundle predict)."""
     d = cfg.to_dict()
-    d["train"].pop("epochs")
+    if cfg.train.schedule != "cosine":  # the cosine schedule's length is its shape: it may not change
+        d["train"].pop("epochs")
     d["train"].pop("plateau_patience")
     d.pop("inference")
     d["sampling"].pop("infer_heuristic")
     return d
+
+
+def _architecture(cfg: ModelConfig) -> dict[str, Any]:
+    """What a warm start must share with its source: everything but the name, the schedule and inference."""
+    d = _resume_identity(cfg)
+    d.pop("train")
+    d.pop("name")
+    return d
+
+
+def warm_start(cfg: ModelConfig, source: str | Path) -> TrajectoryCVAE:
+    """A model of `cfg` holding the trained weights of the bundle or checkpoint at `source`."""
+    src, _, _, _ = load_model(source, require_mixture=False)
+    if _architecture(src.cfg) != _architecture(cfg):
+        raise ValueError(f"--init-from {source}: trained with another architecture, loss or sample layout than "
+                         f"{cfg.name}")
+    core = init_model(cfg, 0)
+    core.load_state_dict(src.state_dict())
+    return core
 
 
 def _progress(total: int, desc: str, enabled: bool):
@@ -344,6 +369,8 @@ def train(
         core, _, _, _ = load_model(last_dir, require_mixture=False)
         if _resume_identity(core.cfg) != _resume_identity(cfg):
             raise ValueError(f"--resume: {last_dir} was trained with a different config; use a new --out")
+    elif opts.init_from:
+        core = warm_start(cfg, opts.init_from)
     core.to(device)
     model = ddp.wrap(core, dist, device)
     opt, sched = make_optimizer(core, cfg)

@@ -1,4 +1,5 @@
 import csv
+import dataclasses
 import math
 
 import numpy as np
@@ -8,7 +9,14 @@ import torch
 from model.trajectory.bundle import load_bundle
 from model.trajectory.config import get_variant
 from model.trajectory.synthetic import synthetic_batch
-from model.trajectory.train import TrainOptions, effective_config, make_optimizer, train, training_indices
+from model.trajectory.train import (
+    TrainOptions,
+    effective_config,
+    make_optimizer,
+    train,
+    training_indices,
+    warm_start,
+)
 
 from .conftest import SMALL
 
@@ -101,3 +109,41 @@ def test_overrides_and_subsets_are_deterministic():
 def test_other_losses_train(tmp_path, name):
     res = train(get_variant(name), _DS(32, 4), None, tmp_path, _opts(epochs=1))
     assert math.isfinite(res.history[-1]["loss"])
+
+
+def test_cosine_schedule_runs_from_lr_to_lr_min_over_the_epochs():
+    cfg = get_variant("tiny")
+    cfg = cfg.replace(train=dataclasses.replace(cfg.train, schedule="cosine", epochs=4, lr=1e-3, lr_min=1e-5))
+    opt, sched = make_optimizer(torch.nn.Linear(2, 2), cfg)
+    rates = []
+    for _ in range(5):
+        rates.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert rates[0] == pytest.approx(1e-3) and rates[4] == pytest.approx(1e-5)
+    assert rates[2] == pytest.approx((1e-3 + 1e-5) / 2) and rates[1] > rates[2] > rates[3]
+
+
+def test_a_cosine_run_may_not_resume_with_another_length(tmp_path):
+    cfg = get_variant("tiny")
+    cfg = cfg.replace(train=dataclasses.replace(cfg.train, schedule="cosine", epochs=2))
+    ds = _DS(32, 5)
+    train(cfg, ds, None, tmp_path, _opts())
+    longer = cfg.replace(train=dataclasses.replace(cfg.train, epochs=3))
+    with pytest.raises(ValueError, match="different config"):
+        train(longer, ds, None, tmp_path, _opts(resume=True))
+
+
+def test_warm_start_takes_the_weights_and_refuses_another_architecture(tmp_path):
+    cfg = get_variant("tiny")
+    ds = _DS(32, 6)
+    first = train(cfg, ds, None, tmp_path / "a", _opts(epochs=1))
+    warm = cfg.replace(train=dataclasses.replace(cfg.train, schedule="cosine", epochs=1, lr=1e-4))
+    model = warm_start(warm, first.bundle)
+    ref = load_bundle(first.bundle).model
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), ref.state_dict().values()))
+    res = train(warm, ds, None, tmp_path / "b", _opts(init_from=str(first.bundle)))
+    assert len(res.history) == 1 and res.history[0]["lr"] == pytest.approx(0.0)  # stepped to lr_min after epoch 1
+    other = get_variant("tiny_cvae")
+    with pytest.raises(ValueError, match="another architecture"):
+        warm_start(other, first.bundle)
