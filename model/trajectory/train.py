@@ -139,7 +139,7 @@ def make_optimizer(model: torch.nn.Module, cfg: ModelConfig) -> tuple[torch.opti
     # fused: one kernel per parameter instead of a dozen small ops (the same update rule)
     opt = torch.optim.AdamW(model.parameters(), lr=t.lr, weight_decay=t.weight_decay,
                             fused=next(model.parameters()).device.type in ("cpu", "cuda"))
-    if t.schedule == "cosine":  # one step per epoch: epoch e (0-based) trains at lr_min + (lr - lr_min)(1 + cos(pi e / E)) / 2
+    if t.schedule == "cosine":  # one step per epoch: epoch e (0-based) at lr_min + (lr - lr_min)(1 + cos(pi e/E)) / 2
         return opt, torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(t.epochs, 1), eta_min=t.lr_min)
     # MultiStepLR steps once per epoch; our milestones are 1-based epochs (halve *at* epoch 10 -> after 9 steps)
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[m - 1 for m in t.milestones], gamma=t.gamma)

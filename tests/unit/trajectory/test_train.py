@@ -141,7 +141,7 @@ def test_warm_start_takes_the_weights_and_refuses_another_architecture(tmp_path)
     warm = cfg.replace(train=dataclasses.replace(cfg.train, schedule="cosine", epochs=1, lr=1e-4))
     model = warm_start(warm, first.bundle)
     ref = load_bundle(first.bundle).model
-    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), ref.state_dict().values()))
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), ref.state_dict().values(), strict=True))
     res = train(warm, ds, None, tmp_path / "b", _opts(init_from=str(first.bundle)))
     assert len(res.history) == 1 and res.history[0]["lr"] == pytest.approx(0.0)  # stepped to lr_min after epoch 1
     other = get_variant("tiny_cvae")
