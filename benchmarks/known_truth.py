@@ -1,19 +1,21 @@
 """A benchmark with a known answer: every Table I row on simulated junctions whose true route probabilities are known.
 
-    python -m benchmarks.known_truth [--root /work/runs/known_truth] [--budget-min 25] [--quick] [--report-only]
+    python -m benchmarks.known_truth [--root /work/runs/known_truth] [--budget-min 25] [--workers 2] [--quick]
 
 Data (model.data.simulate, licence-free): `--minutes` of intersection, roundabout and merge traffic per scenario in
 60 s recordings; every approach has stated route probabilities (simulate.ROUTE_PROBS) and the last recording of each
 scenario is the test set, forked at every t0 (frame_id % 20 == 0) into the true alternatives, one rollout per route
 still open. The cache (stride 5) holds them for its test samples; training uses the other recordings.
 
-Every row of Table I (benchmarks.paper_figures.PAPER_TABLE1) is trained under the same budget: with `--backbone
-compact` the `<row>_compact` config, by default the row with the `tiny` encoder and decoder (its latent,
-sampling, loss and inference kept), an equal share of `--budget-min` minutes of training wall time per row (one
-process, one torch thread), a fixed seeded subset of `--train-samples` training samples per epoch, Adam lr `--lr`
-constant. CXP rows then get their mixture fitted (EM <= `--cxp-iter` iterations). Each row, a constant-velocity
-baseline (floor) and a perfect route classifier (the true alternatives with their true weights; ceiling) are scored on
-the same test samples by model.trajectory.known_truth: route recall, route-weight total variation, the
+Every trained row of Table I (benchmarks.paper_figures.PAPER_TABLE1) is trained under the same budget: with
+`--backbone compact` the `<row>_compact` config, by default the row with the `tiny` encoder and decoder (its latent,
+sampling, loss and inference kept). The CXP rows train nothing: they are an inference method over their +clusters
+row's model (as in the paper and benchmarks.table1_compact), whose mixture is then fitted (EM <= `--cxp-iter`
+iterations). `--workers` processes (one torch thread each) share the rows; each trained model gets workers x
+`--budget-min` / (trained models) minutes of training wall time, in epochs of `--train-samples` samples drawn
+without repeats from the whole training split, Adam lr `--lr` constant. Each row, a constant-velocity baseline
+(floor) and a perfect route classifier (the true alternatives with their true weights; ceiling) are scored on the
+same test samples by model.trajectory.known_truth: route recall, route-weight total variation, the
 true-distribution NLL at 3 s, minADE/minFDE against the observed future, overall and on the multimodal samples.
 
 Resumable row by row: benchmarks/results/known_truth.json gets each finished row (a row already there with the same
@@ -35,7 +37,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import RESULTS_DIR, environment, resume_results, write_result
+from benchmarks.common import RESULTS_DIR, claim, environment, resume_results, write_result
+from benchmarks.paper_figures import TRAINED_FROM
 
 DEFAULT_ROOT = "/work/runs/known_truth"
 CACHE_STRIDE = 5
@@ -53,7 +56,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--scenarios", nargs="*", default=["intersection", "roundabout", "merge"],
                    help="simulated scenarios (the figure shows an intersection sample)")
     p.add_argument("--budget-min", type=float, default=15.0, help="training wall minutes for all rows together")
-    p.add_argument("--train-samples", type=int, default=600, help="fixed seeded training subset (per epoch)")
+    p.add_argument("--train-samples", type=int, default=600,
+                   help="training samples per epoch, drawn without repeats from the whole training split")
+    p.add_argument("--workers", type=int, default=1,
+                   help="training processes (one torch thread each) sharing the rows; each trained model gets "
+                        "workers x budget-min / models minutes")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)  # a child of --workers
     p.add_argument("--stop-share", type=float, default=0.8,
                    help="a row stops after the epoch that crosses this share of its wall-time slot")
     p.add_argument("--batch-size", type=int, default=32)
@@ -78,16 +86,26 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
         args.scenarios, args.recording_s = ["intersection"], 15.0
         args.minutes, args.budget_min, args.train_samples, args.eval_samples = 0.5, 0.3, 32, 48
         args.cxp_iter, args.cxp_samples = 5, 64
+    trained = [r for r in rows if r not in TRAINED_FROM]
     return {"mode": "quick" if args.quick else "cpu", "backbone": args.backbone,
-            "training_wall_min_all_rows": args.budget_min,
-            "training_wall_s_per_row": round(60.0 * args.budget_min / max(len(rows), 1), 1),
+            "training_wall_min_all_rows": args.budget_min, "workers": args.workers,
+            "trained_models": len(trained), "shared_models": {r: TRAINED_FROM[r] for r in rows if r in TRAINED_FROM},
+            "training_wall_s_per_row": round(per_model_s(args, rows), 1),
             "stop_after_epoch_crossing_share": args.stop_share,
             "train_samples_per_epoch": args.train_samples, "batch_size": args.batch_size, "lr": args.lr,
             "lr_schedule": "constant", "eval_samples": args.eval_samples or "all forked test samples",
             "cxp_em_iter": args.cxp_iter, "cxp_fit_samples": args.cxp_samples, "seed": args.seed,
             "minutes_per_scenario": args.minutes, "scenarios": list(args.scenarios),
             "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
-            "process": f"one process, {args.threads} torch thread(s)"}
+            "epochs": "rounds of train_samples_per_epoch drawn without repeats from the whole training split",
+            "process": f"{args.workers} process(es), {args.threads} torch thread(s) each"}
+
+
+def per_model_s(args: argparse.Namespace, rows: list[str]) -> float:
+    """Training wall seconds per trained model: the workers share budget-min of wall time (the CXP rows train
+    nothing: they reuse their +clusters row's model)."""
+    trained = [r for r in rows if r not in TRAINED_FROM]
+    return 60.0 * args.budget_min * args.workers / max(len(trained), 1)
 
 
 # ------------------------------------------------------------------------------------------------ data
@@ -141,9 +159,9 @@ def row_config(name: str, args: argparse.Namespace):
         cfg, backbone = get_variant(name).replace(encoder=tiny.encoder, decoder=tiny.decoder), "tiny encoder+decoder"
     # the same schedule for every row and backbone: epochs of the fixed subset, constant lr, the wall-time stop
     # (the compact configs' own rounds of 40,000 samples and plateau stop are for the real-data Table I)
-    train = dataclasses.replace(cfg.train, epochs=10_000, max_samples=args.train_samples,
+    train = dataclasses.replace(cfg.train, epochs=10_000, max_samples=0, round_samples=args.train_samples,
                                 batch_size=args.batch_size, lr=args.lr, milestones=(), gamma=0.5,
-                                schedule="milestones", round_samples=0)
+                                schedule="milestones")
     return cfg.replace(name=name, train=train), backbone
 
 
@@ -182,34 +200,46 @@ def score(predict, ds, idx: np.ndarray, fig_index: int) -> dict[str, Any]:
     return res
 
 
-def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s: float) -> dict[str, Any]:
-    """Train one row (resuming its last epoch checkpoint), fit its CXP mixture where it has one, score it."""
+def runs_dir(args: argparse.Namespace) -> Path:
+    return Path(args.root) / ("runs_quick" if args.quick else "runs")
+
+
+def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s: float,
+            source_row: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Train one row (resuming its last epoch checkpoint), or for a CXP row take its +clusters row's trained model
+    (`source_row`, already scored); fit its CXP mixture where it has one; score it."""
     from model.data.cache import open_split
-    from model.trajectory.bundle import load_bundle
+    from model.trajectory.bundle import load_bundle, rebundle
     from model.trajectory.fit_mixture import fit_bundle_mixture
     from model.trajectory.train import TrainOptions, train
 
     cfg, backbone = row_config(name, args)
     # batches narrowed to the row's neighbours and map segments (the compact radius; the tiny rows keep all)
     train_ds, val_ds = open_split(cache, "train", sample=cfg.sample), open_split(cache, "val", sample=cfg.sample)
-    out = Path(args.root) / ("runs_quick" if args.quick else "runs") / name
-    t0 = time.perf_counter()
-    result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
-                                                          progress=False, device="cpu",
-                                                          time_budget_s=args.stop_share * per_row_s))
-    train_s = time.perf_counter() - t0
+    out = runs_dir(args) / name
+    if source_row is None:
+        t0 = time.perf_counter()
+        result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
+                                                              progress=False, device="cpu",
+                                                              time_budget_s=args.stop_share * per_row_s))
+        bundle, trained = result.bundle, {
+            "train_s": round(time.perf_counter() - t0, 1), "epochs": len(result.history),
+            "train_samples_per_s": round(result.samples_per_s, 1),
+            "final_train_loss": result.history[-1] if result.history else {}}
+    else:
+        bundle = rebundle(runs_dir(args) / TRAINED_FROM[name] / "bundle", out / "bundle", cfg)
+        trained = {k: source_row.get(k) for k in ("train_s", "epochs", "train_samples_per_s", "final_train_loss")}
+        trained["model_of"] = TRAINED_FROM[name]
     fit: dict[str, Any] = {}
     if cfg.inference.method == "cxp":
         t1 = time.perf_counter()
-        fit = fit_bundle_mixture(result.bundle, train_ds, seed=args.seed, max_samples=args.cxp_samples,
+        fit = fit_bundle_mixture(bundle, train_ds, seed=args.seed, max_samples=args.cxp_samples,
                                  max_iter=args.cxp_iter)
         fit = {"seconds": round(time.perf_counter() - t1, 1), "iterations": len(fit.get("loglik_history", []))}
-    predictor = load_bundle(result.bundle, device="cpu")
+    predictor = load_bundle(bundle, device="cpu")
     res = score(lambda batch, _alt: predictor.predict(batch), val_ds, idx, fig_index)
     return {"variant": name, "label": label, "backbone": backbone, "K": cfg.sampling.num_samples,
-            "M": predictor.info["num_modes"], "inference": cfg.inference_label, "train_s": round(train_s, 1),
-            "epochs": len(result.history), "train_samples_per_s": round(result.samples_per_s, 1),
-            "final_train_loss": result.history[-1] if result.history else {}, "cxp_fit": fit, **res}
+            "M": predictor.info["num_modes"], "inference": cfg.inference_label, **trained, "cxp_fit": fit, **res}
 
 
 def reference_rows(val_ds, idx, fig_index) -> dict[str, dict[str, Any]]:
@@ -276,13 +306,19 @@ def markdown(results: dict[str, Any]) -> str:
         + (f" Data root made by: {d['simulate']['command']}." if "command" in d.get("simulate", {}) else ""),
         "",
         f"Budget ({b['mode']}): {b['training_wall_min_all_rows']} min of training wall time for all rows together "
-        f"({b['training_wall_s_per_row']} s per row: a row stops after the epoch that crosses "
-        f"{b.get('stop_after_epoch_crossing_share', 1.0):.0%} of it), {b['process']}; "
-        f"epochs over a fixed seeded subset of {b['train_samples_per_epoch']} training samples, batch "
-        f"{b['batch_size']}, Adam lr {b['lr']} constant; CXP EM <= {b['cxp_em_iter']} iterations on "
+        f"({b['training_wall_s_per_row']} s per trained model: a model stops after the epoch that crosses "
+        f"{b.get('stop_after_epoch_crossing_share', 1.0):.0%} of it), {b['process']}"
+        + (f"; the CXP rows reuse the trained model of their +clusters row ({len(b['shared_models'])} rows, "
+           f"{b['trained_models']} trained models)" if b.get("shared_models") else "")
+        + "; epochs " + ("of" if "epochs" in b else "over a fixed seeded subset of")
+        + f" {b['train_samples_per_epoch']} training samples"
+        + (" drawn without repeats from the whole training split" if "epochs" in b else "")
+        + f", batch {b['batch_size']}, Adam lr {b['lr']} constant; CXP EM <= {b['cxp_em_iter']} iterations on "
         f"{b['cxp_fit_samples']} training samples. Backbone: "
         f"{sorted({r.get('backbone', '?') for r in results['rows'].values()})}. Summed row wall time "
-        f"{results.get('wall_s', 0.0) / 60:.1f} min.",
+        f"{results.get('wall_s', 0.0) / 60:.1f} min"
+        + (f"; the run (simulation, cache, references and every row) took {results['run_wall_s'] / 60:.1f} min of "
+           "wall time" if results.get("run_wall_s") else "") + ".",
         "",
         "Metrics (model.metrics, model.trajectory.known_truth): route recall = share of true alternatives with "
         "p >= 0.1 that a mode reaches within 2 m FDE; weight TV = total variation between the true route "
@@ -379,7 +415,12 @@ def figure_info(ds, k: int) -> dict[str, Any]:
 
 
 def store(path: Path, results: dict[str, Any]) -> None:
-    path.write_text(json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
+    """Write atomically (a temporary file renamed over it): other workers read it without the lock."""
+    import os
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
+    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -388,17 +429,22 @@ def main(argv: list[str] | None = None) -> int:
     from benchmarks.paper_figures import PAPER_TABLE1
     from model.data.cache import open_split
 
+    t_run = time.perf_counter()
+
     names = [v for v, _, _ in PAPER_TABLE1 if not args.rows or v in args.rows]
     if args.quick:
         names = args.rows or ["cvae_k6", "cuae_clusters"]
         args.root = str(Path(args.root).with_name(Path(args.root).name + "_quick"))
+    missing = sorted({TRAINED_FROM[v] for v in names if v in TRAINED_FROM} - set(names))
+    if missing:
+        raise SystemExit(f"--rows: the CXP rows reuse the models of {missing}; add them")
     budget = budget_of(args, names)
     name = "known_truth_quick" if args.quick else "known_truth"
     path = RESULTS_DIR / f"{name}.json"
     if args.report_only and path.exists():
         results: dict[str, Any] = json.loads(path.read_text())
     else:
-        results = resume_results(path, budget, discard=args.fresh)
+        results = resume_results(path, budget, discard=args.fresh and not args.worker)
     if args.report_only:
         (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
         figure(results, RESULTS_DIR / f"{name}.png")
@@ -406,39 +452,96 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     root = Path(args.root)
     root.mkdir(parents=True, exist_ok=True)
-    cache, data_info = ensure_data(root, args)
-    results["environment"], results["data"] = environment(), data_info
+    if args.worker:
+        cache = root / "cache"
+    else:
+        cache, data_info = ensure_data(root, args)
+        results["environment"], results["data"] = environment(), data_info
     val_ds = open_split(cache, "val")
     idx = val_ds.alternatives_indices()
     if args.eval_samples and args.eval_samples < len(idx):
         idx = np.sort(np.random.default_rng(args.seed).choice(idx, size=args.eval_samples, replace=False))
     fig_index = figure_sample(val_ds, idx)
-    results["figure"] = figure_info(val_ds, fig_index)
-    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    if "references" not in results:
-        results["references"] = reference_rows(val_ds, idx, fig_index)
-        results["test_count"] = results["references"]["perfect_route_classifier"]["count"]
-        results["multimodal_count"] = results["references"]["perfect_route_classifier"]["multimodal"]["count"]
+    if not args.worker:
+        results["figure"] = figure_info(val_ds, fig_index)
+        RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+        if "references" not in results:
+            results["references"] = reference_rows(val_ds, idx, fig_index)
+            results["test_count"] = results["references"]["perfect_route_classifier"]["count"]
+            results["multimodal_count"] = results["references"]["perfect_route_classifier"]["multimodal"]["count"]
         store(path, results)
-    per_row_s = 60.0 * args.budget_min / max(len(names), 1)
-    labels = {v: label for v, label, _ in PAPER_TABLE1}
-    for variant in names:
-        if variant in results["rows"]:
-            print(f"[known_truth] {labels[variant]}: done, skipped", flush=True)
-            continue
-        t0 = time.perf_counter()
-        row = run_row(variant, labels[variant], args, cache, idx, fig_index, per_row_s)
-        row["row_wall_s"] = round(time.perf_counter() - t0, 1)
-        results["rows"][variant] = row
-        results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
-        store(path, results)
-        (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
-        print(f"[known_truth] {labels[variant]}: recall {row['route_recall']:.3f} TV {row['weight_tv']:.3f} "
-              f"true NLL {row['true_nll']:.2f} ({row['train_s']:.0f} s train, {row['epochs']} epochs)", flush=True)
+    children = [spawn_worker(argv) for _ in range(args.workers - 1)] if not args.worker else []
+    work_rows(names, args, cache, idx, fig_index, path, name)
+    for child in children:
+        if child.wait() != 0:
+            raise SystemExit(f"[known_truth] a worker exited with {child.returncode}")
+    if args.worker:
+        return 0
+    results = json.loads(path.read_text())
+    results["run_wall_s"] = results.get("run_wall_s", 0.0) + time.perf_counter() - t_run  # summed over resumes
     (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
     figure(results, RESULTS_DIR / f"{name}.png")
     write_result(name, results)
     return 0
+
+
+def spawn_worker(argv: list[str] | None):
+    """Another process over the same rows (it takes the rows nobody holds; the data and references exist)."""
+    import subprocess
+    import sys
+
+    args = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--fresh"]
+    return subprocess.Popen([sys.executable, "-m", "benchmarks.known_truth", *args, "--worker"])
+
+
+def work_rows(names: list[str], args, cache: Path, idx, fig_index, path: Path, name: str) -> None:
+    """Score every row this process can take: the trained rows first, each CXP row once its +clusters row is
+    stored; rows held by another live process (a claim file) are left to it. Results are merged under a lock."""
+    from benchmarks.paper_figures import PAPER_TABLE1
+
+    labels = {v: label for v, label, _ in PAPER_TABLE1}
+    per_row_s = per_model_s(args, names)
+    order = [v for v in names if v not in TRAINED_FROM] + [v for v in names if v in TRAINED_FROM]
+    for variant in order:
+        source = TRAINED_FROM.get(variant)
+        while True:
+            stored = json.loads(path.read_text())["rows"]
+            if variant in stored or source is None or source in stored:
+                break
+            time.sleep(5.0)  # the +clusters row is still training in another process
+        if variant in stored:
+            print(f"[known_truth] {labels[variant]}: done, skipped", flush=True)
+            continue
+        if not claim(runs_dir(args) / variant / "claim"):
+            continue
+        t0 = time.perf_counter()
+        row = run_row(variant, labels[variant], args, cache, idx, fig_index, per_row_s,
+                      source_row=stored.get(source) if source else None)
+        row["row_wall_s"] = round(time.perf_counter() - t0, 1)
+        with locked(Path(args.root) / "results.lock"):
+            results = json.loads(path.read_text())
+            results["rows"][variant] = row
+            results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
+            store(path, results)
+            (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
+        print(f"[known_truth] {labels[variant]}: recall {row['route_recall']:.3f} TV {row['weight_tv']:.3f} "
+              f"true NLL {row['true_nll']:.2f} ({row['train_s']:.0f} s train, {row['epochs']} epochs)", flush=True)
+
+
+class locked:
+    """An exclusive advisory lock on `path` (fcntl) for the read-modify-write of the shared results file."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __enter__(self) -> None:
+        import fcntl
+
+        self.fh = open(self.path, "a")
+        fcntl.flock(self.fh, fcntl.LOCK_EX)
+
+    def __exit__(self, *exc: object) -> None:
+        self.fh.close()
 
 
 if __name__ == "__main__":

@@ -23,3 +23,6 @@ PAPER_TABLE1: tuple[tuple[str, str, dict[str, float | None]], ...] = (
     ("gmm_cvae", "GMM-CVAE", dict(minADE=0.101, minFDE=0.301, nll_mix_1s=-0.437, nll_mix_2s=-0.016, nll_mix_3s=1.152)),
     ("gmm_cuae", "GMM-CUAE", dict(minADE=0.097, minFDE=0.283, nll_mix_1s=-0.430, nll_mix_2s=0.053, nll_mix_3s=1.150)),
 )
+
+# The CXP rows are an inference method over the trained model of their +clusters row (the paper): one training each
+TRAINED_FROM: dict[str, str] = {"cxp_cvae_clusters": "cvae_clusters", "cxp_cuae_clusters": "cuae_clusters"}

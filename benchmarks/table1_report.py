@@ -27,10 +27,9 @@ import numpy as np
 import torch
 
 from benchmarks.common import RESULTS_DIR, environment, write_result
-from benchmarks.paper_figures import PAPER_TABLE1
+from benchmarks.paper_figures import PAPER_TABLE1, TRAINED_FROM
 from benchmarks.table1_compact import JOBS, ROUNDS, job_dir, job_rounds, open_data
 
-TRAINED_FROM = {"cxp_cvae_clusters": "cvae_clusters", "cxp_cuae_clusters": "cuae_clusters"}
 # (label, row A, row B): "A better than B" is the paper's claim; the interval is of mean(A) - mean(B)
 FINDINGS: tuple[tuple[str, str, str], ...] = (
     ("CUAE beats CVAE at K = M = 6", "cuae_k6", "cvae_k6"),
@@ -68,7 +67,7 @@ def verdict(diff_ci: list[float]) -> str:
 
 def row_bundle(row: str, seed: int, args: argparse.Namespace, train_view) -> Path | None:
     """The bundle that scores `row`: its job's best checkpoint, or for CXP a fitted copy of the clusters job's."""
-    from model.trajectory.bundle import load_model, save_bundle
+    from model.trajectory.bundle import load_model, rebundle
     from model.trajectory.config import get_variant
     from model.trajectory.fit_mixture import fit_bundle_mixture
 
@@ -81,10 +80,8 @@ def row_bundle(row: str, seed: int, args: argparse.Namespace, train_view) -> Pat
     out = Path(args.runs) / f"{row}_compact_s{seed}" / "bundle"
     if (out / "mixture.json").exists() or any(out.glob("mixture*")):
         return out
-    model, _, manifest, _ = load_model(src, require_mixture=False)
-    cfg = model.cfg.replace(name=f"{row}_compact", inference=get_variant(f"{row}_compact").inference)
-    model.cfg = cfg
-    save_bundle(out, model, cfg, data_manifest=manifest.get("data_manifest", {}))
+    source_cfg = load_model(src, require_mixture=False)[0].cfg
+    rebundle(src, out, source_cfg.replace(name=f"{row}_compact", inference=get_variant(f"{row}_compact").inference))
     t0 = time.perf_counter()
     fit = fit_bundle_mixture(out, train_view, seed=seed, max_samples=args.cxp_samples, max_iter=args.cxp_iter)
     fit.pop("loglik_history", None)

@@ -127,6 +127,17 @@ def load_bundle(path: str | Path, device: str = "cpu", precision: str = "float64
     )
 
 
+def rebundle(src: str | Path, out: str | Path, cfg: ModelConfig) -> Path:
+    """The trained weights of the bundle at `src` saved at `out` under `cfg`, which may differ from the source's
+    only in its name and inference (e.g. a CXP row over its +clusters row's model; fit its mixture next)."""
+    model, _, manifest, _ = load_model(src, require_mixture=False)
+    same = {k: v for k, v in model.cfg.to_dict().items() if k not in ("name", "inference")}
+    if same != {k: v for k, v in cfg.to_dict().items() if k not in ("name", "inference")}:
+        raise BundleError(f"{src}: trained under another config than {cfg.name} (beyond its name and inference)")
+    model.cfg = cfg
+    return save_bundle(out, model, cfg, data_manifest=manifest.get("data_manifest", {}))
+
+
 def make_random_bundle(out_dir: str | Path, variant: str = "tiny", seed: int = 0) -> Path:
     """An untrained but deterministic bundle (weights from `seed`) for fast service tests."""
     cfg = get_variant(variant)
