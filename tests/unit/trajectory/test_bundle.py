@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from model.checkpoint import BundleError
-from model.trajectory.bundle import load_bundle, make_random_bundle, save_bundle
+from model.trajectory.bundle import load_bundle, load_model, make_random_bundle, rebundle, save_bundle
 from model.trajectory.config import get_variant
 
 
@@ -90,3 +90,14 @@ def test_cxp_bundle_without_mixture_is_refused(tmp_path):
         load_bundle(path)
     with pytest.raises(ValueError, match="fitted mixture"):
         make_random_bundle(tmp_path / "r", variant="tiny_cxp")
+
+
+def test_rebundle_keeps_the_weights_under_another_inference_and_refuses_another_model(tmp_path):
+    src = make_random_bundle(tmp_path / "src", "tiny", seed=3)
+    cxp = get_variant("tiny_cxp")
+    out = rebundle(src, tmp_path / "cxp", cxp)
+    a, b = load_model(src)[0], load_model(out, require_mixture=False)[0]
+    assert b.cfg.name == "tiny_cxp" and b.cfg.inference.method == "cxp"
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True))
+    with pytest.raises(BundleError, match="another config"):
+        rebundle(src, tmp_path / "other", get_variant("tiny_cvae"))
