@@ -360,6 +360,7 @@ def stage_eval(args: argparse.Namespace) -> int:
             "row": row, "inference": changes, "metrics": {k: stored[key]["eval"]["overall"][k]
                                                           for k in ("minADE", "minFDE", "miss")},
             "minADE_diff_vs_row": float(diff.mean()), "ci95": interval(diff, draws_for(len(diff)))}
+    results["vs_warm_start"] = gain_over_warm_start(runs, per_sample, draws_for)
     best = min(results["rows"].values(), key=lambda r: r["metrics"]["minADE"]) if results["rows"] else None
     if best is not None:
         results["best_row"] = {"label": best["label"], "minADE": best["metrics"]["minADE"],
@@ -367,6 +368,28 @@ def stage_eval(args: argparse.Namespace) -> int:
     (RESULTS_DIR / f"{args.name}.md").write_text(markdown(results))
     write_result(args.name, results)
     return 0
+
+
+def gain_over_warm_start(runs: Path, per_sample: dict[str, dict[str, np.ndarray]], draws_for) -> dict[str, Any]:
+    """Per seed-0 row, this table minus the table its jobs were warm-started from (RUNS/schedule.json), paired on
+    the same held-out samples: what the extra training bought. Empty without a warm start or its scored rows."""
+    rec = json.loads((runs / "schedule.json").read_text()) if (runs / "schedule.json").exists() else {}
+    if not rec.get("warm_start"):
+        return {}
+    src = Path(rec["warm_start"])
+    out: dict[str, Any] = {}
+    for key, cols in per_sample.items():
+        npz = src / f"{key}_eval.npz"
+        if not key.endswith("_s0") or not npz.exists():
+            continue
+        before = dict(np.load(npz))
+        out[key.removesuffix("_s0")] = {"from": str(src)}
+        for k in ("minADE", "minFDE"):
+            va, vb = paired(cols, before, k)
+            diff = va - vb
+            out[key.removesuffix("_s0")][k] = {"before": float(vb.mean()), "after": float(va.mean()),
+                                               "diff": float(diff.mean()), "ci95": interval(diff, draws_for(len(diff)))}
+    return out
 
 
 def base_cols_of(runs: Path) -> np.ndarray:
@@ -468,6 +491,17 @@ def markdown(results: dict[str, Any]) -> str:
             m, ci = v["metrics"], v["ci95"]
             lines.append(f"| {key} | {_f(m['minADE'])} | {_f(m['minFDE'])} | {v['minADE_diff_vs_row']:+.3f} "
                          f"[{ci[0]:+.3f}, {ci[1]:+.3f}] |")
+    if results.get("vs_warm_start"):
+        labels = {v: label for v, label, _ in PAPER_TABLE1}
+        lines += ["", "## What this stage bought over the jobs it was warm-started from (same held-out samples, "
+                  "after - before, paired 95 % CI)", "",
+                  "| Model | minADE before -> after | diff [95 % CI] | minFDE before -> after | diff [95 % CI] |",
+                  "|---|---|---|---|---|"]
+        for row, g in results["vs_warm_start"].items():
+            a, f = g["minADE"], g["minFDE"]
+            lines.append(f"| {labels.get(row, row)} | {_f(a['before'])} -> {_f(a['after'])} | {a['diff']:+.3f} "
+                         f"[{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {_f(f['before'])} -> {_f(f['after'])} | "
+                         f"{f['diff']:+.3f} [{f['ci95'][0]:+.3f}, {f['ci95'][1]:+.3f}] |")
     rs = results["budget"]["round_samples"]
     lines += ["", f"rounds = rounds of {rs:,} training samples (the training split has about 230,000); MR = "
               "INTERPRET miss rate; NLLs are 2-D Gaussian NLLs of the ground truth at 3 s; top-mode ECE = expected "

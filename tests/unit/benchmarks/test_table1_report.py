@@ -6,6 +6,8 @@ import dataclasses
 import json
 from types import SimpleNamespace
 
+import pytest
+
 from benchmarks.table1_compact import ROUNDS, job_rounds
 from benchmarks.table1_report import with_current_inference_rule
 from model.trajectory.config import get_variant
@@ -64,3 +66,23 @@ def test_the_budget_lists_the_jobs_that_have_run_directories(tmp_path):
         (job_dir(tmp_path, row, seed) / "log.csv").write_text("epoch\n")
     job_dir(tmp_path, "cuae_k6", 0).mkdir()  # claimed, never logged a round: not listed
     assert trained_jobs(tmp_path) == [("cuae_clusters", 0), ("cvae_clusters", 0), ("cuae_k6", 4)]
+
+
+def test_the_gain_over_a_warm_start_is_paired_on_the_same_samples(tmp_path):
+    import numpy as np
+
+    from benchmarks.table1_report import bootstrap_indices, gain_over_warm_start, schedule_text
+
+    before, after = tmp_path / "stage1", tmp_path / "stage2"
+    before.mkdir()
+    after.mkdir()
+    idx = np.arange(50)
+    np.savez(before / "cuae_clusters_s0_eval.npz", indices=idx, minADE=np.full(50, 0.4), minFDE=np.full(50, 1.0))
+    cols = {"indices": idx[10:], "minADE": np.full(40, 0.3), "minFDE": np.full(40, 0.9)}
+    assert gain_over_warm_start(after, {"cuae_clusters_s0": cols}, lambda n: bootstrap_indices(n, 20)) == {}
+    (after / "schedule.json").write_text(json.dumps({"schedule": "cosine", "lr": 1e-4, "warm_start": str(before)}))
+    gain = gain_over_warm_start(after, {"cuae_clusters_s0": cols}, lambda n: bootstrap_indices(n, 20))
+    assert gain["cuae_clusters"]["minADE"]["diff"] == pytest.approx(-0.1)
+    assert gain["cuae_clusters"]["minFDE"]["ci95"] == pytest.approx([-0.1, -0.1])
+    assert "cosine" in schedule_text(after) and "warm restart" in schedule_text(after)
+    assert "halved" in schedule_text(before)
