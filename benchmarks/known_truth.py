@@ -496,36 +496,43 @@ def spawn_worker(argv: list[str] | None):
 
 def work_rows(names: list[str], args, cache: Path, idx, fig_index, path: Path, name: str) -> None:
     """Score every row this process can take: the trained rows first, each CXP row once its +clusters row is
-    stored; rows held by another live process (a claim file) are left to it. Results are merged under a lock."""
-    from benchmarks.paper_figures import PAPER_TABLE1
-
-    labels = {v: label for v, label, _ in PAPER_TABLE1}
-    per_row_s = per_model_s(args, names)
+    stored; rows held by another live process (a claim file) are left to it, and a row whose process died is taken
+    over. Results are merged under a lock."""
     order = [v for v in names if v not in TRAINED_FROM] + [v for v in names if v in TRAINED_FROM]
     for variant in order:
         source = TRAINED_FROM.get(variant)
-        while True:
-            stored = json.loads(path.read_text())["rows"]
-            if variant in stored or source is None or source in stored:
-                break
-            time.sleep(5.0)  # the +clusters row is still training in another process
-        if variant in stored:
-            print(f"[known_truth] {labels[variant]}: done, skipped", flush=True)
+        while source is not None and source not in stored_rows(path):
+            if claim(runs_dir(args) / source / "claim"):  # its process is gone: train it here
+                do_row(source, names, args, cache, idx, fig_index, path, name)
+            else:
+                time.sleep(5.0)  # still training in another process
+        if variant in stored_rows(path) or not claim(runs_dir(args) / variant / "claim"):
             continue
-        if not claim(runs_dir(args) / variant / "claim"):
-            continue
-        t0 = time.perf_counter()
-        row = run_row(variant, labels[variant], args, cache, idx, fig_index, per_row_s,
-                      source_row=stored.get(source) if source else None)
-        row["row_wall_s"] = round(time.perf_counter() - t0, 1)
-        with locked(Path(args.root) / "results.lock"):
-            results = json.loads(path.read_text())
-            results["rows"][variant] = row
-            results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
-            store(path, results)
-            (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
-        print(f"[known_truth] {labels[variant]}: recall {row['route_recall']:.3f} TV {row['weight_tv']:.3f} "
-              f"true NLL {row['true_nll']:.2f} ({row['train_s']:.0f} s train, {row['epochs']} epochs)", flush=True)
+        do_row(variant, names, args, cache, idx, fig_index, path, name)
+
+
+def stored_rows(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text())["rows"]
+
+
+def do_row(variant: str, names: list[str], args, cache: Path, idx, fig_index, path: Path, name: str) -> None:
+    """Train (or reuse), score and store one row."""
+    from benchmarks.paper_figures import PAPER_TABLE1
+
+    labels = {v: label for v, label, _ in PAPER_TABLE1}
+    source = TRAINED_FROM.get(variant)
+    t0 = time.perf_counter()
+    row = run_row(variant, labels[variant], args, cache, idx, fig_index, per_model_s(args, names),
+                  source_row=stored_rows(path)[source] if source else None)
+    row["row_wall_s"] = round(time.perf_counter() - t0, 1)
+    with locked(Path(args.root) / "results.lock"):
+        results = json.loads(path.read_text())
+        results["rows"][variant] = row
+        results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
+        store(path, results)
+        (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
+    print(f"[known_truth] {labels[variant]}: recall {row['route_recall']:.3f} TV {row['weight_tv']:.3f} "
+          f"true NLL {row['true_nll']:.2f} ({row['train_s']:.0f} s train, {row['epochs']} epochs)", flush=True)
 
 
 class locked:
