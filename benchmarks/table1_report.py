@@ -296,12 +296,15 @@ def stage_eval(args: argparse.Namespace) -> int:
         res = stored[f"{row}_s0"]
         cols = per_sample[f"{row}_s0"]
         job = res["job"]
+        schedule = job.get("schedule", "plateau")
         entry = {"label": labels[row], "metrics": res["eval"]["overall"], "per_scenario": res["eval"]["per_scenario"],
                  "count": res["eval"]["count"], "paper": paper[row],
                  "ci95": {k: interval(cols[k], draws_for(len(cols[k]))) for k in ("minADE", "minFDE", "miss")},
                  "epochs": job.get("rounds"), "round_samples": args.round_samples,
                  "train_samples_seen": job.get("train_samples_seen"), "train_s": job.get("train_s"),
-                 "stopped_by": job.get("stopped_by"), "plateau_patience": job.get("plateau_patience"),
+                 "stopped_by": job.get("stopped_by"), "schedule": schedule,
+                 "plateau_patience": job.get("plateau_patience") if schedule == "plateau" else None,
+                 "warm_start": job.get("warm_start"),
                  "selection_minADE": job.get("selection_minADE"),
                  "curve": save_curves(row, 0, Path(res["log"]), curves_dir)}
         extra = [s for s in seeds if f"{row}_s{s}" in stored]
