@@ -35,6 +35,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", help="auto (cuda if available), cpu, cuda, cuda:1, ...")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
+    parser.add_argument("--init-from", metavar="BUNDLE",
+                        help="warm start: the weights of a bundle or checkpoint of the same architecture, loss and "
+                             "sample layout (a fresh optimizer and schedule)")
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_EPOCHS} epoch on {QUICK_SAMPLES} samples")
     parser.add_argument("--val-samples", type=int, default=512, help="validation samples scored every epoch")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (1 is fastest on a shared CPU)")
@@ -71,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         epochs, max_samples = epochs or QUICK_EPOCHS, max_samples or QUICK_SAMPLES
     opts = TrainOptions(
         epochs=epochs, max_samples=max_samples, batch_size=args.batch_size, device=args.device, seed=args.seed,
-        resume=args.resume, val_samples=args.val_samples, progress=not args.no_progress,
+        resume=args.resume, val_samples=args.val_samples, progress=not args.no_progress, init_from=args.init_from,
         data_manifest={"cache": str(cache), "cache_manifest_sha": _manifest_sha(cache)},
     )
     try:

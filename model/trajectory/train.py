@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from model.checkpoint import BundleError
 from model.data.batch import TrajectoryBatch
 from model.trajectory import ddp
 from model.trajectory.bundle import init_model, load_model, save_bundle
@@ -211,7 +212,10 @@ def _architecture(cfg: ModelConfig) -> dict[str, Any]:
 
 def warm_start(cfg: ModelConfig, source: str | Path) -> TrajectoryCVAE:
     """A model of `cfg` holding the trained weights of the bundle or checkpoint at `source`."""
-    src, _, _, _ = load_model(source, require_mixture=False)
+    try:
+        src, _, _, _ = load_model(source, require_mixture=False)
+    except BundleError as exc:
+        raise ValueError(f"--init-from: {exc}") from None
     if _architecture(src.cfg) != _architecture(cfg):
         raise ValueError(f"--init-from {source}: trained with another architecture, loss or sample layout than "
                          f"{cfg.name}")

@@ -39,6 +39,16 @@ def test_train_fit_evaluate_on_simulated_scenes(sim_cache, capsys):
         summary = _last_json(capsys)
         assert summary["epochs"] == 1 and summary["train_samples"] == 256
 
+        assert main(["train", "--config", "tiny", "--cache", str(cache), "--out", str(runs / "warm"), "--epochs",
+                     "1", "--max-samples", "64", "--no-progress", "--init-from", str(runs / "tiny" / "bundle")]) == 0
+        assert _last_json(capsys)["epochs"] == 1
+        assert main(["train", "--config", "tiny_cvae", "--cache", str(cache), "--out", str(runs / "cold"),
+                     "--epochs", "1", "--no-progress", "--init-from", str(runs / "tiny" / "bundle")]) == 2
+        assert "another architecture" in capsys.readouterr().err
+        assert main(["train", "--config", "tiny", "--cache", str(cache), "--out", str(runs / "cold"),
+                     "--epochs", "1", "--no-progress", "--init-from", str(runs / "missing")]) == 2
+        assert "--init-from" in capsys.readouterr().err
+
         assert main(["train", "--config", "tiny_cxp", "--cache", str(cache), "--out", str(runs / "cxp"),
                      "--epochs", "1", "--max-samples", "128", "--no-progress", "--no-fit-mixture"]) == 0
         _last_json(capsys)
