@@ -6,6 +6,8 @@ samples every epoch. Every epoch writes `checkpoints/last/` (a loadable bundle p
 epoch in `train_state.*`), evaluates a fixed validation subset (prior-path minADE, the selection metric) and copies
 the bundle to `checkpoints/best/` when it improved; `log.csv` gets one row per epoch with every loss term.
 `resume=True` continues from `checkpoints/last/`. The final bundle is `bundle/` (= the last epoch, as the authors).
+Other schedules (TrainConfig.schedule): "plateau" (halve on a stale validation minADE, stop at the P-th time) and
+"cosine" (lr -> lr_min over the epochs); `init_from` starts a run from another run's weights (a warm restart).
 
 Under `torchrun` (WORLD_SIZE > 1) the model is wrapped in DistributedDataParallel (model.trajectory.ddp); each rank
 takes its shard of every epoch's permutation and rank 0 alone writes files.
