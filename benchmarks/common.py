@@ -9,7 +9,8 @@ import json
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -49,6 +50,17 @@ def write_result(name: str, result: dict[str, Any]) -> None:
     (RESULTS_DIR / f"{name}.json").write_text(json.dumps(payload, sort_keys=True, indent=2) + "\n")
     sys.stdout.write(text + "\n")
     sys.stdout.flush()
+
+
+@contextmanager
+def locked(path: Path) -> Iterator[None]:
+    """An exclusive advisory lock (fcntl) on the file at `path`, for a read-modify-write of a results file that
+    several processes of one benchmark share."""
+    import fcntl
+
+    with open(path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield
 
 
 def claim(path: Path) -> bool:

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import RESULTS_DIR, claim, environment, resume_results, write_result
+from benchmarks.common import RESULTS_DIR, claim, environment, locked, resume_results, write_result
 from benchmarks.paper_figures import TRAINED_FROM
 
 DEFAULT_ROOT = "/work/runs/known_truth"
@@ -501,29 +501,31 @@ def work_rows(names: list[str], args, cache: Path, idx, fig_index, path: Path, n
     order = [v for v in names if v not in TRAINED_FROM] + [v for v in names if v in TRAINED_FROM]
     for variant in order:
         source = TRAINED_FROM.get(variant)
-        while source is not None and source not in stored_rows(path):
+        stored = stored_rows(path)
+        while source is not None and source not in stored:
             if claim(runs_dir(args) / source / "claim"):  # its process is gone: train it here
                 do_row(source, names, args, cache, idx, fig_index, path, name)
             else:
                 time.sleep(5.0)  # still training in another process
-        if variant in stored_rows(path) or not claim(runs_dir(args) / variant / "claim"):
+            stored = stored_rows(path)
+        if variant in stored or not claim(runs_dir(args) / variant / "claim"):
             continue
-        do_row(variant, names, args, cache, idx, fig_index, path, name)
+        do_row(variant, names, args, cache, idx, fig_index, path, name, source_row=stored.get(source))
 
 
 def stored_rows(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text())["rows"]
 
 
-def do_row(variant: str, names: list[str], args, cache: Path, idx, fig_index, path: Path, name: str) -> None:
-    """Train (or reuse), score and store one row."""
+def do_row(variant: str, names: list[str], args, cache: Path, idx, fig_index, path: Path, name: str,
+           source_row: dict[str, Any] | None = None) -> None:
+    """Train (or, for a CXP row, reuse `source_row`'s model), score and store one row."""
     from benchmarks.paper_figures import PAPER_TABLE1
 
     labels = {v: label for v, label, _ in PAPER_TABLE1}
-    source = TRAINED_FROM.get(variant)
     t0 = time.perf_counter()
     row = run_row(variant, labels[variant], args, cache, idx, fig_index, per_model_s(args, names),
-                  source_row=stored_rows(path)[source] if source else None)
+                  source_row=source_row)
     row["row_wall_s"] = round(time.perf_counter() - t0, 1)
     with locked(Path(args.root) / "results.lock"):
         results = json.loads(path.read_text())
@@ -533,22 +535,6 @@ def do_row(variant: str, names: list[str], args, cache: Path, idx, fig_index, pa
         (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
     print(f"[known_truth] {labels[variant]}: recall {row['route_recall']:.3f} TV {row['weight_tv']:.3f} "
           f"true NLL {row['true_nll']:.2f} ({row['train_s']:.0f} s train, {row['epochs']} epochs)", flush=True)
-
-
-class locked:
-    """An exclusive advisory lock on `path` (fcntl) for the read-modify-write of the shared results file."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-
-    def __enter__(self) -> None:
-        import fcntl
-
-        self.fh = open(self.path, "a")
-        fcntl.flock(self.fh, fcntl.LOCK_EX)
-
-    def __exit__(self, *exc: object) -> None:
-        self.fh.close()
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ from typing import Any
 
 import torch
 
-from benchmarks.common import RESULTS_DIR, claim, environment, resume_results, write_result
+from benchmarks.common import RESULTS_DIR, claim, environment, locked, resume_results, write_result
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_RUNS = "/work/runs/table1b"
@@ -197,10 +197,7 @@ def markdown(results: dict[str, Any]) -> str:
 
 def store_row(path: Path, results: dict[str, Any], variant: str, row: dict[str, Any]) -> dict[str, Any]:
     """Merge one finished row into the JSON on disk under a file lock (several processes may fill the table)."""
-    import fcntl
-
-    with open(path.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with locked(path.with_suffix(".lock")):
         if path.exists():
             stored = json.loads(path.read_text())
             if stored.get("budget") == results["budget"]:

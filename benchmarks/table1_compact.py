@@ -186,15 +186,21 @@ def schedule_record(args: argparse.Namespace) -> dict[str, Any]:
     return rec
 
 
+def stored_schedule(runs: Path) -> dict[str, Any]:
+    """RUNS/schedule.json (what --schedule / --lr / --lr-min / --warm-start changed), or {} for the configs' own."""
+    path = runs / "schedule.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
 def stage_train(args: argparse.Namespace) -> list[dict[str, Any]]:
     runs = Path(args.runs)
     record = schedule_record(args)
     if record:
+        stored = stored_schedule(runs)
+        if stored and stored != record:
+            raise SystemExit(f"{runs / 'schedule.json'}: these runs were trained with {stored}, not {record}")
         runs.mkdir(parents=True, exist_ok=True)
-        stored = runs / "schedule.json"
-        if stored.exists() and json.loads(stored.read_text()) != record:
-            raise SystemExit(f"{stored}: these runs were trained with {stored.read_text().strip()}, not {record}")
-        stored.write_text(json.dumps(record, sort_keys=True))
+        (runs / "schedule.json").write_text(json.dumps(record, sort_keys=True))
     summaries = []
     jobs = selected_jobs(args)
     for row, seed in jobs:

@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import RESULTS_DIR, environment, write_result
+from benchmarks.common import RESULTS_DIR, environment, locked, write_result
 from benchmarks.paper_figures import PAPER_TABLE1, TRAINED_FROM
-from benchmarks.table1_compact import JOBS, ROUNDS, job_dir, job_rounds, open_data
+from benchmarks.table1_compact import JOBS, ROUNDS, job_dir, job_rounds, open_data, stored_schedule
 
 # (label, row A, row B): "A better than B" is the paper's claim; the interval is of mean(A) - mean(B)
 FINDINGS: tuple[tuple[str, str, str], ...] = (
@@ -184,14 +184,20 @@ def evaluate_infer_variant(key: str, args: argparse.Namespace) -> dict[str, Any]
 
 def store(cache_file: Path, key: str, value: dict[str, Any]) -> dict[str, Any]:
     """Add one scored row to the eval cache under a file lock (several workers may score rows at once)."""
-    import fcntl
-
-    with open(cache_file.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with locked(cache_file.with_suffix(".lock")):
         stored = json.loads(cache_file.read_text()) if cache_file.exists() else {}
         stored[key] = value
         cache_file.write_text(json.dumps(stored, default=float))
     return stored
+
+
+def paired_diff(a: dict[str, np.ndarray], b: dict[str, np.ndarray], key: str, draws_for) -> dict[str, Any]:
+    """Mean of a - b in `key` on the samples both were scored on, with its paired-bootstrap 95 % interval
+    (`draws_for(n)`: the resample indices for n samples) and both means."""
+    va, vb = paired(a, b, key)
+    diff = va - vb
+    return {"diff": float(diff.mean()), "ci95": interval(diff, draws_for(len(diff))), "samples": int(len(diff)),
+            "a": float(va.mean()), "b": float(vb.mean())}
 
 
 def paired(a: dict[str, np.ndarray], b: dict[str, np.ndarray], key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -342,10 +348,8 @@ def stage_eval(args: argparse.Namespace) -> int:
             continue
         finding: dict[str, Any] = {"claim": label, "a": a, "b": b}
         for k in ("minADE", "minFDE"):
-            va, vb = paired(per_sample[f"{a}_s0"], per_sample[f"{b}_s0"], k)
-            diff = va - vb
-            ci = interval(diff, draws_for(len(diff)))
-            finding[k] = {"diff": float(diff.mean()), "ci95": ci, "verdict": verdict(ci), "samples": int(len(diff))}
+            d = paired_diff(per_sample[f"{a}_s0"], per_sample[f"{b}_s0"], k, draws_for)
+            finding[k] = {"diff": d["diff"], "ci95": d["ci95"], "verdict": verdict(d["ci95"]), "samples": d["samples"]}
         common = [s for s in seeds if f"{a}_s{s}" in stored and f"{b}_s{s}" in stored]
         if len(common) > 1:
             d = [stored[f"{a}_s{s}"]["eval"]["overall"]["minADE"] - stored[f"{b}_s{s}"]["eval"]["overall"]["minADE"]
@@ -357,12 +361,11 @@ def stage_eval(args: argparse.Namespace) -> int:
     for key, (row, changes) in INFER_VARIANTS.items():
         if key not in per_sample or f"{row}_s0" not in per_sample:
             continue
-        va, vb = paired(per_sample[key], per_sample[f"{row}_s0"], "minADE")
-        diff = va - vb
+        d = paired_diff(per_sample[key], per_sample[f"{row}_s0"], "minADE", draws_for)
         results["sigma_selection"][key] = {
             "row": row, "inference": changes, "metrics": {k: stored[key]["eval"]["overall"][k]
                                                           for k in ("minADE", "minFDE", "miss")},
-            "minADE_diff_vs_row": float(diff.mean()), "ci95": interval(diff, draws_for(len(diff)))}
+            "minADE_diff_vs_row": d["diff"], "ci95": d["ci95"]}
     results["vs_warm_start"] = gain_over_warm_start(runs, per_sample, draws_for)
     best = min(results["rows"].values(), key=lambda r: r["metrics"]["minADE"]) if results["rows"] else None
     if best is not None:
@@ -376,7 +379,7 @@ def stage_eval(args: argparse.Namespace) -> int:
 def gain_over_warm_start(runs: Path, per_sample: dict[str, dict[str, np.ndarray]], draws_for) -> dict[str, Any]:
     """Per seed-0 row, this table minus the table its jobs were warm-started from (RUNS/schedule.json), paired on
     the same held-out samples: what the extra training bought. Empty without a warm start or its scored rows."""
-    rec = json.loads((runs / "schedule.json").read_text()) if (runs / "schedule.json").exists() else {}
+    rec = stored_schedule(runs)
     if not rec.get("warm_start"):
         return {}
     src = Path(rec["warm_start"])
@@ -388,10 +391,8 @@ def gain_over_warm_start(runs: Path, per_sample: dict[str, dict[str, np.ndarray]
         before = dict(np.load(npz))
         out[key.removesuffix("_s0")] = {"from": str(src)}
         for k in ("minADE", "minFDE"):
-            va, vb = paired(cols, before, k)
-            diff = va - vb
-            out[key.removesuffix("_s0")][k] = {"before": float(vb.mean()), "after": float(va.mean()),
-                                               "diff": float(diff.mean()), "ci95": interval(diff, draws_for(len(diff)))}
+            d = paired_diff(cols, before, k, draws_for)
+            out[key.removesuffix("_s0")][k] = {"before": d["b"], "after": d["a"], "diff": d["diff"], "ci95": d["ci95"]}
     return out
 
 
@@ -411,7 +412,7 @@ def budget(args: argparse.Namespace) -> dict[str, Any]:
 def schedule_text(runs: Path) -> str:
     """The training schedule of the jobs under `runs`: the compact configs' plateau rule, or what
     table1_compact's --schedule / --lr / --warm-start recorded in RUNS/schedule.json."""
-    rec = json.loads((runs / "schedule.json").read_text()) if (runs / "schedule.json").exists() else {}
+    rec = stored_schedule(runs)
     if rec.get("schedule", "plateau") == "plateau":
         text = (f"AdamW lr {rec.get('lr', 2e-4):g} at batch 128, halved after every round whose selection minADE is "
                 "not 1 % below the best before it, stopped at the P-th such round (P = plateau_patience per job: 3 "

@@ -369,7 +369,6 @@ def train(
     if is_main:
         out.mkdir(parents=True, exist_ok=True)
     last_dir, best_dir = out / "checkpoints" / "last", out / "checkpoints" / "best"
-    core = init_model(cfg, opts.seed)
     start_epoch, best, history = 0, math.inf, []
     if opts.resume and (last_dir / f"{TRAIN_STATE}.json").is_file():
         core, _, _, _ = load_model(last_dir, require_mixture=False)
@@ -377,6 +376,8 @@ def train(
             raise ValueError(f"--resume: {last_dir} was trained with a different config; use a new --out")
     elif opts.init_from:
         core = warm_start(cfg, opts.init_from)
+    else:
+        core = init_model(cfg, opts.seed)
     core.to(device)
     model = ddp.wrap(core, dist, device)
     opt, sched = make_optimizer(core, cfg)
