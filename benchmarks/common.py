@@ -63,6 +63,16 @@ def locked(path: Path) -> Iterator[None]:
         yield
 
 
+def write_atomic(path: Path, text: str) -> None:
+    """Write `text` to `path` through a temporary file renamed over it, so that a reader in another process never
+    sees a half-written file."""
+    import os
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def claim(path: Path) -> bool:
     """Take a job of a benchmark that several processes share: a pid file at `path`.
 

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import RESULTS_DIR, claim, environment, locked, resume_results, write_result
+from benchmarks.common import RESULTS_DIR, claim, environment, locked, resume_results, write_atomic, write_result
 from benchmarks.paper_figures import TRAINED_FROM
 
 DEFAULT_ROOT = "/work/runs/known_truth"
@@ -415,12 +415,8 @@ def figure_info(ds, k: int) -> dict[str, Any]:
 
 
 def store(path: Path, results: dict[str, Any]) -> None:
-    """Write atomically (a temporary file renamed over it): other workers read it without the lock."""
-    import os
-
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
-    os.replace(tmp, path)
+    """Write atomically: other workers read it without the lock."""
+    write_atomic(path, json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:

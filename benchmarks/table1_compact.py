@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import claim
+from benchmarks.common import claim, locked, write_atomic
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_RUNS = "/work/runs/table1_compact"
@@ -196,11 +196,12 @@ def stage_train(args: argparse.Namespace) -> list[dict[str, Any]]:
     runs = Path(args.runs)
     record = schedule_record(args)
     if record:
-        stored = stored_schedule(runs)
-        if stored and stored != record:
-            raise SystemExit(f"{runs / 'schedule.json'}: these runs were trained with {stored}, not {record}")
         runs.mkdir(parents=True, exist_ok=True)
-        (runs / "schedule.json").write_text(json.dumps(record, sort_keys=True))
+        with locked(runs / "schedule.lock"):  # several train processes start at once on one RUNS
+            stored = stored_schedule(runs)
+            if stored and stored != record:
+                raise SystemExit(f"{runs / 'schedule.json'}: these runs were trained with {stored}, not {record}")
+            write_atomic(runs / "schedule.json", json.dumps(record, sort_keys=True))
     summaries = []
     jobs = selected_jobs(args)
     for row, seed in jobs:
