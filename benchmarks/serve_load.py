@@ -18,11 +18,15 @@ bare passes right before and after the batching-on server) and, per response, th
 server-reported compute time (`overhead_ms_p50`: transport, conversion, feature building and queueing), which does
 not depend on how fast the forward happened to be. Weights are random-init (speed does not depend on training).
 With the PyTriton venv present (`bash benchmarks/triton_setup.sh`; `--no-triton` skips it), NVIDIA Triton (PyTriton
-0.7, dynamic batching up to 64, the project's own conversion and model in its bound function: benchmarks/triton_side.py)
-serves the same bundle and requests next to a cuae server, interleaved per client count (1, 8, 64; its load client
-is tritonclient's asyncio gRPC in its own process): `vs_triton.<clients>.throughput_ratio` (cuae over Triton),
-`p99_ratio`, and whether the first response's modes are bit-identical; the full run repeats it with Triton serving
-the float64 network (`vs_triton_float64_network`, what cuae served before its float32 path). The server and the
+0.7, dynamic batching, the project's own conversion and model in its bound function: benchmarks/triton_side.py)
+serves the same bundle and requests next to cuae servers, interleaved per client count (1, 8, 64; its load client
+is tritonclient's asyncio gRPC in its own process). cuae runs in several configurations (`--configs`, COMPUTE:BATCH:
+the forwards on a thread or in a compute process, service.compute_process; the batch bound) and Triton with several
+dynamic-batching bounds (`--triton-batches`); `vs_triton.<clients>.throughput_ratio` is the first configuration
+(`cuae serve`'s defaults) over the best Triton configuration at that client count, `.configs.<name>` gives every
+configuration's ratio, with `p99_ratio` and whether every first response's modes are bit-identical.
+`--float64-network` repeats it with Triton serving the float64 network (`vs_triton_float64_network`, what cuae
+served before its float32 path). The server and the
 bare forward run the float32 network (Settings.precision "auto" on CPU); a float64 bare pass right after the last
 float32 one gives `float32_speedup_at_64` / `_at_1`.
 """
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
 import os
 import signal
@@ -115,10 +120,11 @@ def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float, precision
     return out
 
 
-def start_server(bundle: Path, threads: int, batching: bool) -> tuple[subprocess.Popen, int]:
+def start_server(bundle: Path, threads: int, batching: bool, compute: str = "thread", max_batch_size: int = 64
+                 ) -> tuple[subprocess.Popen, int]:
     cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(bundle), "--grpc-port", "0",
-           "--metrics-port", "0", "--torch-threads", str(threads), "--max-batch-size", "64",
-           "--max-queue-size", "100000", "--log-level", "WARNING"]
+           "--metrics-port", "0", "--torch-threads", str(threads), "--max-batch-size", str(max_batch_size),
+           "--max-queue-size", "100000", "--compute", compute, "--log-level", "WARNING"]
     if not batching:
         cmd.append("--no-batching")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")])}
@@ -134,14 +140,14 @@ def start_server(bundle: Path, threads: int, batching: bool) -> tuple[subprocess
 TRITON_VENV = REPO / ".venv-triton"  # bash benchmarks/triton_setup.sh
 
 
-def start_triton(bundle: Path, threads: int, precision: str = "auto", timeout_s: float = 300.0
-                 ) -> tuple[subprocess.Popen, int]:
+def start_triton(bundle: Path, threads: int, precision: str = "auto", max_batch_size: int = 64,
+                 timeout_s: float = 300.0) -> tuple[subprocess.Popen, int]:
     """benchmarks/triton_side.py serve under the PyTriton venv; Triton's own log shares stdout, so the ready line
     is looked for among its lines."""
     import select
 
     cmd = [str(TRITON_VENV / "bin" / "python"), str(REPO / "benchmarks" / "triton_side.py"), "serve", "--bundle",
-           str(bundle), "--threads", str(threads), "--precision", precision]
+           str(bundle), "--threads", str(threads), "--precision", precision, "--max-batch-size", str(max_batch_size)]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")])}
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
     deadline = time.monotonic() + timeout_s
@@ -181,35 +187,74 @@ async def cuae_closed(port: int, scenes, clients: int, duration_s: float) -> tup
         return await closed_loop(stub, requests, clients, duration_s), first.SerializeToString()
 
 
+@dataclasses.dataclass(frozen=True)
+class ServerConfig:
+    """One cuae server configuration of the Triton comparison (`cuae serve --compute C --max-batch-size B`)."""
+
+    compute: str = "thread"
+    max_batch_size: int = 64
+
+    @property
+    def name(self) -> str:
+        return f"{self.compute}_b{self.max_batch_size}"
+
+    @classmethod
+    def parse(cls, text: str) -> ServerConfig:
+        compute, _, batch = text.partition(":")
+        return cls(compute, int(batch or 64))
+
+
 def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s: float, tmp: Path,
-              triton_precision: str = "auto") -> dict:
-    """cuae (its default precision) and Triton (`triton_precision`: "auto" = the same model as cuae's) side by
-    side on the same bundle and requests, interleaved per client count."""
+              triton_precision: str = "auto", configs: tuple[ServerConfig, ...] = (ServerConfig(),),
+              triton_batches: tuple[int, ...] = (64,)) -> dict:
+    """cuae (its default precision, each of `configs`) and Triton (`triton_precision`: "auto" = the same model as
+    cuae's; dynamic batching up to each of `triton_batches`) side by side on the same bundle and requests, every
+    server up at once and the loads interleaved per client count. The headline `throughput_ratio` is the first
+    configuration (cuae's defaults) over the best Triton configuration at that client count."""
     from cuae_proto.v1 import predictor_pb2 as pb
 
     from benchmarks.triton_side import write_requests
 
     requests_file = tmp / "triton_requests.bin"
     write_requests(requests_file, [pb.PredictTrajectoriesRequest(scene=s).SerializeToString() for s in scenes])
-    proc_c, port_c = start_server(bundle, threads, batching=True)
-    proc_t, port_t = start_triton(bundle, threads, triton_precision)
-    out: dict = {"triton_precision": triton_precision}
+    procs, cuae_ports, triton_ports = [], {}, {}
+    out: dict = {"triton_precision": triton_precision, "cuae_configs": [c.name for c in configs],
+                 "triton_max_batch_sizes": list(triton_batches)}
     try:
+        for cfg in configs:
+            proc, cuae_ports[cfg.name] = start_server(bundle, threads, True, cfg.compute, cfg.max_batch_size)
+            procs.append(proc)
+        for b in triton_batches:
+            proc, triton_ports[f"b{b}"] = start_triton(bundle, threads, triton_precision, b)
+            procs.append(proc)
         for c in clients:
-            cuae, first = asyncio.run(cuae_closed(port_c, scenes, c, duration_s))
-            tri = triton_load(port_t, requests_file, c, duration_s)
-            first_t = pb.PredictTrajectoriesResponse.FromString(bytes.fromhex(tri.pop("first_response_hex")))
-            first_c = pb.PredictTrajectoriesResponse.FromString(first)
-            same = [a.SerializeToString() for a in first_c.agents] == [a.SerializeToString() for a in first_t.agents]
-            out[str(c)] = {"cuae": cuae, "triton": tri, "outputs_bit_identical": same,
-                           "throughput_ratio": cuae["targets_per_s"] / tri["targets_per_s"],
-                           "p99_ratio": cuae["p99_ms"] / tri["p99_ms"]}
-            print(f"  C={c:3d}: cuae {cuae['targets_per_s']:7.1f} vs Triton {tri['targets_per_s']:7.1f} targets/s "
-                  f"(x{out[str(c)]['throughput_ratio']:.2f}); p99 {cuae['p99_ms']:.0f} vs {tri['p99_ms']:.0f} ms; "
-                  f"bit-identical {same}", flush=True)
+            cuae, firsts = {}, []
+            for name, port in cuae_ports.items():
+                cuae[name], first = asyncio.run(cuae_closed(port, scenes, c, duration_s))
+                firsts.append(pb.PredictTrajectoriesResponse.FromString(first))
+            tri = {}
+            for name, port in triton_ports.items():
+                tri[name] = triton_load(port, requests_file, c, duration_s)
+                firsts.append(pb.PredictTrajectoriesResponse.FromString(bytes.fromhex(tri[name].pop(
+                    "first_response_hex"))))
+            agents = [[a.SerializeToString() for a in f.agents] for f in firsts]
+            best_t = max(tri, key=lambda k: tri[k]["targets_per_s"])
+            head = configs[0].name
+            row = {"cuae": cuae[head], "triton": tri[best_t], "triton_best": best_t,
+                   "outputs_bit_identical": all(a == agents[0] for a in agents),
+                   "throughput_ratio": cuae[head]["targets_per_s"] / tri[best_t]["targets_per_s"],
+                   "p99_ratio": cuae[head]["p99_ms"] / tri[best_t]["p99_ms"],
+                   "configs": {name: {**r, "throughput_ratio": r["targets_per_s"] / tri[best_t]["targets_per_s"],
+                                      "p99_ratio": r["p99_ms"] / tri[best_t]["p99_ms"]} for name, r in cuae.items()},
+                   "triton_configs": tri}
+            out[str(c)] = row
+            line = "  ".join(f"{n} {r['targets_per_s']:6.1f} (x{row['configs'][n]['throughput_ratio']:.2f}, "
+                             f"p99 {r['p99_ms']:.0f})" for n, r in cuae.items())
+            tline = "  ".join(f"Triton {n} {r['targets_per_s']:6.1f} (p99 {r['p99_ms']:.0f})" for n, r in tri.items())
+            print(f"  C={c:3d}: {line} | {tline} targets/s; bit-identical {row['outputs_bit_identical']}", flush=True)
     finally:
-        stop_server(proc_c)
-        stop_server(proc_t)
+        for proc in procs:
+            stop_server(proc)
     return out
 
 
@@ -309,6 +354,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration-s", type=float, default=None, help="seconds per load setting")
     parser.add_argument("--no-triton", dest="triton", action="store_false",
                         help="skip the side-by-side with NVIDIA Triton (PyTriton venv: benchmarks/triton_setup.sh)")
+    parser.add_argument("--configs", nargs="+", type=ServerConfig.parse, default=None,
+                        help="cuae server configurations against Triton, COMPUTE:MAX_BATCH (first = the headline); "
+                             "default thread:64 process:64 process:16 (--quick: thread:64 process:64)")
+    parser.add_argument("--float64-network", action="store_true",
+                        help="also compare with Triton serving the float64 network (what cuae served before)")
+    parser.add_argument("--triton-batches", nargs="+", type=int, default=None,
+                        help="Triton max_batch_size values tried (default 64 16; --quick: 64)")
     args = parser.parse_args(argv)
     import torch
 
@@ -344,9 +396,12 @@ def main(argv: list[str] | None = None) -> int:
         triton = triton_f64 = None
         if args.triton and (TRITON_VENV / "bin" / "python").exists():
             print("served vs Triton (interleaved per client count):", flush=True)
+            configs = tuple(args.configs or [ServerConfig.parse(t) for t in (
+                ("thread:64", "process:64") if args.quick else ("thread:64", "process:64", "process:16"))])
+            batches = tuple(args.triton_batches or ((64,) if args.quick else (64, 16)))
             triton = vs_triton(bundle, scenes, args.threads, [1, 8] if args.quick else [1, 8, 64], duration,
-                               Path(tmp))
-            if not args.quick:  # Triton with the float64 network cuae served before the float32 path (issue 11)
+                               Path(tmp), configs=configs, triton_batches=batches)
+            if args.float64_network:  # Triton with the float64 network cuae served before the float32 path
                 print("served vs Triton with the float64 network:", flush=True)
                 triton_f64 = vs_triton(bundle, scenes, args.threads, [1, 8, 64], duration, Path(tmp), "float64")
     passes = (bare_before, bare_between, bare_after)

@@ -112,7 +112,8 @@ def serve(args) -> int:
         triton.bind(model_name=MODEL, infer_func=infer,
                     inputs=[Tensor(name="request", dtype=bytes, shape=(1,))],
                     outputs=[Tensor(name="response", dtype=bytes, shape=(1,))],
-                    config=ModelConfig(max_batch_size=64, batcher=DynamicBatcher(max_queue_delay_microseconds=0)),
+                    config=ModelConfig(max_batch_size=args.max_batch_size,
+                                       batcher=DynamicBatcher(max_queue_delay_microseconds=0)),
                     strict=False)
         triton.run()
         sys.stdout.write(json.dumps({"event": "ready", "grpc_port": grpc_port}) + "\n")
@@ -165,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("serve")
     s.add_argument("--bundle", required=True)
     s.add_argument("--threads", type=int, default=1)
+    s.add_argument("--max-batch-size", type=int, default=64, help="Triton's dynamic batcher bound")
     s.add_argument("--precision", choices=("auto", "float32", "float64"), default="auto",
                    help="the trajectory network's precision (service.settings.Settings.precision)")
     lo = sub.add_parser("load")

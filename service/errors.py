@@ -38,6 +38,9 @@ class InvalidRequest(ServiceError, ValueError):
         self.field = field
         self.problem = problem
 
+    def __reduce__(self):  # travels pickled from a compute process (service.compute_process)
+        return (type(self), (self.field, self.problem))
+
 
 class ModelNotReady(ServiceError, RuntimeError):
     """Warming up or draining: retry elsewhere or later."""

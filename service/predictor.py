@@ -2,7 +2,9 @@
 
 This is the only part of the service that touches torch. gRPC (grpc_server.py) and REST (rest_app.py) are thin
 adapters over it. One single-thread executor owns the models, so forwards never run concurrently; batchers gather
-requests in front of it. `start()` warms every shape bucket up (and the image model) before `ready` turns True.
+requests in front of it. With `Settings.compute = "process"` that thread hands each group to a child process that
+owns the models instead (service.compute_process), so the forward's Python runs under its own interpreter lock.
+`start()` warms every shape bucket up (and the image model) before `ready` turns True.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from service.batching import (
     split_outputs,
     stack_requests,
 )
+from service.compute_process import ComputeProcess
 from service.errors import InvalidRequest, ModelNotLoaded, ModelNotReady
 from service.loop_monitor import LoopMonitor
 from service.requests import (
@@ -117,8 +120,9 @@ class Predictor:
 
     def __init__(self, settings: Settings, trajectory_model: TrajectoryModel | None = None,
                  image_model: ImageModel | None = None, maps: dict[str, MapPolylines] | None = None,
-                 device: str = "cpu"):
+                 device: str = "cpu", compute_process: ComputeProcess | None = None):
         self.settings = settings
+        self._process = compute_process  # None: the models run on this process's compute thread
         self.trajectory_model = trajectory_model
         self.image_model = image_model
         self.maps = dict(maps or {})
@@ -146,13 +150,19 @@ class Predictor:
     def load(cls, settings: Settings) -> Predictor:
         """Load the bundles and maps named by `settings` on the explicit device."""
         device = resolve_device(settings.device)
+        process = ComputeProcess(settings) if settings.compute == "process" else None
+        # with a compute process, this copy only answers for the layout and metadata: it stays on the CPU
+        here = "cpu" if process is not None else device
         traj = image = None
         if settings.trajectory_bundle is not None:
-            traj = load_predictor(settings.trajectory_bundle, device=device, domain="trajectory",
+            traj = load_predictor(settings.trajectory_bundle, device=here, domain="trajectory",
                                   precision=trajectory_precision(settings, device))
         if settings.image_bundle is not None:
-            image = load_predictor(settings.image_bundle, device=device, domain="image")
-        return cls(settings, traj, image, load_maps(settings.maps), device=device)
+            image = load_predictor(settings.image_bundle, device=here, domain="image")
+        maps = load_maps(settings.maps)
+        if process is not None:
+            process.start()  # the child loads the same bundles on `device`
+        return cls(settings, traj, image, maps, device=device, compute_process=process)
 
     async def start(self) -> None:
         """Warm every bucket (and the image model) up, then start the batchers and turn ready."""
@@ -185,6 +195,8 @@ class Predictor:
         await self.loop_monitor.stop()
         self._executor.shutdown(wait=True, cancel_futures=True)
         self._prepare.shutdown(wait=True, cancel_futures=True)
+        if self._process is not None:
+            self._process.close()
 
     async def offload(self, fn: Callable[[], Any]) -> Any:
         """Run `fn()` on the conversion threads (never on the event loop) and return its value."""
@@ -317,17 +329,27 @@ class Predictor:
         return TrajectoryResponse(req.header, req.scene_id, agents, method, self._model_version(info),
                                   _timing(stats, received_s, bucket.name), model.sample_config.dt_s, mean)
 
+    def run_group(self, domain: str, key: str, payloads: list[Any]) -> list[Any]:
+        """One group's forward on this process's own models (what a compute process runs for its parent)."""
+        if domain == "trajectory":
+            return self._forward_trajectories(key, payloads)
+        return self._forward_images(key, payloads)
+
     def _run_trajectory_group(self, key: str, payloads: list[dict[str, np.ndarray]], record: bool = True
                               ) -> list[dict[str, Any]]:
-        """Executor side: stack, forward once, split (float64 numpy per request)."""
-        model = self._trajectory()
-        op, bucket_name = key.split(":")
-        bucket = self._bucket_by_name[bucket_name]
-        batch, sizes = stack_requests(payloads, bucket)
+        """Executor side: stack, forward once, split (float64 numpy per request), here or in the compute process."""
         if record:
-            pad_n, pad_p = padding_fractions(payloads, bucket)
+            pad_n, pad_p = padding_fractions(payloads, self._bucket_by_name[key.split(":")[1]])
             metrics.PADDING_FRACTION.labels("trajectory", "neighbours").observe(pad_n)
             metrics.PADDING_FRACTION.labels("trajectory", "segments").observe(pad_p)
+        if self._process is not None:
+            return self._process.run("trajectory", key, payloads)
+        return self._forward_trajectories(key, payloads)
+
+    def _forward_trajectories(self, key: str, payloads: list[dict[str, np.ndarray]]) -> list[dict[str, Any]]:
+        model = self._trajectory()
+        op, bucket_name = key.split(":")
+        batch, sizes = stack_requests(payloads, self._bucket_by_name[bucket_name])
         batch = batch.to(self.device)
         with torch.no_grad():
             pred = model.predict(batch) if op == "predict" else model.reconstruct(batch)
@@ -359,7 +381,12 @@ class Predictor:
         return ImageResponse(images, method, self._model_version(model.info), _timing(stats, received_s, "image"),
                              req.flags)
 
-    def _run_image_group(self, key: str, payloads: list[Any]) -> list[np.ndarray]:
+    def _run_image_group(self, key: str, payloads: list[Any]) -> list[Any]:
+        if self._process is not None:
+            return self._process.run("image", key, payloads)
+        return self._forward_images(key, payloads)
+
+    def _forward_images(self, key: str, payloads: list[Any]) -> list[Any]:
         model = self._image()
         out = []
         for req in payloads:  # images are not batched across requests (per-request seeds)

@@ -29,6 +29,8 @@ _FLAGS: list[tuple[str, str, dict[str, Any]]] = [
     ("--torch-threads", "torch_threads", {"type": int}),
     ("--precision", "precision", {"choices": ["auto", "float32", "float64"],
                                   "help": "trajectory network: auto = float32 on CPU, float64 on CUDA"}),
+    ("--compute", "compute", {"choices": ["thread", "process"],
+                              "help": "forwards on a thread of this process or in a child process (own GIL)"}),
     ("--host", "host", {}),
     ("--grpc-port", "grpc_port", {"type": int, "help": "0 = a free port"}),
     ("--metrics-port", "metrics_port", {"type": int, "help": "Prometheus port of the gRPC process (0 = free)"}),

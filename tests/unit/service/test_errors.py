@@ -34,3 +34,13 @@ def test_status_tables(exc, code, status):
 def test_invalid_request_message_starts_with_the_field():
     exc = InvalidRequest("scene.agents[2].x_m", "not finite")
     assert str(exc) == "scene.agents[2].x_m: not finite" and exc.field == "scene.agents[2].x_m"
+
+
+def test_invalid_request_survives_pickling_with_its_field():
+    import pickle
+
+    from service.errors import InvalidRequest
+
+    err = pickle.loads(pickle.dumps(InvalidRequest("scene.agents[0].x_m", "not finite")))
+    assert isinstance(err, InvalidRequest) and err.field == "scene.agents[0].x_m" and err.problem == "not finite"
+    assert str(err) == "scene.agents[0].x_m: not finite"
