@@ -120,7 +120,7 @@ def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float, precision
     return out
 
 
-def start_server(bundle: Path, threads: int, batching: bool, compute: str = "thread", max_batch_size: int = 64
+def start_server(bundle: Path, threads: int, batching: bool, compute: str = "process", max_batch_size: int = 64
                  ) -> tuple[subprocess.Popen, int]:
     cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(bundle), "--grpc-port", "0",
            "--metrics-port", "0", "--torch-threads", str(threads), "--max-batch-size", str(max_batch_size),
@@ -191,7 +191,7 @@ async def cuae_closed(port: int, scenes, clients: int, duration_s: float) -> tup
 class ServerConfig:
     """One cuae server configuration of the Triton comparison (`cuae serve --compute C --max-batch-size B`)."""
 
-    compute: str = "thread"
+    compute: str = "process"  # the defaults of `cuae serve`
     max_batch_size: int = 64
 
     @property
@@ -206,56 +206,79 @@ class ServerConfig:
 
 def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s: float, tmp: Path,
               triton_precision: str = "auto", configs: tuple[ServerConfig, ...] = (ServerConfig(),),
-              triton_batches: tuple[int, ...] = (64,)) -> dict:
+              triton_batches: tuple[int, ...] = (64,), repeats: int = 1) -> dict:
     """cuae (its default precision, each of `configs`) and Triton (`triton_precision`: "auto" = the same model as
-    cuae's; dynamic batching up to each of `triton_batches`) side by side on the same bundle and requests, every
-    server up at once and the loads interleaved per client count. The headline `throughput_ratio` is the first
-    configuration (cuae's defaults) over the best Triton configuration at that client count."""
+    cuae's; dynamic batching up to each of `triton_batches`) side by side on the same bundle and requests: every
+    server up at once, and per client count `repeats` rounds in which every server takes the load in turn. Each
+    server's figures are the medians over its rounds (this box's throughput drifts by 10-15 % between minutes);
+    the headline `throughput_ratio` is the first configuration (cuae's defaults) over the best Triton configuration
+    at that client count, and `round_ratios` the same ratio within each round."""
     from cuae_proto.v1 import predictor_pb2 as pb
 
     from benchmarks.triton_side import write_requests
 
     requests_file = tmp / "triton_requests.bin"
     write_requests(requests_file, [pb.PredictTrajectoriesRequest(scene=s).SerializeToString() for s in scenes])
-    procs, cuae_ports, triton_ports = [], {}, {}
+    procs, ports = [], {}
     out: dict = {"triton_precision": triton_precision, "cuae_configs": [c.name for c in configs],
-                 "triton_max_batch_sizes": list(triton_batches)}
+                 "triton_max_batch_sizes": list(triton_batches), "repeats": repeats, "seconds_per_run": duration_s}
     try:
         for cfg in configs:
-            proc, cuae_ports[cfg.name] = start_server(bundle, threads, True, cfg.compute, cfg.max_batch_size)
+            proc, ports[cfg.name] = start_server(bundle, threads, True, cfg.compute, cfg.max_batch_size)
             procs.append(proc)
         for b in triton_batches:
-            proc, triton_ports[f"b{b}"] = start_triton(bundle, threads, triton_precision, b)
+            proc, ports[f"triton_b{b}"] = start_triton(bundle, threads, triton_precision, b)
             procs.append(proc)
         for c in clients:
-            cuae, firsts = {}, []
-            for name, port in cuae_ports.items():
-                cuae[name], first = asyncio.run(cuae_closed(port, scenes, c, duration_s))
-                firsts.append(pb.PredictTrajectoriesResponse.FromString(first))
-            tri = {}
-            for name, port in triton_ports.items():
-                tri[name] = triton_load(port, requests_file, c, duration_s)
-                firsts.append(pb.PredictTrajectoriesResponse.FromString(bytes.fromhex(tri[name].pop(
-                    "first_response_hex"))))
-            agents = [[a.SerializeToString() for a in f.agents] for f in firsts]
-            best_t = max(tri, key=lambda k: tri[k]["targets_per_s"])
-            head = configs[0].name
-            row = {"cuae": cuae[head], "triton": tri[best_t], "triton_best": best_t,
-                   "outputs_bit_identical": all(a == agents[0] for a in agents),
-                   "throughput_ratio": cuae[head]["targets_per_s"] / tri[best_t]["targets_per_s"],
-                   "p99_ratio": cuae[head]["p99_ms"] / tri[best_t]["p99_ms"],
-                   "configs": {name: {**r, "throughput_ratio": r["targets_per_s"] / tri[best_t]["targets_per_s"],
-                                      "p99_ratio": r["p99_ms"] / tri[best_t]["p99_ms"]} for name, r in cuae.items()},
-                   "triton_configs": tri}
-            out[str(c)] = row
-            line = "  ".join(f"{n} {r['targets_per_s']:6.1f} (x{row['configs'][n]['throughput_ratio']:.2f}, "
-                             f"p99 {r['p99_ms']:.0f})" for n, r in cuae.items())
-            tline = "  ".join(f"Triton {n} {r['targets_per_s']:6.1f} (p99 {r['p99_ms']:.0f})" for n, r in tri.items())
-            print(f"  C={c:3d}: {line} | {tline} targets/s; bit-identical {row['outputs_bit_identical']}", flush=True)
+            runs: dict[str, list[dict]] = {name: [] for name in ports}
+            firsts = []
+            for _ in range(repeats):
+                for name, port in ports.items():
+                    if name.startswith("triton_"):
+                        r = triton_load(port, requests_file, c, duration_s)
+                        first = bytes.fromhex(r.pop("first_response_hex"))
+                    else:
+                        r, first = asyncio.run(cuae_closed(port, scenes, c, duration_s))
+                    runs[name].append(r)
+                    firsts.append(pb.PredictTrajectoriesResponse.FromString(first))
+            out[str(c)] = _compare_runs(runs, configs[0].name, firsts)
+            row = out[str(c)]
+            line = "  ".join(f"{n} {r['targets_per_s']:6.1f} (x{r['throughput_ratio']:.2f}, p99 {r['p99_ms']:.0f})"
+                             for n, r in row["configs"].items())
+            tline = "  ".join(f"{n} {r['targets_per_s']:6.1f} (p99 {r['p99_ms']:.0f})"
+                              for n, r in row["triton_configs"].items())
+            print(f"  C={c:3d}: {line} | {tline} targets/s (medians of {repeats}); rounds x "
+                  f"{', '.join(f'{x:.2f}' for x in row['round_ratios'])}; bit-identical "
+                  f"{row['outputs_bit_identical']}", flush=True)
     finally:
         for proc in procs:
             stop_server(proc)
     return out
+
+
+def _median_run(runs: list[dict]) -> dict:
+    """Per-key medians of a server's rounds (latencies and throughput), with the rounds' throughputs kept."""
+    keys = [k for k, v in runs[0].items() if isinstance(v, int | float)]
+    med = {k: float(np.median([r[k] for r in runs])) for k in keys}
+    return med | {"round_targets_per_s": [r["targets_per_s"] for r in runs]}
+
+
+def _compare_runs(runs: dict[str, list[dict]], head: str, firsts: list) -> dict:
+    cuae = {n: _median_run(r) for n, r in runs.items() if not n.startswith("triton_")}
+    tri = {n.removeprefix("triton_"): _median_run(r) for n, r in runs.items() if n.startswith("triton_")}
+    best_t = max(tri, key=lambda k: tri[k]["targets_per_s"])
+    agents = [[a.SerializeToString() for a in f.agents] for f in firsts]
+    best_rounds = [max(rs) for rs in zip(*(t["round_targets_per_s"] for t in tri.values()), strict=True)]
+    return {
+        "cuae": cuae[head], "triton": tri[best_t], "triton_best": best_t,
+        "outputs_bit_identical": all(a == agents[0] for a in agents),
+        "throughput_ratio": cuae[head]["targets_per_s"] / tri[best_t]["targets_per_s"],
+        "p99_ratio": cuae[head]["p99_ms"] / tri[best_t]["p99_ms"],
+        "round_ratios": [a / b for a, b in zip(cuae[head]["round_targets_per_s"], best_rounds, strict=True)],
+        "configs": {n: r | {"throughput_ratio": r["targets_per_s"] / tri[best_t]["targets_per_s"],
+                            "p99_ratio": r["p99_ms"] / tri[best_t]["p99_ms"]} for n, r in cuae.items()},
+        "triton_configs": tri,
+    }
 
 
 def stop_server(proc: subprocess.Popen) -> None:
@@ -356,7 +379,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="skip the side-by-side with NVIDIA Triton (PyTriton venv: benchmarks/triton_setup.sh)")
     parser.add_argument("--configs", nargs="+", type=ServerConfig.parse, default=None,
                         help="cuae server configurations against Triton, COMPUTE:MAX_BATCH (first = the headline); "
-                             "default thread:64 process:64 process:16 (--quick: thread:64 process:64)")
+                             "default process:64 (cuae serve's defaults) thread:64")
+    parser.add_argument("--repeats", type=int, default=0,
+                        help="rounds per client count against Triton, every server in turn (0: 3; --quick: 1)")
+    parser.add_argument("--triton-duration-s", type=float, default=0.0,
+                        help="seconds per run against Triton (0: 15; --quick: 2)")
     parser.add_argument("--float64-network", action="store_true",
                         help="also compare with Triton serving the float64 network (what cuae served before)")
     parser.add_argument("--triton-batches", nargs="+", type=int, default=None,
@@ -397,10 +424,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.triton and (TRITON_VENV / "bin" / "python").exists():
             print("served vs Triton (interleaved per client count):", flush=True)
             configs = tuple(args.configs or [ServerConfig.parse(t) for t in (
-                ("thread:64", "process:64") if args.quick else ("thread:64", "process:64", "process:16"))])
+                "process:64", "thread:64")])
             batches = tuple(args.triton_batches or ((64,) if args.quick else (64, 16)))
-            triton = vs_triton(bundle, scenes, args.threads, [1, 8] if args.quick else [1, 8, 64], duration,
-                               Path(tmp), configs=configs, triton_batches=batches)
+            triton = vs_triton(bundle, scenes, args.threads, [1, 8] if args.quick else [1, 8, 64],
+                               args.triton_duration_s or (2.0 if args.quick else 15.0), Path(tmp), configs=configs,
+                               triton_batches=batches, repeats=args.repeats or (1 if args.quick else 3))
             if args.float64_network:  # Triton with the float64 network cuae served before the float32 path
                 print("served vs Triton with the float64 network:", flush=True)
                 triton_f64 = vs_triton(bundle, scenes, args.threads, [1, 8, 64], duration, Path(tmp), "float64")
@@ -427,6 +455,7 @@ def main(argv: list[str] | None = None) -> int:
         "p50_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p50_ms"],
         "p99_ms_at_64": results["batching_on"]["closed_loop"]["64"]["p99_ms"],
         "precision": "float32 (Settings.precision auto on CPU)",
+        "served_compute": "process (Settings.compute default; batching on and off)",
         "bare_float64": bare_f64,
         # per-target compute of the served float32 network against float64, passes adjacent in time
         "float32_speedup_at_64": bare_after["64"]["targets_per_s"] / bare_f64["64"]["targets_per_s"],

@@ -1,14 +1,15 @@
 """The models in a child process (`Settings.compute = "process"`), so forwards run under their own interpreter lock.
 
-In-process ("thread", the default), the compute thread's per-op Python dispatch, the event loop and the conversion
-threads share one GIL: while one parses a request or writes a response, the forward waits for its next op, and the
-other way round. Here the parent keeps everything that touches a client (gRPC, REST, conversion, admission,
-batching, metrics) and its single compute thread hands each stacked group to one spawned child, which owns the
-models and runs exactly the in-process code (`Predictor.run_group` of a thread-mode Predictor loaded from the same
+In-process ("thread"), the compute thread's per-op Python dispatch, the event loop and the conversion threads share
+one GIL: while one parses a request or writes a response, the forward waits for its next op, and the other way
+round. Here the parent keeps everything that touches a client (gRPC, REST, conversion, admission, batching, metrics)
+and its single compute thread hands each stacked group to one spawned child over a pipe; the child owns the models
+and runs exactly the in-process code (`Predictor.run_group` of a thread-mode Predictor loaded from the same
 settings), so responses are bit-identical to the thread mode's. Payloads and results travel pickled (numpy arrays:
-a few hundred kB per batch of 64 targets).
+a few hundred kB per batch of 64 targets); the compute thread blocks on the pipe without holding the GIL, and no
+other thread takes part (no executor feeder or manager threads: one send and one receive per batch).
 
-A child that dies (killed, out of memory) fails the groups in flight with ModelNotReady (UNAVAILABLE: the client
+A child that dies (killed, out of memory) fails the group in flight with ModelNotReady (UNAVAILABLE: the client
 retries) and is started again for the next group; its start (loading the bundles) happens on the compute thread, so
 queued work waits for it instead of failing.
 """
@@ -17,52 +18,65 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+import threading
+from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any
 
 from service.errors import ModelNotReady
 
 if TYPE_CHECKING:
-    from service.predictor import Predictor
+    from multiprocessing.process import BaseProcess
+
     from service.settings import Settings
 
 log = logging.getLogger(__name__)
 
-_CHILD: dict[str, Predictor] = {}  # the child's own thread-mode Predictor (empty in the parent)
+STOP_WAIT_S = 10.0  # close(): how long the child may take to exit after its pipe closed
 
 
-def _child_init(settings_json: str) -> None:
+def _child_main(conn: Connection, settings_json: str) -> None:
+    """The child: load the bundles, say ("ready", None) or ("error", exc), then answer groups until the pipe
+    closes."""
     import signal
 
-    import torch
-
-    # the parent owns the shutdown (NOT_SERVING, drain, then it closes the pool): a Ctrl-C to the process group or a
-    # SIGTERM must not kill the child under the batches still draining; a dead parent closes the pipe and the child
-    # exits on its own
+    # the parent owns the shutdown (NOT_SERVING, drain, then it closes the pipe): a Ctrl-C to the process group or a
+    # SIGTERM must not kill the child under the batches still draining; a dead parent closes the pipe
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    import torch
 
     from service.predictor import Predictor
     from service.settings import Settings
 
-    settings = Settings.model_validate_json(settings_json)
-    if settings.torch_threads:
-        torch.set_num_threads(settings.torch_threads)
-    torch.use_deterministic_algorithms(True, warn_only=True)
     try:
-        _CHILD["predictor"] = Predictor.load(settings.model_copy(update={"compute": "thread"}))
-    except Exception as exc:  # kept for _child_ping: the parent reports it in one line, no initializer traceback
-        _CHILD["error"] = exc
+        settings = Settings.model_validate_json(settings_json)
+        if settings.torch_threads:
+            torch.set_num_threads(settings.torch_threads)
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        predictor = Predictor.load(settings)
+    except Exception as exc:
+        _send(conn, ("error", exc))
+        return
+    _send(conn, ("ready", None))
+    while True:
+        try:
+            domain, key, payloads = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            answer: tuple[str, Any] = ("ok", predictor.run_group(domain, key, payloads))
+        except Exception as exc:
+            answer = ("error", exc)
+        _send(conn, answer)
 
 
-def _child_run(domain: str, key: str, payloads: list[Any]) -> list[Any]:
-    return _CHILD["predictor"].run_group(domain, key, payloads)
-
-
-def _child_ping() -> None:
-    if "error" in _CHILD:
-        raise _CHILD["error"]
+def _send(conn: Connection, answer: tuple[str, Any]) -> None:
+    try:
+        conn.send(answer)
+    except (EOFError, OSError):
+        pass
+    except Exception as exc:  # an exception that does not pickle: its text travels instead
+        conn.send(("error", RuntimeError(f"{type(answer[1]).__name__}: {answer[1]} (pickling failed: {exc})")))
 
 
 class ComputeProcess:
@@ -70,44 +84,63 @@ class ComputeProcess:
 
     def __init__(self, settings: Settings):
         self._settings_json = settings.model_copy(update={"compute": "thread"}).model_dump_json()
-        self._pool: ProcessPoolExecutor | None = None
+        self._proc: BaseProcess | None = None
+        self._conn: Connection | None = None
+        self._lock = threading.Lock()  # one group at a time on the pipe
         self.starts = 0
 
-    def _ensure(self) -> ProcessPoolExecutor:
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_child_init, initargs=(self._settings_json,))
-            self.starts += 1
-            try:
-                self._pool.submit(_child_ping).result()  # the bundles are loaded now: a failure says why here
-            except BaseException:
-                self.close()
-                raise
-        return self._pool
+    def _ensure(self) -> Connection:
+        if self._conn is not None:
+            return self._conn
+        ctx = multiprocessing.get_context("spawn")
+        here, there = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_child_main, args=(there, self._settings_json), name="cuae-compute", daemon=True)
+        proc.start()
+        there.close()
+        self.starts += 1
+        self._proc, self._conn = proc, here
+        try:
+            status, error = here.recv()
+        except (EOFError, OSError) as exc:
+            self.close()
+            raise RuntimeError("the compute process exited while loading the bundles") from exc
+        if status == "error":
+            self.close()
+            raise error
+        return here
 
     def start(self) -> None:
         """Start the child and load its bundles (raises what loading raised there, e.g. BundleError)."""
-        try:
+        with self._lock:
             self._ensure()
-        except BrokenProcessPool as exc:
-            raise RuntimeError("the compute process exited while loading the bundles") from exc
 
     def run(self, domain: str, key: str, payloads: list[Any]) -> list[Any]:
         """Run one group in the child (blocking: called on the parent's single compute thread)."""
-        try:
-            pool = self._ensure()
-            return pool.submit(_child_run, domain, key, payloads).result()
-        except BrokenProcessPool as exc:
-            log.error("the compute process died; it is started again for the next batch")
-            self.close()
-            raise ModelNotReady("the compute process died while running this batch; retry") from exc
+        with self._lock:
+            conn = self._ensure()
+            try:
+                conn.send((domain, key, payloads))
+                status, value = conn.recv()
+            except (EOFError, OSError) as exc:
+                log.error("the compute process died; it is started again for the next batch")
+                self.close()
+                raise ModelNotReady("the compute process died while running this batch; retry") from exc
+        if status == "error":
+            raise value
+        return value
 
     def pid(self) -> int | None:
-        """The child's process id (None before the first start)."""
-        procs = getattr(self._pool, "_processes", None) or {}
-        return next(iter(procs), None)
+        """The child's process id (None when none runs)."""
+        return self._proc.pid if self._proc is not None and self._proc.is_alive() else None
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        """Close the pipe (the child exits on its own) and reap the child."""
+        conn, proc = self._conn, self._proc
+        self._conn = self._proc = None
+        if conn is not None:
+            conn.close()
+        if proc is not None:
+            proc.join(STOP_WAIT_S)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()

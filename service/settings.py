@@ -30,10 +30,10 @@ class Settings(BaseSettings):
     # float64 at batch 64), float64 on CUDA (cuBLAS float32 batch invariance is not verified); see
     # model.trajectory.predictor
     precision: Literal["auto", "float32", "float64"] = "auto"
-    # where the forwards run: "thread" = one compute thread of this process; "process" = a spawned child that
-    # loads the same bundles, so the forward's Python does not share the GIL with gRPC and conversion
-    # (service.compute_process)
-    compute: Literal["thread", "process"] = "thread"
+    # where the forwards run: "process" = a spawned child that loads the same bundles, so the forward's Python does
+    # not share the GIL with gRPC and conversion (service.compute_process; benchmarks.serve_load measures both);
+    # "thread" = one compute thread of this process (one process, one copy of the weights)
+    compute: Literal["thread", "process"] = "process"
 
     # transports
     host: str = "127.0.0.1"
