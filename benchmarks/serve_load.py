@@ -120,11 +120,12 @@ def bare_forward(bundle: Path, scenes, sizes: list[int], min_s: float, precision
     return out
 
 
-def start_server(bundle: Path, threads: int, batching: bool, compute: str = "process", max_batch_size: int = 64
+def start_server(bundle: Path, threads: int, batching: bool, config: ServerConfig | None = None
                  ) -> tuple[subprocess.Popen, int]:
+    config = config or ServerConfig()
     cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(bundle), "--grpc-port", "0",
-           "--metrics-port", "0", "--torch-threads", str(threads), "--max-batch-size", str(max_batch_size),
-           "--max-queue-size", "100000", "--compute", compute, "--log-level", "WARNING"]
+           "--metrics-port", "0", "--torch-threads", str(threads), "--max-batch-size", str(config.max_batch_size),
+           "--max-queue-size", "100000", "--compute", config.compute, "--log-level", "WARNING"]
     if not batching:
         cmd.append("--no-batching")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")])}
@@ -204,6 +205,9 @@ class ServerConfig:
         return cls(compute, int(batch or 64))
 
 
+DEFAULT_CONFIGS = (ServerConfig("process", 64), ServerConfig("thread", 64))  # cuae serve's defaults first
+
+
 def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s: float, tmp: Path,
               triton_precision: str = "auto", configs: tuple[ServerConfig, ...] = (ServerConfig(),),
               triton_batches: tuple[int, ...] = (64,), repeats: int = 1) -> dict:
@@ -219,29 +223,30 @@ def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s
 
     requests_file = tmp / "triton_requests.bin"
     write_requests(requests_file, [pb.PredictTrajectoriesRequest(scene=s).SerializeToString() for s in scenes])
-    procs, ports = [], {}
+    procs, cuae_ports, triton_ports = [], {}, {}
     out: dict = {"triton_precision": triton_precision, "cuae_configs": [c.name for c in configs],
                  "triton_max_batch_sizes": list(triton_batches), "repeats": repeats, "seconds_per_run": duration_s}
     try:
         for cfg in configs:
-            proc, ports[cfg.name] = start_server(bundle, threads, True, cfg.compute, cfg.max_batch_size)
+            proc, cuae_ports[cfg.name] = start_server(bundle, threads, True, cfg)
             procs.append(proc)
         for b in triton_batches:
-            proc, ports[f"triton_b{b}"] = start_triton(bundle, threads, triton_precision, b)
+            proc, triton_ports[f"b{b}"] = start_triton(bundle, threads, triton_precision, b)
             procs.append(proc)
         for c in clients:
-            runs: dict[str, list[dict]] = {name: [] for name in ports}
+            cuae_runs: dict[str, list[dict]] = {name: [] for name in cuae_ports}
+            triton_runs: dict[str, list[dict]] = {name: [] for name in triton_ports}
             firsts = []
             for _ in range(repeats):
-                for name, port in ports.items():
-                    if name.startswith("triton_"):
-                        r = triton_load(port, requests_file, c, duration_s)
-                        first = bytes.fromhex(r.pop("first_response_hex"))
-                    else:
-                        r, first = asyncio.run(cuae_closed(port, scenes, c, duration_s))
-                    runs[name].append(r)
+                for name, port in cuae_ports.items():
+                    r, first = asyncio.run(cuae_closed(port, scenes, c, duration_s))
+                    cuae_runs[name].append(r)
                     firsts.append(pb.PredictTrajectoriesResponse.FromString(first))
-            out[str(c)] = _compare_runs(runs, configs[0].name, firsts)
+                for name, port in triton_ports.items():
+                    r = triton_load(port, requests_file, c, duration_s)
+                    triton_runs[name].append(r)
+                    firsts.append(pb.PredictTrajectoriesResponse.FromString(bytes.fromhex(r.pop("first_response_hex"))))
+            out[str(c)] = _compare_runs(cuae_runs, triton_runs, configs[0].name, firsts)
             row = out[str(c)]
             line = "  ".join(f"{n} {r['targets_per_s']:6.1f} (x{r['throughput_ratio']:.2f}, p99 {r['p99_ms']:.0f})"
                              for n, r in row["configs"].items())
@@ -263,9 +268,10 @@ def _median_run(runs: list[dict]) -> dict:
     return med | {"round_targets_per_s": [r["targets_per_s"] for r in runs]}
 
 
-def _compare_runs(runs: dict[str, list[dict]], head: str, firsts: list) -> dict:
-    cuae = {n: _median_run(r) for n, r in runs.items() if not n.startswith("triton_")}
-    tri = {n.removeprefix("triton_"): _median_run(r) for n, r in runs.items() if n.startswith("triton_")}
+def _compare_runs(cuae_runs: dict[str, list[dict]], triton_runs: dict[str, list[dict]], head: str,
+                  firsts: list) -> dict:
+    cuae = {n: _median_run(r) for n, r in cuae_runs.items()}
+    tri = {n: _median_run(r) for n, r in triton_runs.items()}
     best_t = max(tri, key=lambda k: tri[k]["targets_per_s"])
     agents = [[a.SerializeToString() for a in f.agents] for f in firsts]
     best_rounds = [max(rs) for rs in zip(*(t["round_targets_per_s"] for t in tri.values()), strict=True)]
@@ -423,15 +429,16 @@ def main(argv: list[str] | None = None) -> int:
         triton = triton_f64 = None
         if args.triton and (TRITON_VENV / "bin" / "python").exists():
             print("served vs Triton (interleaved per client count):", flush=True)
-            configs = tuple(args.configs or [ServerConfig.parse(t) for t in (
-                "process:64", "thread:64")])
-            batches = tuple(args.triton_batches or ((64,) if args.quick else (64, 16)))
-            triton = vs_triton(bundle, scenes, args.threads, [1, 8] if args.quick else [1, 8, 64],
-                               args.triton_duration_s or (2.0 if args.quick else 15.0), Path(tmp), configs=configs,
-                               triton_batches=batches, repeats=args.repeats or (1 if args.quick else 3))
+            side = {"configs": tuple(args.configs or DEFAULT_CONFIGS),
+                    "triton_batches": tuple(args.triton_batches or ((64,) if args.quick else (64, 16))),
+                    "repeats": args.repeats or (1 if args.quick else 3)}
+            triton_clients = [1, 8] if args.quick else [1, 8, 64]
+            triton_s = args.triton_duration_s or (2.0 if args.quick else 15.0)
+            triton = vs_triton(bundle, scenes, args.threads, triton_clients, triton_s, Path(tmp), **side)
             if args.float64_network:  # Triton with the float64 network cuae served before the float32 path
                 print("served vs Triton with the float64 network:", flush=True)
-                triton_f64 = vs_triton(bundle, scenes, args.threads, [1, 8, 64], duration, Path(tmp), "float64")
+                triton_f64 = vs_triton(bundle, scenes, args.threads, triton_clients, triton_s, Path(tmp), "float64",
+                                       **side)
     passes = (bare_before, bare_between, bare_after)
     bare = {b: min((p[b] for p in passes), key=lambda r: r["ms_per_batch"]) for b in bare_before}
     # the CPU is shared: the bare passes right before and right after the batching-on server saw the same load

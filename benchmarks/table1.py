@@ -33,7 +33,7 @@ from typing import Any
 
 import torch
 
-from benchmarks.common import RESULTS_DIR, claim, environment, locked, resume_results, write_result
+from benchmarks.common import RESULTS_DIR, claim, environment, locked, resume_results, write_atomic, write_result
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_RUNS = "/work/runs/table1b"
@@ -208,7 +208,8 @@ def store_row(path: Path, results: dict[str, Any], variant: str, row: dict[str, 
             results["baseline"] = row
         else:
             results["rows"][variant] = row
-        path.write_text(json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
+        # atomic: the other processes read it unlocked when they start (resume_results)
+        write_atomic(path, json.dumps(results, indent=2, sort_keys=True, default=float) + "\n")
     return results
 
 

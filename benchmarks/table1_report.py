@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.common import RESULTS_DIR, environment, locked, write_result
+from benchmarks.common import RESULTS_DIR, environment, locked, write_atomic, write_result
 from benchmarks.paper_figures import PAPER_TABLE1, TRAINED_FROM
 from benchmarks.table1_compact import JOBS, ROUNDS, job_dir, job_rounds, open_data, stored_schedule
 
@@ -187,7 +187,7 @@ def store(cache_file: Path, key: str, value: dict[str, Any]) -> dict[str, Any]:
     with locked(cache_file.with_suffix(".lock")):
         stored = json.loads(cache_file.read_text()) if cache_file.exists() else {}
         stored[key] = value
-        cache_file.write_text(json.dumps(stored, default=float))
+        write_atomic(cache_file, json.dumps(stored, default=float))  # read unlocked at every worker's start
     return stored
 
 
