@@ -75,8 +75,9 @@ class Budget:
     width: float = 0.25
     epochs: int = 30
     # per model, cumulative over resumed runs (session 2 trained 1230 s each on a shared machine, session 4 resumed
-    # to 3600 s); the two models train in parallel, one process and one thread each; the JSON records the epochs
-    train_seconds_cap: float = 3600.0
+    # to 3600 s, session 8 to 7200 s); the two models train in parallel, one process and one thread each; the JSON
+    # records the epochs
+    train_seconds_cap: float = 7200.0
     train_max: int | None = None
     fid_images: int = 1300  # generated (and real-floor) images per FID: the whole validation split
     fid_reference_images: int = 1300  # real reference: the whole validation split

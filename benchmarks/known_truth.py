@@ -19,7 +19,9 @@ same test samples by model.trajectory.known_truth: route recall, route-weight to
 true-distribution NLL at 3 s, minADE/minFDE against the observed future, overall and on the multimodal samples.
 
 Resumable row by row: benchmarks/results/known_truth.json gets each finished row (a row already there with the same
-budget is skipped). Writes known_truth.md (table, claims) and known_truth.png (one intersection sample: the true
+budget is skipped). The training budget is cumulative over a row's checkpoint: `--extend` with a larger `--budget-min`
+trains every model of the stored run on to the new budget and scores every row again (the earlier figures are kept
+under `extended_from`). Writes known_truth.md (table, claims) and known_truth.png (one intersection sample: the true
 alternatives with their probabilities beside every row's modes with their weights). Runs live under --root, outside
 the repository.
 """
@@ -70,13 +72,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--cxp-iter", type=int, default=30)
     p.add_argument("--cxp-samples", type=int, default=1000)
     p.add_argument("--backbone", choices=["tiny", "compact"], default="tiny",
-                   help="tiny: the row with the tiny encoder/decoder (the committed run); compact: the <row>_compact "
-                        "config (untested with this benchmark)")
+                   help="tiny: the row with the tiny encoder/decoder; compact: the <row>_compact config (the "
+                        "committed run)")
     p.add_argument("--rows", nargs="*", help="only these variants (default: every Table I row)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true",
                    help="smoke run (~1 min): 30 s of intersection traffic, 2 rows, tiny budget, own files")
     p.add_argument("--fresh", action="store_true", help="discard stored rows of another budget")
+    p.add_argument("--extend", action="store_true",
+                   help="raise the training budget of the stored run in the same --root: every row resumes its "
+                        "checkpoint, trains up to the new budget (cumulative) and is scored again")
     p.add_argument("--report-only", action="store_true", help="rewrite markdown and figure from the JSON")
     return p.parse_args(argv)
 
@@ -99,6 +104,35 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
             "epochs": "rounds of train_samples_per_epoch drawn without repeats from the whole training split",
             "process": f"{args.workers} process(es), {args.threads} torch thread(s) each"}
+
+
+EXTENDABLE = ("training_wall_min_all_rows", "training_wall_s_per_row")  # budget fields --extend may raise
+
+
+def extend_results(stored: dict[str, Any], budget: dict[str, Any]) -> dict[str, Any]:
+    """The stored run under a larger training budget: its data, references and summed run wall time are kept, its
+    rows are emptied (each is trained on from its checkpoint and scored again), and the earlier budget is recorded.
+    SystemExit when anything but the training budget differs, or the budget does not grow."""
+    old = stored.get("budget", {})
+    differs = sorted(k for k in set(old) | set(budget) if k not in EXTENDABLE and old.get(k) != budget.get(k))
+    if differs:
+        raise SystemExit(f"--extend: the stored run differs in {differs}, not only in its training budget")
+    if budget["training_wall_s_per_row"] <= old["training_wall_s_per_row"]:
+        raise SystemExit(f"--extend: the budget {budget['training_wall_min_all_rows']} min is not larger than the "
+                         f"stored run's {old['training_wall_min_all_rows']} min")
+    earlier = {"budget_min": old["training_wall_min_all_rows"], "run_wall_s": stored.get("run_wall_s"),
+               "rows": {n: {k: r.get(k) for k in ("train_s", "epochs", "route_recall", "weight_tv", "true_nll")}
+                        for n, r in stored.get("rows", {}).items()}}
+    return {**stored, "budget": budget, "rows": {}, "wall_s": 0.0,
+            "extended_from": [*stored.get("extended_from", []), earlier]}
+
+
+def trained_seconds(run_dir: Path) -> float:
+    """Training seconds already in `run_dir`'s last checkpoint (the sum of its epochs' wall times; 0 if none)."""
+    state = run_dir / "checkpoints" / "last" / "train_state.json"
+    if not state.is_file():
+        return 0.0
+    return float(sum(row.get("epoch_s", 0.0) for row in json.loads(state.read_text()).get("history", [])))
 
 
 def per_model_s(args: argparse.Namespace, rows: list[str]) -> float:
@@ -218,14 +252,20 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
     train_ds, val_ds = open_split(cache, "train", sample=cfg.sample), open_split(cache, "val", sample=cfg.sample)
     out = runs_dir(args) / name
     if source_row is None:
-        t0 = time.perf_counter()
-        result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
-                                                              progress=False, device="cpu",
-                                                              time_budget_s=args.stop_share * per_row_s))
-        bundle, trained = result.bundle, {
-            "train_s": round(time.perf_counter() - t0, 1), "epochs": len(result.history),
-            "train_samples_per_s": round(result.samples_per_s, 1),
-            "final_train_loss": result.history[-1] if result.history else {}}
+        # the budget is cumulative: a resumed row trains what its checkpoint lacks of the stop share of its slot
+        prior_s = trained_seconds(out)
+        remaining_s = args.stop_share * per_row_s - prior_s
+        if remaining_s <= 0 and (out / "bundle").is_dir():
+            bundle, history, new_s, sps = out / "bundle", _history(out), 0.0, math.nan
+        else:
+            t0 = time.perf_counter()
+            result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
+                                                                  progress=False, device="cpu",
+                                                                  time_budget_s=max(remaining_s, 0.0)))
+            bundle, history, new_s, sps = result.bundle, result.history, time.perf_counter() - t0, result.samples_per_s
+        trained = {"train_s": round(prior_s + new_s, 1), "train_s_resumed_from": round(prior_s, 1),
+                   "epochs": len(history), "train_samples_per_s": round(sps, 1),
+                   "final_train_loss": history[-1] if history else {}}
     else:
         bundle = rebundle(runs_dir(args) / TRAINED_FROM[name] / "bundle", out / "bundle", cfg)
         trained = {k: source_row.get(k) for k in ("train_s", "epochs", "train_samples_per_s", "final_train_loss")}
@@ -240,6 +280,10 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
     res = score(lambda batch, _alt: predictor.predict(batch), val_ds, idx, fig_index)
     return {"variant": name, "label": label, "backbone": backbone, "K": cfg.sampling.num_samples,
             "M": predictor.info["num_modes"], "inference": cfg.inference_label, **trained, "cxp_fit": fit, **res}
+
+
+def _history(run_dir: Path) -> list[dict[str, Any]]:
+    return json.loads((run_dir / "checkpoints" / "last" / "train_state.json").read_text()).get("history", [])
 
 
 def reference_rows(val_ds, idx, fig_index) -> dict[str, dict[str, Any]]:
@@ -318,7 +362,10 @@ def markdown(results: dict[str, Any]) -> str:
         f"{sorted({r.get('backbone', '?') for r in results['rows'].values()})}. Summed row wall time "
         f"{results.get('wall_s', 0.0) / 60:.1f} min"
         + (f"; the run (simulation, cache, references and every row) took {results['run_wall_s'] / 60:.1f} min of "
-           "wall time" if results.get("run_wall_s") else "") + ".",
+           "wall time" if results.get("run_wall_s") else "")
+        + "".join(f"; extended from a run of {e['budget_min']} min (`--extend`: every model trained on from its "
+                  "checkpoint to this budget, cumulative; the run wall time sums both)"
+                  for e in results.get("extended_from", [])) + ".",
         "",
         "Metrics (model.metrics, model.trajectory.known_truth): route recall = share of true alternatives with "
         "p >= 0.1 that a mode reaches within 2 m FDE; weight TV = total variation between the true route "
@@ -439,6 +486,8 @@ def main(argv: list[str] | None = None) -> int:
     path = RESULTS_DIR / f"{name}.json"
     if args.report_only and path.exists():
         results: dict[str, Any] = json.loads(path.read_text())
+    elif args.extend and not args.worker:
+        results = extend_results(json.loads(path.read_text()), budget)
     else:
         results = resume_results(path, budget, discard=args.fresh and not args.worker)
     if args.report_only:
@@ -486,7 +535,7 @@ def spawn_worker(argv: list[str] | None):
     import subprocess
     import sys
 
-    args = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--fresh"]
+    args = [a for a in (sys.argv[1:] if argv is None else argv) if a not in ("--fresh", "--extend")]
     return subprocess.Popen([sys.executable, "-m", "benchmarks.known_truth", *args, "--worker"])
 
 

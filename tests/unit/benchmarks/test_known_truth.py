@@ -23,3 +23,44 @@ def test_a_cxp_row_needs_its_clusters_row():
 def test_epochs_are_rounds_drawn_from_the_whole_training_split():
     cfg, _ = row_config("cuae_k6", parse_args(["--train-samples", "4000"]))
     assert (cfg.train.max_samples, cfg.train.round_samples) == (0, 4000)
+
+
+def _stored(budget_min: float) -> dict:
+    from benchmarks.known_truth import budget_of
+
+    budget = budget_of(parse_args(["--budget-min", str(budget_min), "--workers", "2"]), ["cvae_k6", "cuae_k6"])
+    row = {"train_s": 400.0, "epochs": 8, "route_recall": 0.7, "weight_tv": 0.04, "true_nll": 5.0}
+    return {"budget": budget, "rows": {"cvae_k6": row}, "run_wall_s": 1800.0, "references": {"cv": {}}}
+
+
+def test_extend_keeps_the_run_and_empties_its_rows_under_a_larger_budget():
+    from benchmarks.known_truth import extend_results
+
+    new_budget = _stored(60)["budget"]
+    out = extend_results(_stored(32), new_budget)
+    assert out["budget"] == new_budget and out["rows"] == {}
+    assert out["run_wall_s"] == 1800.0 and out["references"] == {"cv": {}}
+    assert out["extended_from"] == [{"budget_min": 32.0, "run_wall_s": 1800.0, "rows": {"cvae_k6": {
+        "train_s": 400.0, "epochs": 8, "route_recall": 0.7, "weight_tv": 0.04, "true_nll": 5.0}}}]
+
+
+def test_extend_refuses_a_smaller_budget_or_another_setting():
+    from benchmarks.known_truth import extend_results
+
+    with pytest.raises(SystemExit, match="not larger"):
+        extend_results(_stored(32), _stored(20)["budget"])
+    other = {**_stored(60)["budget"], "lr": 0.01}
+    with pytest.raises(SystemExit, match="lr"):
+        extend_results(_stored(32), other)
+
+
+def test_the_training_already_in_a_checkpoint_counts_against_the_budget(tmp_path):
+    import json
+
+    from benchmarks.known_truth import trained_seconds
+
+    assert trained_seconds(tmp_path) == 0.0
+    last = tmp_path / "checkpoints" / "last"
+    last.mkdir(parents=True)
+    (last / "train_state.json").write_text(json.dumps({"history": [{"epoch_s": 40.5}, {"epoch_s": 39.5}]}))
+    assert trained_seconds(tmp_path) == pytest.approx(80.0)
