@@ -3,7 +3,8 @@
 UAE setup (reference-implementation.md section 9), with channels scaled by `width` so CPU training is practical:
     posterior encoder  6 x [Conv2d k3 s2 p1 -> BatchNorm -> LeakyReLU], channels 32..1024 * width, 64x64 -> 1x1;
                        the flattened features are concatenated with the 40 attributes before fc_mu / fc_logvar
-                       (the posterior sees image AND attributes).
+                       (the posterior sees image AND attributes; `NetConfig.attributes_at`, "input" puts them in
+                       as 40 constant planes at the first conv instead, measured by benchmarks.celeba_deviation).
     decoder            [z ; attributes] -> Linear -> (1024*width, 8, 8) -> 3 x [ConvT k4 s2 p1 -> BN -> LeakyReLU]
                        (8 -> 16 -> 32 -> 64) -> ConvT k3 s1 p1 -> 3 channels -> Sigmoid.
                        The UAE ends in Tanh although its data lie in [0, 1]; a Sigmoid matches the [0, 1] pixel range
@@ -37,10 +38,16 @@ class NetConfig:
     # the decoder's last activation: "sigmoid" (ours, the [0, 1] pixel range) or "tanh" (the UAE's, whose outputs
     # reach below 0; measured against each other by benchmarks.celeba_deviation)
     output: str = "sigmoid"
+    # where the posterior encoder sees the attributes: "fc" (ours: concatenated with the flattened conv features, as
+    # the trajectory posterior joins the scene encoding) or "input" (40 constant planes beside the image's 3 channels
+    # at the first conv, the usual conditional image VAE); measured against each other by benchmarks.celeba_deviation
+    attributes_at: str = "fc"
 
     def __post_init__(self) -> None:
         if self.output not in ("sigmoid", "tanh"):
             raise ValueError(f"output must be 'sigmoid' or 'tanh'; got {self.output!r}")
+        if self.attributes_at not in ("fc", "input"):
+            raise ValueError(f"attributes_at must be 'fc' or 'input'; got {self.attributes_at!r}")
         if self.image_size != IMAGE_SIZE:
             raise ValueError(f"image_size must be {IMAGE_SIZE} (six stride-2 convs to 1x1); got {self.image_size}")
         if not self.width > 0:
@@ -72,21 +79,30 @@ class PosteriorEncoder(nn.Module):
     def __init__(self, cfg: NetConfig) -> None:
         super().__init__()
         layers: list[nn.Module] = []
-        c_in = 3
+        self.attributes_at = cfg.attributes_at
+        at_input = cfg.n_attrs if cfg.attributes_at == "input" else 0
+        c_in = 3 + at_input
         for c in ENC_CHANNELS:
             c_out = _ch(c, cfg.width)
             layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1), nn.BatchNorm2d(c_out), nn.LeakyReLU()]
             c_in = c_out
         self.conv = nn.Sequential(*layers)
-        self.fc_mu = nn.Linear(c_in + cfg.n_attrs, cfg.latent_dim)
-        self.fc_logvar = nn.Linear(c_in + cfg.n_attrs, cfg.latent_dim)
+        at_fc = cfg.n_attrs - at_input
+        self.fc_mu = nn.Linear(c_in + at_fc, cfg.latent_dim)
+        self.fc_logvar = nn.Linear(c_in + at_fc, cfg.latent_dim)
         self.conv_dtype: torch.dtype | None = None  # runtime setting (set_conv_precision), not part of the config
 
     def forward(self, images: torch.Tensor, attrs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.attributes_at == "input":  # (B,40) -> (B,40,H,W) constant planes beside the (B,3,H,W) image
+            planes = attrs[:, :, None, None].to(images.dtype).expand(-1, -1, *images.shape[-2:])
+            nhwc = images.is_contiguous(memory_format=torch.channels_last)  # the training recipe's layout
+            images = torch.cat([images, planes], dim=1)
+            images = images.contiguous(memory_format=torch.channels_last) if nhwc else images
         with conv_autocast(images.device.type, self.conv_dtype):
             h = self.conv(images)
         h = h.float().flatten(1)  # (B, C)
-        h = torch.cat([h, attrs], dim=-1)
+        if self.attributes_at == "fc":
+            h = torch.cat([h, attrs], dim=-1)
         return self.fc_mu(h), self.fc_logvar(h)
 
 

@@ -55,3 +55,21 @@ def test_bad_config():
         NetConfig(image_size=32)
     with pytest.raises(ValueError, match="width"):
         NetConfig(width=0)
+    with pytest.raises(ValueError, match="attributes_at"):
+        NetConfig(attributes_at="decoder")
+
+
+
+@torch.no_grad()
+def test_attributes_at_the_input_are_constant_planes_beside_the_image(gen):
+    enc = init_weights(PosteriorEncoder(NetConfig(width=0.0625, attributes_at="input")), gen).eval()
+    assert enc.conv[0].in_channels == 3 + 40
+    assert enc.fc_mu.in_features == enc.conv[-3].out_channels  # the attributes do not enter again at fc
+    x = torch.rand(2, 3, 64, 64, generator=gen)
+    a = (torch.rand(2, 40, generator=gen) > 0.5).float()
+    mu, _ = enc(x, a)
+    by_hand = enc.fc_mu(enc.conv(torch.cat([x, a[:, :, None, None].expand(-1, -1, 64, 64)], dim=1)).flatten(1))
+    assert torch.allclose(mu, by_hand, atol=1e-6)
+    nhwc = enc(x.contiguous(memory_format=torch.channels_last), a)[0]
+    assert torch.allclose(nhwc, mu, atol=1e-5)  # the training recipe's layout gives the same posterior
+    assert not torch.allclose(mu, enc(x, 1.0 - a)[0])  # the attributes reach the posterior
