@@ -10,8 +10,9 @@ faces) with the alternative for `--seconds` of one process and one thread (resum
 /work/cache/celeba_deviation/<alternative>), then compares its validation reconstruction MSE (the same 256 validation
 faces, the same metric as the table's learning curves; the validation loss beside it) with our CUAE's committed curve
 (benchmarks/results/celeba_curves.csv) at the same numbers of training samples seen (both runs put a curve point
-every 30 batches from the same start, so the points coincide). `--quick` trains both choices for a few seconds on the
-packaged digits set instead. Writes benchmarks/results/celeba_deviation.json (output) or
+every 30 batches from the same start, so the points coincide); the alternative replaces our choice only when its
+error is lower by more than 2 % (TIE_MARGIN, about one curve's point-to-point spread). `--quick` trains both choices
+for a few seconds on the packaged digits set instead. Writes benchmarks/results/celeba_deviation.json (output) or
 celeba_deviation_injection.json (`quick`: ..._quick.json) and prints it as the last line.
 """
 
@@ -33,6 +34,7 @@ from model.image.train import load_split, train
 REFERENCE_CSV = RESULTS_DIR / "celeba_curves.csv"
 
 
+TIE_MARGIN = 0.02  # the point-to-point spread of one curve is 2-3 %: a smaller mean difference keeps our choice
 DEVIATIONS = {  # name: (NetConfig field, the alternative, ours)
     "output": ("output", "tanh", "sigmoid"),
     "injection": ("attributes_at", "input", "fc"),
@@ -54,7 +56,8 @@ def read_reference(path: Path, model: str = "cuae") -> list[dict]:
 
 def compare(alt: list[dict], ours: list[dict], alt_name: str, ours_name: str) -> dict:
     """Validation reconstruction MSE (and loss, where both curves have it) of both choices at every common
-    samples_seen, and the verdict on the mean MSE ratio over the last five common points."""
+    samples_seen, and the verdict on the mean MSE ratio over the last five common points: the alternative is kept
+    only when it is lower by more than TIE_MARGIN."""
     ref = {int(p["samples_seen"]): p for p in ours}
     pairs = []
     for p in alt:
@@ -76,7 +79,9 @@ def compare(alt: list[dict], ours: list[dict], alt_name: str, ours_name: str) ->
         f"{alt_name}_valid_rec": last[f"{alt_name}_valid_rec"],
         f"{ours_name}_valid_rec": last[f"{ours_name}_valid_rec"],
         f"{alt_name}_over_{ours_name}_last5": mean_ratio,
-        "kept": ours_name if mean_ratio >= 1.0 else alt_name,
+        "tie_margin": TIE_MARGIN,
+        "within_tie_margin": abs(mean_ratio - 1.0) <= TIE_MARGIN,
+        "kept": ours_name if mean_ratio >= 1.0 - TIE_MARGIN else alt_name,
     }
 
 

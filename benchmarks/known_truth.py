@@ -57,7 +57,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--alt-stride", type=int, default=ALT_STRIDE, help="t0 grid of the forked test samples")
     p.add_argument("--scenarios", nargs="*", default=["intersection", "roundabout", "merge"],
                    help="simulated scenarios (the figure shows an intersection sample)")
-    p.add_argument("--budget-min", type=float, default=15.0, help="training wall minutes for all rows together")
+    p.add_argument("--budget-min", type=float, default=None,
+                   help="training wall minutes for all rows together (default 15; --quick: 0.3)")
     p.add_argument("--train-samples", type=int, default=600,
                    help="training samples per epoch, drawn without repeats from the whole training split")
     p.add_argument("--workers", type=int, default=1,
@@ -89,8 +90,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
     if args.quick:
         args.scenarios, args.recording_s = ["intersection"], 15.0
-        args.minutes, args.budget_min, args.train_samples, args.eval_samples = 0.5, 0.3, 32, 48
+        args.minutes, args.train_samples, args.eval_samples = 0.5, 32, 48
+        args.budget_min = 0.3 if args.budget_min is None else args.budget_min
         args.cxp_iter, args.cxp_samples = 5, 64
+    args.budget_min = 15.0 if args.budget_min is None else args.budget_min
     trained = [r for r in rows if r not in TRAINED_FROM]
     return {"mode": "quick" if args.quick else "cpu", "backbone": args.backbone,
             "training_wall_min_all_rows": args.budget_min, "workers": args.workers,

@@ -32,3 +32,10 @@ def test_compare_names_its_keys_after_the_two_choices_and_carries_the_loss_where
     assert out["points"] == [{"samples_seen": 100, "input_valid_rec": 0.01, "fc_valid_rec": 0.02,
                               "input_valid_loss": 0.025, "fc_valid_loss": 0.03}]
     assert out["input_over_fc_last5"] == pytest.approx(0.5) and out["kept"] == "input"
+
+
+def test_a_difference_within_the_tie_margin_keeps_our_choice():
+    ours = _curve({100: 0.0200})
+    assert compare(_curve({100: 0.0197}), ours, "input", "fc")["kept"] == "fc"  # 1.5 % lower: a tie
+    assert compare(_curve({100: 0.0197}), ours, "input", "fc")["within_tie_margin"]
+    assert compare(_curve({100: 0.0190}), ours, "input", "fc")["kept"] == "input"  # 5 % lower
