@@ -259,7 +259,7 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
         prior_s = trained_seconds(out)
         remaining_s = args.stop_share * per_row_s - prior_s
         if remaining_s <= 0 and (out / "bundle").is_dir():
-            bundle, history, new_s, sps = out / "bundle", _history(out), 0.0, math.nan
+            bundle, history, new_s, sps = out / "bundle", _history(out), 0.0, None
         else:
             t0 = time.perf_counter()
             result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
@@ -267,7 +267,7 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
                                                                   time_budget_s=max(remaining_s, 0.0)))
             bundle, history, new_s, sps = result.bundle, result.history, time.perf_counter() - t0, result.samples_per_s
         trained = {"train_s": round(prior_s + new_s, 1), "train_s_resumed_from": round(prior_s, 1),
-                   "epochs": len(history), "train_samples_per_s": round(sps, 1),
+                   "epochs": len(history), "train_samples_per_s": None if sps is None else round(sps, 1),
                    "final_train_loss": history[-1] if history else {}}
     else:
         bundle = rebundle(runs_dir(args) / TRAINED_FROM[name] / "bundle", out / "bundle", cfg)
@@ -490,6 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.report_only and path.exists():
         results: dict[str, Any] = json.loads(path.read_text())
     elif args.extend and not args.worker:
+        if not path.exists():
+            raise SystemExit(f"--extend: no stored run at {path}; run without --extend first")
         results = extend_results(json.loads(path.read_text()), budget)
     else:
         results = resume_results(path, budget, discard=args.fresh and not args.worker)

@@ -64,3 +64,11 @@ def test_the_training_already_in_a_checkpoint_counts_against_the_budget(tmp_path
     last.mkdir(parents=True)
     (last / "train_state.json").write_text(json.dumps({"history": [{"epoch_s": 40.5}, {"epoch_s": 39.5}]}))
     assert trained_seconds(tmp_path) == pytest.approx(80.0)
+
+
+def test_extend_without_a_stored_run_says_so(tmp_path, monkeypatch):
+    import benchmarks.known_truth as kt
+
+    monkeypatch.setattr(kt, "RESULTS_DIR", tmp_path)
+    with pytest.raises(SystemExit, match="no stored run"):
+        kt.main(["--quick", "--extend", "--root", str(tmp_path / "root")])
