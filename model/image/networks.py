@@ -5,7 +5,7 @@ UAE setup (reference-implementation.md section 9), with channels scaled by `widt
                        the flattened features are concatenated with the 40 attributes before fc_mu / fc_logvar
                        (the posterior sees image AND attributes; `NetConfig.attributes_at`, "input" puts them in
                        as 40 constant planes at the first conv instead; benchmarks.celeba_deviation measured its
-                       validation MSE at 1.023x ours at 77-83 k samples seen, its loss at 0.963x: ours is kept).
+                       validation MSE at 1.023x ours at 76-83 k samples seen, its loss at 0.963x: ours is kept).
     decoder            [z ; attributes] -> Linear -> (1024*width, 8, 8) -> 3 x [ConvT k4 s2 p1 -> BN -> LeakyReLU]
                        (8 -> 16 -> 32 -> 64) -> ConvT k3 s1 p1 -> 3 channels -> Sigmoid.
                        The UAE ends in Tanh although its data lie in [0, 1]; a Sigmoid matches the [0, 1] pixel range
