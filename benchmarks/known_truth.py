@@ -83,6 +83,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--extend", action="store_true",
                    help="raise the training budget of the stored run in the same --root: every row resumes its "
                         "checkpoint, trains up to the new budget (cumulative) and is scored again")
+    p.add_argument("--rescore", action="store_true",
+                   help="score every row of the stored run again without training further (its models are "
+                        "trained to the budget already), e.g. for the per-sample figures of the paired claims")
     p.add_argument("--report-only", action="store_true", help="rewrite markdown and figure from the JSON")
     return p.parse_args(argv)
 
@@ -128,6 +131,14 @@ def extend_results(stored: dict[str, Any], budget: dict[str, Any]) -> dict[str, 
                         for n, r in stored.get("rows", {}).items()}}
     return {**stored, "budget": budget, "rows": {}, "wall_s": 0.0,
             "extended_from": [*stored.get("extended_from", []), earlier]}
+
+
+def rescore_results(stored: dict[str, Any], budget: dict[str, Any]) -> dict[str, Any]:
+    """The stored run with its rows emptied, to be scored again under the same budget (no model trains further:
+    each checkpoint already holds its share). SystemExit when the budget differs."""
+    if stored.get("budget") != budget:
+        raise SystemExit("--rescore: the stored run was made under another budget; pass the same arguments")
+    return {**stored, "rows": {}, "wall_s": 0.0}
 
 
 def trained_seconds(run_dir: Path) -> float:
@@ -311,12 +322,57 @@ def _fmt(v: Any, nd: int = 3) -> str:
     return f"{v:.{nd}f}"
 
 
+BOOTSTRAP_RESAMPLES = 2000
+
+
+def paired_differences(ra: dict[str, Any], rb: dict[str, Any], resamples: int = BOOTSTRAP_RESAMPLES,
+                       seed: int = 0) -> dict[str, dict[str, Any]] | None:
+    """Row A minus row B on recall, weight TV and true NLL with paired-bootstrap 95 % intervals over the same test
+    samples (one shared set of resamples; recall is a ratio of sums, the others means); `better` is True / False when
+    the interval excludes 0 in A's favour / against it, None when it contains 0. None without per-sample figures."""
+    pa, pb = ra.get("per_sample"), rb.get("per_sample")
+    if not pa or not pb or len(pa["covered"]) != len(pb["covered"]):
+        return None
+    a = {k: np.asarray(v, float) for k, v in pa.items()}
+    b = {k: np.asarray(v, float) for k, v in pb.items()}
+    draws = np.random.default_rng(seed).integers(0, len(a["covered"]), size=(resamples, len(a["covered"])))
+
+    def recall(c: dict[str, np.ndarray], idx: np.ndarray) -> np.ndarray:
+        return c["covered"][idx].sum(-1) / np.maximum(c["eligible"][idx].sum(-1), 1.0)
+
+    full = np.arange(len(a["covered"]))
+    stats = {
+        "route_recall": (recall(a, full) - recall(b, full), recall(a, draws) - recall(b, draws), 1.0),
+        "weight_tv": (a["weight_tv"].mean() - b["weight_tv"].mean(),
+                      (a["weight_tv"] - b["weight_tv"])[draws].mean(-1), -1.0),
+        "true_nll": (a["true_nll_3s"].mean() - b["true_nll_3s"].mean(),
+                     (a["true_nll_3s"] - b["true_nll_3s"])[draws].mean(-1), -1.0),
+    }
+    out = {}
+    for metric, (diff, boot, sign) in stats.items():
+        lo, hi = float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))
+        better = True if sign * lo > 0 and sign * hi > 0 else False if sign * lo < 0 and sign * hi < 0 else None
+        out[metric] = {"diff": float(diff), "ci95": [lo, hi], "better": better}
+    return out
+
+
 def claims(rows: dict[str, dict]) -> list[str]:
-    """The paper's claims, checked on the known truth (higher recall, lower TV and NLL are better)."""
+    """The paper's claims, checked on the known truth (higher recall, lower TV and NLL are better); with per-sample
+    figures each metric's difference carries a paired-bootstrap 95 % interval and only a resolved one counts."""
     def cmp(a: str, b: str, what: str) -> str | None:
         if a not in rows or b not in rows:
             return None
         ra, rb = rows[a], rows[b]
+        paired = paired_differences(ra, rb)
+        if paired is not None:
+            better = sum(d["better"] is True for d in paired.values())
+            worse = sum(d["better"] is False for d in paired.values())
+            verdict = ("holds" if better == 3 else "does not hold (the opposite holds)" if worse == 3 else
+                       f"better on {better} of 3 metrics, worse on {worse}, not resolved on {3 - better - worse}")
+            names = {"route_recall": "recall", "weight_tv": "TV", "true_nll": "true NLL"}
+            parts = [f"{names[m]} {_fmt(ra[m])} vs {_fmt(rb[m])} (difference {d['diff']:+.3f} "
+                     f"[{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}])" for m, d in paired.items()]
+            return f"- {what}: {verdict} ({ra['label']} vs {rb['label']}: " + ", ".join(parts) + ")."
         better = {"route_recall": ra["route_recall"] > rb["route_recall"],
                   "weight_tv": ra["weight_tv"] < rb["weight_tv"], "true_nll": ra["true_nll"] < rb["true_nll"]}
         wins = sum(better.values())
@@ -489,10 +545,11 @@ def main(argv: list[str] | None = None) -> int:
     path = RESULTS_DIR / f"{name}.json"
     if args.report_only and path.exists():
         results: dict[str, Any] = json.loads(path.read_text())
-    elif args.extend and not args.worker:
+    elif (args.extend or args.rescore) and not args.worker:
         if not path.exists():
-            raise SystemExit(f"--extend: no stored run at {path}; run without --extend first")
-        results = extend_results(json.loads(path.read_text()), budget)
+            raise SystemExit(f"--extend / --rescore: no stored run at {path}; run without them first")
+        stored = json.loads(path.read_text())
+        results = extend_results(stored, budget) if args.extend else rescore_results(stored, budget)
     else:
         results = resume_results(path, budget, discard=args.fresh and not args.worker)
     if args.report_only:
@@ -528,7 +585,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         return 0
     results = json.loads(path.read_text())
-    results["run_wall_s"] = results.get("run_wall_s", 0.0) + time.perf_counter() - t_run  # summed over resumes
+    wall_key = "rescore_wall_s" if args.rescore else "run_wall_s"  # a rescore is not part of the run's budget
+    results[wall_key] = results.get(wall_key, 0.0) + time.perf_counter() - t_run  # summed over resumes
     (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
     figure(results, RESULTS_DIR / f"{name}.png")
     write_result(name, results)
@@ -540,7 +598,7 @@ def spawn_worker(argv: list[str] | None):
     import subprocess
     import sys
 
-    args = [a for a in (sys.argv[1:] if argv is None else argv) if a not in ("--fresh", "--extend")]
+    args = [a for a in (sys.argv[1:] if argv is None else argv) if a not in ("--fresh", "--extend", "--rescore")]
     return subprocess.Popen([sys.executable, "-m", "benchmarks.known_truth", *args, "--worker"])
 
 

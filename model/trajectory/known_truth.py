@@ -102,5 +102,10 @@ def evaluate_known_truth(predict: Callable[[TrajectoryBatch, Alternatives], Mode
     data = {k: np.concatenate(v) for k, v in cols.items()}
     names = np.asarray(scenarios)
     everything = np.ones(len(names), bool)
+    per_sample = {k: np.round(data[k], 5).tolist() for k in PER_SAMPLE}
     return {**_summary(data, everything), "multimodal": _summary(data, data["alternatives"] >= 2),
-            "per_scenario": {s: _summary(data, names == s) for s in sorted(set(scenarios))}}
+            "per_scenario": {s: _summary(data, names == s) for s in sorted(set(scenarios))},
+            "per_sample": per_sample}
+
+
+PER_SAMPLE = ("covered", "eligible", "weight_tv", "true_nll_3s")  # kept per sample for paired comparisons of rows

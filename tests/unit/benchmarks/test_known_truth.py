@@ -72,3 +72,39 @@ def test_extend_without_a_stored_run_says_so(tmp_path, monkeypatch):
     monkeypatch.setattr(kt, "RESULTS_DIR", tmp_path)
     with pytest.raises(SystemExit, match="no stored run"):
         kt.main(["--quick", "--extend", "--root", str(tmp_path / "root")])
+
+
+def _row(covered, eligible, tv, nll, label="row"):
+    import numpy as np
+
+    ps = {"covered": covered, "eligible": eligible, "weight_tv": tv, "true_nll_3s": nll}
+    c, e = np.asarray(covered, float), np.asarray(eligible, float)
+    return {"label": label, "per_sample": ps, "route_recall": c.sum() / e.sum(), "weight_tv": float(np.mean(tv)),
+            "true_nll": float(np.mean(nll))}
+
+
+def test_paired_differences_resolve_a_clear_gain_and_not_a_tie():
+    from benchmarks.known_truth import paired_differences
+
+    n = 200
+    a = _row([1] * n, [1] * n, [0.1] * n, [2.0] * n)
+    b = _row([1, 0] * (n // 2), [1] * n, [0.3] * n, [2.0 + (i % 2) * 0.2 - 0.1 for i in range(n)])
+    out = paired_differences(a, b)
+    assert out["route_recall"]["diff"] == pytest.approx(0.5) and out["route_recall"]["better"] is True
+    assert out["weight_tv"]["diff"] == pytest.approx(-0.2) and out["weight_tv"]["better"] is True
+    assert out["true_nll"]["better"] is None  # b's NLL averages to a's: the interval contains 0
+    assert out["true_nll"]["ci95"][0] < 0 < out["true_nll"]["ci95"][1]
+    assert paired_differences(b, a)["route_recall"]["better"] is False
+    assert paired_differences(a, {"label": "no samples"}) is None
+
+
+def test_claims_with_per_sample_figures_count_only_resolved_metrics():
+    from benchmarks.known_truth import claims
+
+    n = 100
+    good = _row([1] * n, [1] * n, [0.1] * n, [1.0] * n, "CUAE K=M=6")
+    bad = _row([0] * n, [1] * n, [0.4] * n, [3.0] * n, "CVAE K=M=6")
+    (line,) = claims({"cuae_k6": good, "cvae_k6": bad})
+    assert line.startswith("- CUAE beats CVAE at K=M=6: holds (") and "[+1.000, +1.000]" in line
+    (line,) = claims({"cuae_k6": bad, "cvae_k6": good})
+    assert "does not hold (the opposite holds)" in line
