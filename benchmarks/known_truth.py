@@ -141,12 +141,15 @@ def rescore_results(stored: dict[str, Any], budget: dict[str, Any]) -> dict[str,
     return {**stored, "rows": {}, "wall_s": 0.0}
 
 
+def checkpoint_history(run_dir: Path) -> list[dict[str, Any]]:
+    """The epoch rows of `run_dir`'s last checkpoint ([] if none)."""
+    state = run_dir / "checkpoints" / "last" / "train_state.json"
+    return json.loads(state.read_text()).get("history", []) if state.is_file() else []
+
+
 def trained_seconds(run_dir: Path) -> float:
     """Training seconds already in `run_dir`'s last checkpoint (the sum of its epochs' wall times; 0 if none)."""
-    state = run_dir / "checkpoints" / "last" / "train_state.json"
-    if not state.is_file():
-        return 0.0
-    return float(sum(row.get("epoch_s", 0.0) for row in json.loads(state.read_text()).get("history", [])))
+    return float(sum(row.get("epoch_s", 0.0) for row in checkpoint_history(run_dir)))
 
 
 def per_model_s(args: argparse.Namespace, rows: list[str]) -> float:
@@ -270,7 +273,7 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
         prior_s = trained_seconds(out)
         remaining_s = args.stop_share * per_row_s - prior_s
         if remaining_s <= 0 and (out / "bundle").is_dir():
-            bundle, history, new_s, sps = out / "bundle", _history(out), 0.0, None
+            bundle, history, new_s, sps = out / "bundle", checkpoint_history(out), 0.0, None
         else:
             t0 = time.perf_counter()
             result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
@@ -294,10 +297,6 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
     res = score(lambda batch, _alt: predictor.predict(batch), val_ds, idx, fig_index)
     return {"variant": name, "label": label, "backbone": backbone, "K": cfg.sampling.num_samples,
             "M": predictor.info["num_modes"], "inference": cfg.inference_label, **trained, "cxp_fit": fit, **res}
-
-
-def _history(run_dir: Path) -> list[dict[str, Any]]:
-    return json.loads((run_dir / "checkpoints" / "last" / "train_state.json").read_text()).get("history", [])
 
 
 def reference_rows(val_ds, idx, fig_index) -> dict[str, dict[str, Any]]:
@@ -330,27 +329,29 @@ def paired_differences(ra: dict[str, Any], rb: dict[str, Any], resamples: int = 
     """Row A minus row B on recall, weight TV and true NLL with paired-bootstrap 95 % intervals over the same test
     samples (one shared set of resamples; recall is a ratio of sums, the others means); `better` is True / False when
     the interval excludes 0 in A's favour / against it, None when it contains 0. None without per-sample figures."""
+    from benchmarks.table1_report import bootstrap_indices, interval
+
     pa, pb = ra.get("per_sample"), rb.get("per_sample")
     if not pa or not pb or len(pa["covered"]) != len(pb["covered"]):
         return None
     a = {k: np.asarray(v, float) for k, v in pa.items()}
     b = {k: np.asarray(v, float) for k, v in pb.items()}
-    draws = np.random.default_rng(seed).integers(0, len(a["covered"]), size=(resamples, len(a["covered"])))
+    n = len(a["covered"])
+    draws = bootstrap_indices(n, resamples, seed)
 
     def recall(c: dict[str, np.ndarray], idx: np.ndarray) -> np.ndarray:
         return c["covered"][idx].sum(-1) / np.maximum(c["eligible"][idx].sum(-1), 1.0)
 
-    full = np.arange(len(a["covered"]))
-    stats = {
-        "route_recall": (recall(a, full) - recall(b, full), recall(a, draws) - recall(b, draws), 1.0),
-        "weight_tv": (a["weight_tv"].mean() - b["weight_tv"].mean(),
-                      (a["weight_tv"] - b["weight_tv"])[draws].mean(-1), -1.0),
-        "true_nll": (a["true_nll_3s"].mean() - b["true_nll_3s"].mean(),
-                     (a["true_nll_3s"] - b["true_nll_3s"])[draws].mean(-1), -1.0),
+    boot = recall(a, draws) - recall(b, draws)
+    tv, nll = a["weight_tv"] - b["weight_tv"], a["true_nll_3s"] - b["true_nll_3s"]
+    stats = {  # metric: (difference, 95 % interval, +1 where higher is better)
+        "route_recall": (recall(a, np.arange(n)) - recall(b, np.arange(n)),
+                         [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))], 1.0),
+        "weight_tv": (tv.mean(), interval(tv, draws), -1.0),
+        "true_nll": (nll.mean(), interval(nll, draws), -1.0),
     }
     out = {}
-    for metric, (diff, boot, sign) in stats.items():
-        lo, hi = float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))
+    for metric, (diff, (lo, hi), sign) in stats.items():
         better = True if sign * lo > 0 and sign * hi > 0 else False if sign * lo < 0 and sign * hi < 0 else None
         out[metric] = {"diff": float(diff), "ci95": [lo, hi], "better": better}
     return out
