@@ -31,7 +31,7 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
 from service import convert, metrics
-from service.errors import InvalidRequest, ModelNotReady, ServiceError, grpc_code
+from service.errors import DeadlineExpired, InvalidRequest, ModelNotReady, ServiceError, grpc_code
 from service.predictor import Predictor
 from service.settings import Settings
 
@@ -59,6 +59,38 @@ def _deadline_s(context: grpc.aio.ServicerContext) -> float | None:
 
 def _cancelled(context: grpc.aio.ServicerContext) -> Callable[[], bool]:
     return lambda: context.cancelled()
+
+
+def _call_over(context: grpc.aio.ServicerContext) -> bool:
+    """The client's deadline has passed or it cancelled: an answer sent now could not be delivered."""
+    remaining = context.time_remaining()
+    return context.cancelled() or (remaining is not None and remaining <= 0)
+
+
+def is_undeliverable_answer(error: BaseException | None) -> bool:
+    """grpc's ExecuteBatchError: sending an answer failed because the call had already ended (the client's deadline
+    passed, or it left, between the handler's return and the send). grpc re-raises it in its own task when its
+    cancellation watcher has not yet seen the end, and asyncio would log a traceback; nothing of ours failed."""
+    kind = type(error)
+    return kind.__name__ == "ExecuteBatchError" and kind.__module__.startswith("grpc")
+
+
+def quiet_undeliverable_answers(loop: asyncio.AbstractEventLoop) -> None:
+    """Route asyncio's unhandled-exception reports of undeliverable answers (see `is_undeliverable_answer`) to one
+    counted warning line; every other report goes on to the handler that was there before (asyncio's default)."""
+    previous = loop.get_exception_handler()
+
+    def handler(loop_: asyncio.AbstractEventLoop, report: dict[str, Any]) -> None:
+        if is_undeliverable_answer(report.get("exception")):
+            metrics.UNDELIVERED_TOTAL.labels("grpc").inc()
+            log.warning("an answer was not delivered: the call had ended before it was sent (%s)",
+                        report.get("exception"))
+        elif previous is not None:
+            previous(loop_, report)
+        else:
+            loop_.default_exception_handler(report)
+
+    loop.set_exception_handler(handler)
 
 
 async def _abort(context: grpc.aio.ServicerContext, status: grpc.StatusCode, details: str) -> None:
@@ -117,7 +149,11 @@ class _Servicer:
                 self.p.check_deadline(self.domain, _deadline_s(context))
                 req = await self.p.offload(lambda: to_request(parse_request(data, message_type)))
                 resp = await run(req, received, context)
-                return await self.p.offload(lambda: to_proto(resp).SerializeToString())
+                answer = await self.p.offload(lambda: to_proto(resp).SerializeToString())
+                if _call_over(context):  # grpc could not send it: the client already has its status
+                    raise DeadlineExpired("request: the deadline passed (or the client left) while the answer "
+                                          "was being prepared; not sent")
+                return answer
             finally:
                 self.p.admission.leave()
 
@@ -256,6 +292,7 @@ class GrpcServer:
     async def start(self) -> None:
         """Listen at once (health answers NOT_SERVING), warm up, then report SERVING; or, with
         `listen_after_warm_up`, warm up first (the bound port refuses connections meanwhile) and then listen."""
+        quiet_undeliverable_answers(asyncio.get_running_loop())
         await self._set_all(health_pb2.HealthCheckResponse.NOT_SERVING)
         if not self.settings.listen_after_warm_up:
             await self.server.start()

@@ -35,6 +35,9 @@ INFLIGHT = Gauge("cuae_inflight_requests", "Requests being handled", ["transport
 DROPPED_TOTAL = Counter("cuae_dropped_total", "Work dropped before compute", ["model", "reason"])
 # queue_full | inflight_full
 REJECTED_TOTAL = Counter("cuae_rejected_total", "Requests rejected at admission", ["model", "reason"])
+UNDELIVERED_TOTAL = Counter(
+    "cuae_undelivered_answers_total", "Answers computed but not sent: the call ended before the send", ["transport"]
+)
 INFERENCE_COUNT = Counter("cuae_inference_count_total", "Targets (or images) computed", ["model"])
 EXECUTION_COUNT = Counter("cuae_execution_count_total", "Forwards executed", ["model"])
 MODEL_INFO = Info("cuae_model", "Loaded bundle per domain: name, version, bundle_hash, device", ["domain"])
