@@ -13,10 +13,12 @@ sampling, loss and inference kept). The CXP rows train nothing: they are an infe
 row's model (as in the paper and benchmarks.table1_compact), whose mixture is then fitted (EM <= `--cxp-iter`
 iterations). `--workers` processes (one torch thread each) share the rows; each trained model gets workers x
 `--budget-min` / (trained models) minutes of training wall time, in epochs of `--train-samples` samples drawn
-without repeats from the whole training split, Adam lr `--lr` constant. Each row, a constant-velocity baseline
-(floor) and a perfect route classifier (the true alternatives with their true weights; ceiling) are scored on the
-same test samples by model.trajectory.known_truth: route recall, route-weight total variation, the
-true-distribution NLL at 3 s, minADE/minFDE against the observed future, overall and on the multimodal samples.
+without repeats from the whole training split, Adam lr `--lr` constant, or with `--lr-schedule cosine` decayed to
+`--lr-min` over the epochs a short probe run says fit the row's slot (`cosine_epochs`). Each row, a
+constant-velocity baseline (floor) and a perfect route classifier (the true alternatives with their true weights;
+ceiling) are scored on the same test samples by model.trajectory.known_truth: route recall, route-weight total
+variation, the true-distribution NLL at 3 s, minADE/minFDE against the observed future, overall and on the multimodal
+samples.
 
 Resumable row by row: benchmarks/results/known_truth.json gets each finished row (a row already there with the same
 budget is skipped). The training budget is cumulative over a row's checkpoint: `--extend` with a larger `--budget-min`
@@ -69,6 +71,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="a row stops after the epoch that crosses this share of its wall-time slot")
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant",
+                   help="constant: --lr throughout; cosine: from --lr down to --lr-min over the epochs that fit the "
+                        "row's share of its slot at the speed a short probe run measures (fixed per row once "
+                        "measured, kept beside its checkpoint)")
+    p.add_argument("--lr-min", type=float, default=1e-5, help="the cosine schedule's last learning rate")
+    p.add_argument("--name", default=None,
+                   help="results file name (benchmarks/results/NAME.json; default known_truth, --quick "
+                        "known_truth_quick)")
     p.add_argument("--eval-samples", type=int, default=0, help="test samples (0: every forked test sample)")
     p.add_argument("--cxp-iter", type=int, default=30)
     p.add_argument("--cxp-samples", type=int, default=1000)
@@ -104,7 +114,8 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "training_wall_s_per_row": round(per_model_s(args, rows), 1),
             "stop_after_epoch_crossing_share": args.stop_share,
             "train_samples_per_epoch": args.train_samples, "batch_size": args.batch_size, "lr": args.lr,
-            "lr_schedule": "constant", "eval_samples": args.eval_samples or "all forked test samples",
+            "lr_schedule": args.lr_schedule, **({"lr_min": args.lr_min} if args.lr_schedule == "cosine" else {}),
+            "eval_samples": args.eval_samples or "all forked test samples",
             "cxp_em_iter": args.cxp_iter, "cxp_fit_samples": args.cxp_samples, "seed": args.seed,
             "minutes_per_scenario": args.minutes, "scenarios": list(args.scenarios),
             "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
@@ -123,6 +134,8 @@ def extend_results(stored: dict[str, Any], budget: dict[str, Any]) -> dict[str, 
     differs = sorted(k for k in set(old) | set(budget) if k not in EXTENDABLE and old.get(k) != budget.get(k))
     if differs:
         raise SystemExit(f"--extend: the stored run differs in {differs}, not only in its training budget")
+    if budget["lr_schedule"] == "cosine":
+        raise SystemExit("--extend: a cosine schedule's length is fixed when a row starts; run a fresh --root")
     if budget["training_wall_s_per_row"] <= old["training_wall_s_per_row"]:
         raise SystemExit(f"--extend: the budget {budget['training_wall_min_all_rows']} min is not larger than the "
                          f"stored run's {old['training_wall_min_all_rows']} min")
@@ -200,6 +213,37 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
 # ------------------------------------------------------------------------------------------------ rows
 
 
+PROBE_SAMPLES = 480  # samples of the probe run that measures a row's speed for its cosine schedule
+
+
+def cosine_epochs(cfg, train_ds, out: Path, args: argparse.Namespace, budget_s: float) -> dict[str, Any]:
+    """The cosine schedule of a row: as many epochs of --train-samples as fit `budget_s` at the training speed of a
+    probe run (PROBE_SAMPLES samples, the same config, discarded). Measured once and stored beside the row's runs
+    (cosine_schedule.json), so a resumed row keeps its schedule."""
+    import tempfile
+
+    from model.trajectory.train import TrainOptions, train
+
+    path = out / "cosine_schedule.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    probe = cfg.replace(train=dataclasses.replace(cfg.train, epochs=1, round_samples=PROBE_SAMPLES))
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        sps = train(probe, train_ds, None, Path(tmp), TrainOptions(seed=args.seed, val_samples=0, progress=False,
+                                                                   device="cpu")).samples_per_s
+    epoch_s = args.train_samples / sps
+    schedule = {"epochs": max(1, int(budget_s / epoch_s)), "probe_samples_per_s": round(sps, 1),
+                "probe_s": round(time.perf_counter() - t0, 1), "budget_s": round(budget_s, 1)}
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, json.dumps(schedule, indent=2))
+    return schedule
+
+
+def with_cosine(cfg, epochs: int, lr_min: float):
+    return cfg.replace(train=dataclasses.replace(cfg.train, epochs=epochs, schedule="cosine", lr_min=lr_min))
+
+
 def row_config(name: str, args: argparse.Namespace):
     from model.trajectory.config import VARIANTS, get_variant
 
@@ -272,7 +316,12 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
         # the budget is cumulative: a resumed row trains what its checkpoint lacks of the stop share of its slot
         prior_s = trained_seconds(out)
         remaining_s = args.stop_share * per_row_s - prior_s
-        if remaining_s <= 0 and (out / "bundle").is_dir():
+        schedule = None
+        if args.lr_schedule == "cosine":  # its epochs fill the stop share; the whole slot is the guard against a
+            schedule = cosine_epochs(cfg, train_ds, out, args, args.stop_share * per_row_s)  # probe too optimistic
+            cfg = with_cosine(cfg, schedule["epochs"], args.lr_min)
+            remaining_s = per_row_s - prior_s
+        if (remaining_s <= 0 or len(checkpoint_history(out)) >= cfg.train.epochs) and (out / "bundle").is_dir():
             bundle, history, new_s, sps = out / "bundle", checkpoint_history(out), 0.0, None
         else:
             t0 = time.perf_counter()
@@ -282,10 +331,11 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
             bundle, history, new_s, sps = result.bundle, result.history, time.perf_counter() - t0, result.samples_per_s
         trained = {"train_s": round(prior_s + new_s, 1), "train_s_resumed_from": round(prior_s, 1),
                    "epochs": len(history), "train_samples_per_s": None if sps is None else round(sps, 1),
-                   "final_train_loss": history[-1] if history else {}}
+                   "final_train_loss": history[-1] if history else {}, "cosine_schedule": schedule}
     else:
         bundle = rebundle(runs_dir(args) / TRAINED_FROM[name] / "bundle", out / "bundle", cfg)
-        trained = {k: source_row.get(k) for k in ("train_s", "epochs", "train_samples_per_s", "final_train_loss")}
+        trained = {k: source_row.get(k) for k in ("train_s", "epochs", "train_samples_per_s", "final_train_loss",
+                                                  "cosine_schedule")}
         trained["model_of"] = TRAINED_FROM[name]
     fit: dict[str, Any] = {}
     if cfg.inference.method == "cxp":
@@ -313,6 +363,13 @@ def reference_rows(val_ds, idx, fig_index) -> dict[str, dict[str, Any]]:
 
 
 # ------------------------------------------------------------------------------------------------ report
+
+
+def lr_words(b: dict[str, Any]) -> str:
+    if b.get("lr_schedule", "constant") == "constant":
+        return "constant"
+    return (f"cosine to {b['lr_min']} over each row's epochs (as many as fit its share of the slot at the speed of a "
+            f"{PROBE_SAMPLES}-sample probe run; the whole slot is its time guard)")
 
 
 def _fmt(v: Any, nd: int = 3) -> str:
@@ -417,7 +474,8 @@ def markdown(results: dict[str, Any]) -> str:
         + "; epochs " + ("of" if "epochs" in b else "over a fixed seeded subset of")
         + f" {b['train_samples_per_epoch']} training samples"
         + (" drawn without repeats from the whole training split" if "epochs" in b else "")
-        + f", batch {b['batch_size']}, Adam lr {b['lr']} constant; CXP EM <= {b['cxp_em_iter']} iterations on "
+        + f", batch {b['batch_size']}, Adam lr {b['lr']} " + lr_words(b)
+        + f"; CXP EM <= {b['cxp_em_iter']} iterations on "
         f"{b['cxp_fit_samples']} training samples. Backbone: "
         f"{sorted({r.get('backbone', '?') for r in results['rows'].values()})}. Summed row wall time "
         f"{results.get('wall_s', 0.0) / 60:.1f} min"
@@ -542,7 +600,7 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         raise SystemExit(f"--rows: the CXP rows reuse the models of {missing}; add them")
     budget = budget_of(args, names)
-    name = "known_truth_quick" if args.quick else "known_truth"
+    name = args.name or ("known_truth_quick" if args.quick else "known_truth")
     path = RESULTS_DIR / f"{name}.json"
     if args.report_only and path.exists():
         results: dict[str, Any] = json.loads(path.read_text())

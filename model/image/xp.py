@@ -5,12 +5,16 @@ Paper Sec. III-C / IV-C with C = 10 full-covariance components, fitted by the co
          (the attributes never enter the latent, so XP loses them - the paper's observation).
     CXP  a joint mixture over [z_post ; z_prior] pairs (posterior block first); at inference it is conditioned on the
          attributes' prior encoding (the prior block) and the conditional mixture is sampled.
-Encodings (`collect_encodings`): per training image, `samples_per_image` posterior and prior draws, each drawn the
-way the model samples (random draws for the CVAE, random distinct sigma points for the CUAE) with its own offsets,
-then paired by `model.expost.pair_latents` (the function the trajectory CXP uses): "independent" (default, a random
-permutation per image: the product coupling, which keeps the posterior's spread in the conditional) or the authors'
-"permutations" (best of `n_permutations` random permutations by summed L2 distance). A shared standardised offset
-(the earlier coupling) made z_post an affine function of z_prior within an image and collapsed the conditional.
+Encodings (`collect_encodings`), with `encodings="samples"`: per training image, `samples_per_image` posterior and
+prior draws, each drawn the way the model samples (random draws for the CVAE, random distinct sigma points for the
+CUAE) with its own offsets, then paired by `model.expost.pair_latents` (the function the trajectory CXP uses):
+"independent" (default, a random permutation per image: the product coupling, which keeps the posterior's spread in
+the conditional) or the authors' "permutations" (best of `n_permutations` random permutations by summed L2
+distance). A shared standardised offset (the earlier coupling) made z_post an affine function of z_prior within an
+image and collapsed the conditional. With `encodings="means"` each image gives one pair [mu_q ; mu_p] of its
+posterior and prior means (the UAE fits its image XP on posterior means): a CUAE's posterior std grows large (4 at
+7200 s of training), and a mixture fitted on its sigma points (single-axis spikes far along one latent axis) is
+sampled far off the decoder's manifold.
 The conditioning point is the prior mean (default, "mean"), or the
 prior sigma point of highest ("max", paper) or lowest ("min", authors' code) marginal density under the prior block.
 """
@@ -26,6 +30,7 @@ from model.image.cvae import ConditionalImageVAE, std_of
 from model.sampling import sample_random, sample_sigma, sigma_points
 
 COND_POINTS = ("mean", "max", "min")
+ENCODINGS = ("samples", "means")
 
 
 @dataclass
@@ -38,6 +43,9 @@ class ExPostConfig:
     cond_point: str = "mean"
     pairing: str = "independent"  # model.expost.pair_latents: "independent" | "permutations" (authors) | ...
     n_permutations: int = 1000  # candidates of the "permutations" pairing
+    # what the mixtures are fitted on: "samples" (draws as the model samples, paired; see the module) or "means"
+    # (one [mu_q ; mu_p] per image, the UAE's choice for its image XP; samples_per_image and pairing then unused)
+    encodings: str = "samples"
 
     def __post_init__(self) -> None:
         if self.pairing not in PAIRINGS:
@@ -46,6 +54,8 @@ class ExPostConfig:
             raise ValueError(f"n_permutations must be >= 1; got {self.n_permutations}")
         if self.cond_point not in COND_POINTS:
             raise ValueError(f"cond_point must be one of {COND_POINTS}; got {self.cond_point!r}")
+        if self.encodings not in ENCODINGS:
+            raise ValueError(f"encodings must be one of {ENCODINGS}; got {self.encodings!r}")
         if self.samples_per_image < 1:
             raise ValueError(f"samples_per_image must be >= 1; got {self.samples_per_image}")
 
@@ -75,7 +85,8 @@ def collect_encodings(
     batch_size: int = 256,
     device: str = "cpu",
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Paired encodings of a training set: images (N,3,64,64) uint8, attrs (N,40) -> z_post, z_prior (N*S, D)."""
+    """Paired encodings of a training set: images (N,3,64,64) uint8, attrs (N,40) -> z_post, z_prior (N*S, D),
+    or (N, D) each with `cfg.encodings == "means"`."""
     model.eval()
     posts, priors = [], []
     for start in range(0, images_u8.shape[0], batch_size):
@@ -83,6 +94,10 @@ def collect_encodings(
         a = attrs[start : start + batch_size].to(device).float()
         mu_q, logvar_q = model.posterior(x, a)
         mu_p, logvar_p = model.prior_params(a)
+        if cfg.encodings == "means":
+            posts.append(mu_q.cpu())
+            priors.append(mu_p.cpu())
+            continue
         u_q = standard_offsets(model, x.shape[0], cfg.samples_per_image, generator).to(device)  # (b, S, D)
         u_p = standard_offsets(model, x.shape[0], cfg.samples_per_image, generator).to(device)
         z_q = (mu_q.unsqueeze(1) + std_of(logvar_q).unsqueeze(1) * u_q).cpu()

@@ -108,3 +108,39 @@ def test_claims_with_per_sample_figures_count_only_resolved_metrics():
     assert line.startswith("- CUAE beats CVAE at K=M=6: holds (") and "[+1.000, +1.000]" in line
     (line,) = claims({"cuae_k6": bad, "cvae_k6": good})
     assert "does not hold (the opposite holds)" in line
+
+
+def test_a_cosine_run_states_its_schedule_and_cannot_be_extended():
+    from benchmarks.known_truth import budget_of, extend_results
+
+    args = parse_args(["--budget-min", "60", "--workers", "2", "--lr-schedule", "cosine", "--lr-min", "2e-5"])
+    budget = budget_of(args, ["cvae_k6", "cuae_k6"])
+    assert budget["lr_schedule"] == "cosine" and budget["lr_min"] == 2e-5
+    assert "lr_min" not in budget_of(parse_args([]), ["cvae_k6"])  # a constant run's budget is as before
+    stored = {"budget": {**budget, "training_wall_min_all_rows": 30.0, "training_wall_s_per_row": 900.0}, "rows": {}}
+    with pytest.raises(SystemExit, match="cosine"):
+        extend_results(stored, budget)
+
+
+def test_a_rows_cosine_schedule_is_kept_once_measured_and_decays_to_lr_min(tmp_path):
+    import json
+
+    import torch
+
+    from benchmarks.known_truth import cosine_epochs, with_cosine
+    from model.trajectory.train import make_optimizer
+
+    (tmp_path / "cosine_schedule.json").write_text(json.dumps({"epochs": 4, "probe_samples_per_s": 50.0}))
+    args = parse_args(["--lr", "1e-3"])
+    cfg, _ = row_config("cuae_k6", args)
+    schedule = cosine_epochs(cfg, None, tmp_path, args, 100.0)  # stored: no probe run (no data needed)
+    assert schedule["epochs"] == 4
+    cfg = with_cosine(cfg, schedule["epochs"], 1e-5)
+    opt, sched = make_optimizer(torch.nn.Linear(2, 2), cfg)
+    lrs = []
+    for _ in range(4):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(1e-3) and lrs == sorted(lrs, reverse=True)
+    assert opt.param_groups[0]["lr"] == pytest.approx(1e-5)  # after the last epoch

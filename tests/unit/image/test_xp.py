@@ -46,6 +46,20 @@ def test_encodings_draw_posterior_and_prior_offsets_independently(gen):
                 assert torch.allclose(u.abs().amax(-1)[nonzero == 1], torch.tensor(2.0), atol=1e-3)
 
 
+def test_means_encodings_are_the_posterior_and_prior_means_one_per_image(gen):
+    m = tiny("unscented")
+    x = (torch.rand(6, 3, 64, 64, generator=gen) * 255).to(torch.uint8)
+    a = (torch.rand(6, 40, generator=gen) > 0.5).float()
+    cfg = ExPostConfig(encodings="means", samples_per_image=3)  # one pair per image whatever samples_per_image says
+    z_post, z_prior = collect_encodings(m, x, a, cfg, torch.Generator().manual_seed(5), batch_size=4)
+    with torch.no_grad():
+        mu_q, mu_p = m.posterior(x.float() / 255, a)[0], m.prior_params(a)[0]
+    assert z_post.shape == z_prior.shape == (6, 4)
+    assert torch.allclose(z_post, mu_q, atol=1e-6) and torch.allclose(z_prior, mu_p, atol=1e-6)
+    with pytest.raises(ValueError, match="encodings"):
+        ExPostConfig(encodings="modes")
+
+
 def test_pairing_is_selectable_and_validated():
     with pytest.raises(ValueError, match="pairing"):
         ExPostConfig(pairing="shared")
