@@ -70,6 +70,9 @@ class TrainConfig:
 
 def _celeba(name: str, sampling: str, width: float, **kw: Any) -> TrainConfig:
     model = CVAEConfig(net=NetConfig(latent_dim=64, width=width), sampling=sampling)
+    # XP/CXP on posterior and prior means: measured in benchmarks.celeba_table (XP-CUAE FID 112.4 against 188.6 on
+    # sigma points, CXP-CUAE 111.5 against 184.0)
+    kw.setdefault("expost", ExPostConfig(encodings="means"))
     return TrainConfig(name=name, model=model, **kw)
 
 
@@ -92,7 +95,7 @@ PRESETS: dict[str, TrainConfig] = {
         seconds_budget=300.0,
         step=FAST,
         data=DataConfig(max_samples=4000),
-        expost=ExPostConfig(samples_per_image=1, max_iter=30),
+        expost=ExPostConfig(samples_per_image=1, max_iter=30, encodings="means"),
     ),
     "image_digits_cvae": _digits("image_digits_cvae", "random"),
     "image_digits_cuae": _digits("image_digits_cuae", "unscented"),
