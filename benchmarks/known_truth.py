@@ -213,13 +213,15 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
 # ------------------------------------------------------------------------------------------------ rows
 
 
-PROBE_SAMPLES = 480  # samples of the probe run that measures a row's speed for its cosine schedule
+PROBE_SAMPLES = 960  # samples per epoch of the probe run that measures a row's speed for its cosine schedule
 
 
 def cosine_epochs(cfg, train_ds, out: Path, args: argparse.Namespace, budget_s: float) -> dict[str, Any]:
-    """The cosine schedule of a row: as many epochs of --train-samples as fit `budget_s` at the training speed of a
-    probe run (PROBE_SAMPLES samples, the same config, discarded). Measured once and stored beside the row's runs
-    (cosine_schedule.json), so a resumed row keeps its schedule."""
+    """The cosine schedule of a row: as many epochs of --train-samples as fit `budget_s` at the steady training speed
+    of a probe run (the same config, two epochs of PROBE_SAMPLES, discarded; its second epoch is timed, since the
+    first carries the one-time costs of a fresh process and model: in the first version, which timed one epoch of
+    480 samples, the K=6 rows planned 15 epochs where the constant-lr run had reached 22 in the same time). Measured
+    once and stored beside the row's runs (cosine_schedule.json), so a resumed row keeps its schedule."""
     import tempfile
 
     from model.trajectory.train import TrainOptions, train
@@ -227,13 +229,14 @@ def cosine_epochs(cfg, train_ds, out: Path, args: argparse.Namespace, budget_s: 
     path = out / "cosine_schedule.json"
     if path.is_file():
         return json.loads(path.read_text())
-    probe = cfg.replace(train=dataclasses.replace(cfg.train, epochs=1, round_samples=PROBE_SAMPLES))
+    probe = cfg.replace(train=dataclasses.replace(cfg.train, epochs=2, round_samples=PROBE_SAMPLES))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        sps = train(probe, train_ds, None, Path(tmp), TrainOptions(seed=args.seed, val_samples=0, progress=False,
-                                                                   device="cpu")).samples_per_s
-    epoch_s = args.train_samples / sps
-    schedule = {"epochs": max(1, int(budget_s / epoch_s)), "probe_samples_per_s": round(sps, 1),
+        history = train(probe, train_ds, None, Path(tmp), TrainOptions(seed=args.seed, val_samples=0, progress=False,
+                                                                       device="cpu")).history
+    epoch_s = history[-1]["epoch_s"] * args.train_samples / PROBE_SAMPLES
+    schedule = {"epochs": max(1, int(budget_s / epoch_s)), "probe_epoch_s": round(history[-1]["epoch_s"], 2),
+                "probe_samples_per_s": round(PROBE_SAMPLES / history[-1]["epoch_s"], 1),
                 "probe_s": round(time.perf_counter() - t0, 1), "budget_s": round(budget_s, 1)}
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(path, json.dumps(schedule, indent=2))
@@ -369,7 +372,7 @@ def lr_words(b: dict[str, Any]) -> str:
     if b.get("lr_schedule", "constant") == "constant":
         return "constant"
     return (f"cosine to {b['lr_min']} over each row's epochs (as many as fit its share of the slot at the speed of a "
-            f"{PROBE_SAMPLES}-sample probe run; the whole slot is its time guard)")
+            f"probe run's second {PROBE_SAMPLES}-sample epoch; the whole slot is its time guard)")
 
 
 def _fmt(v: Any, nd: int = 3) -> str:
