@@ -771,7 +771,8 @@ async def run_phases(args, bundles, log_dir: Path, proc, ready, main_log: Path, 
             out["overload"] = await overload(f"127.0.0.1:{over_ready['grpc_port']}", args.overload_s,
                                              args.deadline_ms / 1e3)
             out["overload"]["server_counts"] = counter_deltas(before, scrape(over_ready["metrics_port"]),
-                                                              ("cuae_rejected_total", "cuae_dropped_total"))
+                                                              ("cuae_rejected_total", "cuae_dropped_total",
+                                                               "cuae_undelivered_answers_total"))
             out["overload"]["variant"] = args.overload_variant
         finally:
             if server is not None:
