@@ -247,6 +247,13 @@ def with_cosine(cfg, epochs: int, lr_min: float):
     return cfg.replace(train=dataclasses.replace(cfg.train, epochs=epochs, schedule="cosine", lr_min=lr_min))
 
 
+def shared_model_config(cfg, source_row: dict[str, Any], args: argparse.Namespace):
+    """A CXP row's config over its +clusters row's trained model: with the schedule that model was trained under
+    (a cosine schedule is part of the trained config, and rebundle refuses any training difference)."""
+    schedule = source_row.get("cosine_schedule")
+    return with_cosine(cfg, schedule["epochs"], args.lr_min) if schedule else cfg
+
+
 def row_config(name: str, args: argparse.Namespace):
     from model.trajectory.config import VARIANTS, get_variant
 
@@ -336,6 +343,7 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
                    "epochs": len(history), "train_samples_per_s": None if sps is None else round(sps, 1),
                    "final_train_loss": history[-1] if history else {}, "cosine_schedule": schedule}
     else:
+        cfg = shared_model_config(cfg, source_row, args)
         bundle = rebundle(runs_dir(args) / TRAINED_FROM[name] / "bundle", out / "bundle", cfg)
         trained = {k: source_row.get(k) for k in ("train_s", "epochs", "train_samples_per_s", "final_train_loss",
                                                   "cosine_schedule")}

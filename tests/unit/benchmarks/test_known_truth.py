@@ -144,3 +144,14 @@ def test_a_rows_cosine_schedule_is_kept_once_measured_and_decays_to_lr_min(tmp_p
         sched.step()
     assert lrs[0] == pytest.approx(1e-3) and lrs == sorted(lrs, reverse=True)
     assert opt.param_groups[0]["lr"] == pytest.approx(1e-5)  # after the last epoch
+
+
+def test_a_cxp_row_takes_the_cosine_schedule_its_shared_model_was_trained_under():
+    from benchmarks.known_truth import shared_model_config, with_cosine
+
+    args = parse_args(["--lr-schedule", "cosine", "--lr-min", "1e-5"])
+    trained = with_cosine(row_config("cuae_clusters", args)[0], 15, 1e-5)
+    cxp = shared_model_config(row_config("cxp_cuae_clusters", args)[0], {"cosine_schedule": {"epochs": 15}}, args)
+    assert cxp.train == trained.train and cxp.name == "cxp_cuae_clusters"
+    constant = row_config("cxp_cuae_clusters", parse_args([]))[0]
+    assert shared_model_config(constant, {"cosine_schedule": None}, parse_args([])) is constant
