@@ -461,7 +461,7 @@ def claims(rows: dict[str, dict]) -> list[str]:
     return [line for a, b, what in pairs if (line := cmp(a, b, what)) is not None]
 
 
-def markdown(results: dict[str, Any]) -> str:
+def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> str:
     from benchmarks.paper_figures import PAPER_TABLE1
 
     b, d = results["budget"], results.get("data", {})
@@ -530,7 +530,7 @@ def markdown(results: dict[str, Any]) -> str:
                   "every test sample, most of which have a single distinct future over the horizon (TV 0 whenever "
                   "all weight sits on it); the multimodal columns are the informative ones."]
     lines += ["", "## The paper's claims on the known truth", "", *claims(rows),
-              "", "![true alternatives and predicted modes](known_truth.png)"]
+              "", f"![true alternatives and predicted modes]({figure_file})"]
     return "\n".join(lines) + "\n"
 
 
@@ -623,7 +623,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         results = resume_results(path, budget, discard=args.fresh and not args.worker)
     if args.report_only:
-        (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
+        (RESULTS_DIR / f"{name}.md").write_text(markdown(results, f"{name}.png"))
         figure(results, RESULTS_DIR / f"{name}.png")
         print(json.dumps({"rows": sorted(results["rows"])}), flush=True)
         return 0
@@ -648,19 +648,30 @@ def main(argv: list[str] | None = None) -> int:
             results["multimodal_count"] = results["references"]["perfect_route_classifier"]["multimodal"]["count"]
         store(path, results)
     children = [spawn_worker(argv) for _ in range(args.workers - 1)] if not args.worker else []
-    work_rows(names, args, cache, idx, fig_index, path, name)
-    for child in children:
-        if child.wait() != 0:
-            raise SystemExit(f"[known_truth] a worker exited with {child.returncode}")
+    try:
+        work_rows(names, args, cache, idx, fig_index, path, name)
+        for child in children:
+            if child.wait() != 0:
+                raise SystemExit(f"[known_truth] a worker exited with {child.returncode}")
+    finally:  # a part that fails counts its wall time too (summed over resumes)
+        if not args.worker:
+            add_wall_time(path, root, "rescore_wall_s" if args.rescore else "run_wall_s", time.perf_counter() - t_run)
     if args.worker:
         return 0
     results = json.loads(path.read_text())
-    wall_key = "rescore_wall_s" if args.rescore else "run_wall_s"  # a rescore is not part of the run's budget
-    results[wall_key] = results.get(wall_key, 0.0) + time.perf_counter() - t_run  # summed over resumes
-    (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
+    (RESULTS_DIR / f"{name}.md").write_text(markdown(results, f"{name}.png"))
     figure(results, RESULTS_DIR / f"{name}.png")
     write_result(name, results)
     return 0
+
+
+def add_wall_time(path: Path, root: Path, key: str, seconds: float) -> None:
+    """Add `seconds` to the stored run's `key` (run_wall_s; a rescore's own rescore_wall_s is not part of the run's
+    budget), under the results lock."""
+    with locked(root / "results.lock"):
+        results = json.loads(path.read_text())
+        results[key] = results.get(key, 0.0) + seconds
+        store(path, results)
 
 
 def spawn_worker(argv: list[str] | None):
@@ -710,7 +721,7 @@ def do_row(variant: str, names: list[str], args, cache: Path, idx, fig_index, pa
         results["rows"][variant] = row
         results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
         store(path, results)
-        (RESULTS_DIR / f"{name}.md").write_text(markdown(results))
+        (RESULTS_DIR / f"{name}.md").write_text(markdown(results, f"{name}.png"))
     print(f"[known_truth] {labels[variant]}: recall {row['route_recall']:.3f} TV {row['weight_tv']:.3f} "
           f"true NLL {row['true_nll']:.2f} ({row['train_s']:.0f} s train, {row['epochs']} epochs)", flush=True)
 

@@ -155,3 +155,15 @@ def test_a_cxp_row_takes_the_cosine_schedule_its_shared_model_was_trained_under(
     assert cxp.train == trained.train and cxp.name == "cxp_cuae_clusters"
     constant = row_config("cxp_cuae_clusters", parse_args([]))[0]
     assert shared_model_config(constant, {"cosine_schedule": None}, parse_args([])) is constant
+
+
+def test_wall_time_adds_up_over_parts(tmp_path):
+    import json
+
+    from benchmarks.known_truth import add_wall_time
+
+    path = tmp_path / "kt.json"
+    path.write_text(json.dumps({"rows": {}}))
+    add_wall_time(path, tmp_path, "run_wall_s", 60.0)  # e.g. a part that failed
+    add_wall_time(path, tmp_path, "run_wall_s", 30.0)
+    assert json.loads(path.read_text())["run_wall_s"] == pytest.approx(90.0)
