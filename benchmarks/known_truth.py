@@ -97,6 +97,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="score every row of the stored run again without training further (its models are "
                         "trained to the budget already), e.g. for the per-sample figures of the paired claims")
     p.add_argument("--report-only", action="store_true", help="rewrite markdown and figure from the JSON")
+    p.add_argument("--compare", metavar="NAME",
+                   help="with --report-only: pair every row with the same row of the stored run NAME on the same "
+                        "test samples (paired-bootstrap 95 %% intervals), stored under vs.NAME and tabled")
     return p.parse_args(argv)
 
 
@@ -425,6 +428,43 @@ def paired_differences(ra: dict[str, Any], rb: dict[str, Any], resamples: int = 
     return out
 
 
+def load_run(name: str) -> dict[str, Any]:
+    path = RESULTS_DIR / f"{name}.json"
+    if not path.is_file():
+        raise SystemExit(f"--compare: no stored run at {path}")
+    return json.loads(path.read_text())
+
+
+def compare_runs(results: dict[str, Any], other: dict[str, Any]) -> dict[str, Any]:
+    """Every row of `results` minus the same row of `other` (another run on the same test samples: the same data
+    and references), metric by metric with paired-bootstrap 95 % intervals. SystemExit when the test samples differ."""
+    if results.get("test_count") != other.get("test_count") or results.get("data", {}).get("test_files") != \
+            other.get("data", {}).get("test_files"):
+        raise SystemExit("--compare: the two runs were scored on different test samples")
+    out = {}
+    for variant, row in results["rows"].items():
+        if variant in other.get("rows", {}):
+            out[variant] = paired_differences(row, other["rows"][variant])
+    return {"budget": {k: other.get("budget", {}).get(k) for k in ("lr", "lr_schedule", "training_wall_min_all_rows")},
+            "rows": out}
+
+
+def comparison_lines(results: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    for other, vs in results.get("vs", {}).items():
+        lines += ["", f"## Against the run `{other}` (same test samples; this run minus that one)", "",
+                  "| Model | route recall [95 % CI] | weight TV [95 % CI] | true NLL 3s [95 % CI] |",
+                  "|---|---|---|---|"]
+        for variant, diffs in vs["rows"].items():
+            if diffs is None:
+                continue
+            cells = [f"{d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
+                     + ("" if d["better"] is None else " better" if d["better"] else " worse")
+                     for d in (diffs["route_recall"], diffs["weight_tv"], diffs["true_nll"])]
+            lines.append("| " + " | ".join([results["rows"][variant]["label"], *cells]) + " |")
+    return lines
+
+
 def claims(rows: dict[str, dict]) -> list[str]:
     """The paper's claims, checked on the known truth (higher recall, lower TV and NLL are better); with per-sample
     figures each metric's difference carries a paired-bootstrap 95 % interval and only a resolved one counts."""
@@ -529,7 +569,7 @@ def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> s
                   " The overall TV averages over "
                   "every test sample, most of which have a single distinct future over the horizon (TV 0 whenever "
                   "all weight sits on it); the multimodal columns are the informative ones."]
-    lines += ["", "## The paper's claims on the known truth", "", *claims(rows),
+    lines += ["", "## The paper's claims on the known truth", "", *claims(rows), *comparison_lines(results),
               "", f"![true alternatives and predicted modes]({figure_file})"]
     return "\n".join(lines) + "\n"
 
@@ -623,6 +663,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         results = resume_results(path, budget, discard=args.fresh and not args.worker)
     if args.report_only:
+        if args.compare:
+            results.setdefault("vs", {})[args.compare] = compare_runs(results, load_run(args.compare))
+            store(path, results)
         (RESULTS_DIR / f"{name}.md").write_text(markdown(results, f"{name}.png"))
         figure(results, RESULTS_DIR / f"{name}.png")
         print(json.dumps({"rows": sorted(results["rows"])}), flush=True)

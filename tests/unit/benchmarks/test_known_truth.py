@@ -167,3 +167,20 @@ def test_wall_time_adds_up_over_parts(tmp_path):
     add_wall_time(path, tmp_path, "run_wall_s", 60.0)  # e.g. a part that failed
     add_wall_time(path, tmp_path, "run_wall_s", 30.0)
     assert json.loads(path.read_text())["run_wall_s"] == pytest.approx(90.0)
+
+
+def test_two_runs_compare_row_by_row_on_the_same_test_samples_only():
+    from benchmarks.known_truth import compare_runs, comparison_lines
+
+    n = 100
+    data = {"test_files": ["t.csv"]}
+    new = {"test_count": n, "data": data, "rows": {"cuae_k6": _row([1] * n, [1] * n, [0.1] * n, [1.0] * n, "CUAE")}}
+    old = {"test_count": n, "data": data, "budget": {"lr_schedule": "constant"},
+           "rows": {"cuae_k6": _row([0] * n, [1] * n, [0.1] * n, [1.0] * n, "CUAE")}}
+    vs = compare_runs(new, old)
+    assert vs["rows"]["cuae_k6"]["route_recall"]["diff"] == pytest.approx(1.0)
+    assert vs["rows"]["cuae_k6"]["route_recall"]["better"] is True and vs["budget"]["lr_schedule"] == "constant"
+    lines = comparison_lines({**new, "vs": {"old_run": vs}})
+    assert any(line.startswith("| CUAE | +1.000 [+1.000, +1.000] better |") for line in lines)
+    with pytest.raises(SystemExit, match="different test samples"):
+        compare_runs(new, {**old, "test_count": n + 1})
