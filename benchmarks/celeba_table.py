@@ -23,6 +23,7 @@ cache dir). `--quick` runs the same pipeline on the packaged digits set with a t
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -99,6 +100,7 @@ class Budget:
     # "means": XP and CXP fitted on one [mu_q ; mu_p] per image (the UAE's choice; the two settings above unused),
     # "samples": on the paired draws above (model.image.xp)
     expost_encodings: str = "means"
+    cxp_max_iter: int = 100  # EM iterations of the refit (ExPostConfig's default; 30 left both fits unconverged)
     precision_check_images: int = 0  # > 0: FID of real faces with float32 vs the chosen precision features
     parallel_train: bool = True  # train the CUAE in a child process beside the CVAE (one core each)
 
@@ -115,6 +117,7 @@ BUDGETS = {
         classifier_epochs=1,
         classifier_seconds_cap=4.0,
         expost_samples_per_image=2,
+        cxp_max_iter=30,
         precision_check_images=8,
         eval_every_batches=4,
         valid_images=64,
@@ -180,11 +183,13 @@ def reconcile_state(state: dict, budget: dict) -> dict:
 
 
 def sample_tag(row: str, method: str, entry: dict) -> str:
-    """Feature-cache tag of a row's generated images: the model's trained batches, and for XP/CXP rows what their
-    mixtures were fitted on (fits on samples keep the earlier tag)."""
+    """Feature-cache tag of a row's generated images: the model's trained batches, and for XP/CXP rows a digest of
+    how their mixtures were refitted (encodings, pairing, EM iterations), so a refit never reuses stale features."""
     tag = f"samples_{row}_b{entry['batches']}"
-    encodings = entry.get("expost", {}).get("encodings", "samples")
-    return tag if method == "prior" or encodings == "samples" else f"{tag}_{encodings}"
+    if method == "prior" or "expost" not in entry:
+        return tag
+    digest = hashlib.sha1(json.dumps(entry["expost"], sort_keys=True).encode()).hexdigest()[:10]
+    return f"{tag}_x{digest}"
 
 
 def _last(state, key: str) -> float:
@@ -469,7 +474,8 @@ class Table:
         """XP and CXP refitted with the budget's pairing and draws per image (once; the bundle is rewritten)."""
         b = self.budget
         want = {"samples_per_image": b.cxp_samples_per_image, "pairing": b.cxp_pairing,
-                "n_permutations": b.cxp_n_permutations, "encodings": b.expost_encodings}  # fmt: skip
+                "n_permutations": b.cxp_n_permutations, "encodings": b.expost_encodings,
+                "max_iter": b.cxp_max_iter}  # fmt: skip
         entry = self.state["models"][key]
         if entry.get("expost") == want:
             return pred
