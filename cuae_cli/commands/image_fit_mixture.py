@@ -11,6 +11,9 @@ from cuae_cli.common import UsageError, emit_json
 
 def configure_extra(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--components", type=int, help="image: mixture components C (default: the bundle's, 10)")
+    parser.add_argument("--encodings", choices=["samples", "means"],
+                        help="image: fit XP/CXP on sampled posterior/prior encodings or on their means (default: the "
+                             "bundle's)")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -46,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
         cfg.expost.max_iter = args.max_iter
     if getattr(args, "components", None):
         cfg.expost.n_components = args.components
+    if getattr(args, "encodings", None):
+        cfg.expost.encodings = args.encodings
     try:
         train_set = load_split(cfg.data, "train", getattr(args, "max_samples", None))
         xp, cxp = fit_mixtures(pred.model, train_set, cfg)

@@ -37,8 +37,10 @@ def test_train_fit_evaluate(tmp_path, capsys, monkeypatch):
     assert summary["domain"] == "image" and summary["epochs"] == 1 and summary["mixtures"]
     bundle = out / "bundle"
     assert load_image_bundle(bundle).info["methods"] == ["prior", "xp", "cxp"]
-    assert main(["fit-mixture", "--bundle", str(bundle), "--max-samples", "64", "--max-iter", "5"]) == 0
+    assert main(["fit-mixture", "--bundle", str(bundle), "--max-samples", "64", "--max-iter", "5",
+                 "--encodings", "means"]) == 0
     assert last_json(capsys)["train_images"] == 64
+    assert load_image_bundle(bundle).expost_cfg.encodings == "means"
     import model.image.fid as fid_mod
 
     monkeypatch.setattr(fid_mod, "InceptionFeatures", lambda *a, **k: fid_mod.RandomFeatures(dim=8))
