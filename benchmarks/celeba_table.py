@@ -612,6 +612,16 @@ def _precision_note(b: dict, check: dict | None) -> str:
     )
 
 
+def refit_line(b: dict, models: dict) -> str:
+    on = ("one [posterior mean ; prior mean] pair per training face" if b.get("expost_encodings") == "means" else
+          f"{b['cxp_samples_per_image']} paired posterior/prior draws per training face ({b['cxp_pairing']})")
+    fits = "; ".join(f"{k}: XP {m.get('xp_iters')} ({'converged' if m.get('xp_converged') else 'not converged'}), "
+                     f"CXP {m.get('cxp_iters')} ({'converged' if m.get('cxp_converged') else 'not converged'})"
+                     for k, m in models.items())
+    return (f"XP / CXP: C = 10 full-covariance components fitted by EM (at most {b.get('cxp_max_iter', 30)} "
+            f"iterations, tolerance 1e-3) on {on}; iterations used: {fits}.")
+
+
 def markdown(result: dict) -> str:
     b, t, o = result["budget"], result["train"], result["orderings"]
     six = [a for a, _ in GRID_ATTRIBUTES]
@@ -634,12 +644,14 @@ def markdown(result: dict) -> str:
         f"previous recipe, measured side by side in the same run before training "
         f"(x{t.get('speedup_vs_reference')}; model.image.step).",
         "",
+        refit_line(b, result["models"]),
+        "",
         "| Model | sampling | inference | FID recon | FID sampling | balanced faithfulness (6 attrs) | AUC (40) "
         "| FID recon (paper) | FID sampling (paper) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     inference = {"prior": "latent space", "xp": "ex-post", "cxp": "cond. ex-post"}
-    for row, r in result["rows"].items():
+    for row, r in ((name, result["rows"][name]) for name, _, _ in ROWS if name in result["rows"]):
         lines.append(
             f"| {row} | {r['latent_sampling']} | {inference[r['method']]} | {r['fid_recon']:.1f} | "
             f"{r['fid_sampling']:.1f} | {_f(o['six_attribute_balanced_faithfulness'][row])} | "
@@ -656,7 +668,7 @@ def markdown(result: dict) -> str:
         "|---|" + "---|" * len(six),
         "| real (ceiling) | " + " | ".join(_f(ceil[a]["balanced_accuracy"]) for a in six) + " |",
     ]
-    for row, r in result["rows"].items():
+    for row, r in ((name, result["rows"][name]) for name, _, _ in ROWS if name in result["rows"]):
         lines.append(f"| {row} | " + " | ".join(_f(r["attributes"][a]["balanced_accuracy"]) for a in six) + " |")
     lines += [
         "",
@@ -713,7 +725,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fresh", action="store_true", help="ignore finished rows and cached models")
     parser.add_argument("--stage", choices=("train", "all"), default="all", help="train: only train the two models")
     parser.add_argument("--train-checkpoint", choices=("cvae", "cuae"), help=argparse.SUPPRESS)  # parallel child
+    parser.add_argument("--report-only", action="store_true",
+                        help="rewrite benchmarks/results/celeba_table.md from its JSON (nothing is run)")
     args = parser.parse_args(argv)
+    if args.report_only:
+        stored = RESULTS_DIR / "celeba_table.json"
+        if not stored.is_file():
+            print(f"--report-only: no {stored}; run the table first", file=sys.stderr)
+            return 2
+        (RESULTS_DIR / "celeba_table.md").write_text(markdown(json.loads(stored.read_text())))
+        return 0
     mode = "quick" if args.quick else "full"
     work = work_dir(args.work, "celeba_table", args.quick)
     if args.fresh and work.exists():
