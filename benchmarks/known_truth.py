@@ -20,12 +20,13 @@ ceiling) are scored on the same test samples by model.trajectory.known_truth: ro
 variation, the true-distribution NLL at 3 s, minADE/minFDE against the observed future, overall and on the multimodal
 samples.
 
-Resumable row by row: benchmarks/results/known_truth.json gets each finished row (a row already there with the same
-budget is skipped). The training budget is cumulative over a row's checkpoint: `--extend` with a larger `--budget-min`
-trains every model of the stored run on to the new budget and scores every row again (the earlier figures are kept
-under `extended_from`). Writes known_truth.md (table, claims) and known_truth.png (one intersection sample: the true
-alternatives with their probabilities beside every row's modes with their weights). Runs live under --root, outside
-the repository.
+Resumable row by row: benchmarks/results/known_truth.json (NAME.json with `--name NAME`) gets each finished row (a
+row already there with the same budget is skipped). The training budget is cumulative over a row's checkpoint:
+`--extend` with a larger `--budget-min` trains every model of the stored run on to the new budget and scores every
+row again (the earlier figures are kept under `extended_from`). Writes known_truth.md (table, claims; with
+`--report-only --compare OTHER` also every row paired against the same row of the stored run OTHER) and
+known_truth.png (one intersection sample: the true alternatives with their probabilities beside every row's modes
+with their weights). Runs live under --root, outside the repository.
 """
 
 from __future__ import annotations
