@@ -29,10 +29,11 @@ from cuae_cli.common import UsageError, emit_json
 REPO = Path(__file__).resolve().parents[2]  # cuae_cli/commands/demo.py -> the repository root
 DEFAULT_CELEBA = REPO.parent / "shared" / "data" / "celeba"
 # issue 13: no recipe that fits the demo's five minutes on this CPU trains faces that show the asked attributes
-# (the CPU table trains 2 x 20 min at width 1/4: benchmarks/results/celeba_table.md), so the demo says what its
+# (the CPU table trains 2 x 2 h at width 1/4: benchmarks/results/celeba_table.md), so the demo says what its
 # faces are.
 IMAGE_NOTE = (
-    "the faces come from a {seconds:.0f}-second model ({n} CelebA faces, width {width:g} of the UAE's): expect "
+    "the faces come from a model trained for {seconds:.0f} s ({epochs:g} epoch(s) of {n} CelebA faces, width "
+    "{width:g} of the UAE's): expect "
     "blurry average faces that need not show the asked attributes; benchmarks/results/celeba_samples.png (README, "
     "CelebA table) shows what the table's trained bundles draw"
 )
@@ -346,7 +347,10 @@ def run(args: argparse.Namespace) -> int:
             from model.image.configs import get_config
 
             width = get_config("celeba_cuae_demo").model.net.width
-            summary["image_note"] = IMAGE_NOTE.format(seconds=args.image_seconds, n=args.image_max_samples, width=width)
+            trained = json.loads((image / "manifest.json").read_text()).get("extra", {})
+            summary["image_note"] = IMAGE_NOTE.format(seconds=trained.get("train_seconds", args.image_seconds),
+                                                      epochs=trained.get("epochs", 1), n=args.image_max_samples,
+                                                      width=width)
             print(f"[demo]   note on the faces: {summary['image_note']}")
         print(f"[demo] open the page: {rest_url}/  (tick attributes -> faces; pick a scene -> modes); "
               f"metrics: http://127.0.0.1:{grpc_ready['metrics_port']}/metrics")
