@@ -155,7 +155,8 @@ def rescore_results(stored: dict[str, Any], budget: dict[str, Any]) -> dict[str,
     each checkpoint already holds its share). SystemExit when the budget differs."""
     if stored.get("budget") != budget:
         raise SystemExit("--rescore: the stored run was made under another budget; pass the same arguments")
-    return {**stored, "rows": {}, "wall_s": 0.0}
+    rest = {k: v for k, v in stored.items() if k != "references"}  # the references are scored again too
+    return {**rest, "rows": {}, "wall_s": 0.0}
 
 
 def checkpoint_history(run_dir: Path) -> list[dict[str, Any]]:
@@ -450,6 +451,25 @@ def compare_runs(results: dict[str, Any], other: dict[str, Any]) -> dict[str, An
             "rows": out}
 
 
+def by_route_prob_lines(results: dict[str, Any]) -> list[str]:
+    """Route recall per band of the true route probability (model.trajectory.known_truth.ROUTE_PROB_BANDS): which
+    routes the modes miss, the likely or the unlikely ones."""
+    from benchmarks.paper_figures import PAPER_TABLE1
+
+    trained = [results["rows"][v] for v, _, _ in PAPER_TABLE1 if v in results["rows"]]
+    rows = [r for r in [*trained, *results.get("references", {}).values()] if "recall_by_route_prob" in r]
+    if not rows:
+        return []
+    bands = list(rows[0]["recall_by_route_prob"])
+    counts = ", ".join(f"{b}: {rows[0]['recall_by_route_prob'][b]['routes']}" for b in bands)
+    lines = ["", f"Route recall by the true route's probability (routes per band: {counts}):", "",
+             "| Model | " + " | ".join(bands) + " |", "|---" * (len(bands) + 1) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join([r["label"], *(_fmt(r["recall_by_route_prob"][b]["route_recall"])
+                                                        for b in bands)]) + " |")
+    return lines
+
+
 def comparison_lines(results: dict[str, Any]) -> list[str]:
     lines: list[str] = []
     for other, vs in results.get("vs", {}).items():
@@ -570,6 +590,7 @@ def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> s
                   " The overall TV averages over "
                   "every test sample, most of which have a single distinct future over the horizon (TV 0 whenever "
                   "all weight sits on it); the multimodal columns are the informative ones."]
+    lines += by_route_prob_lines(results)
     lines += ["", "## The paper's claims on the known truth", "", *claims(rows), *comparison_lines(results),
               "", f"![true alternatives and predicted modes]({figure_file})"]
     return "\n".join(lines) + "\n"

@@ -60,12 +60,26 @@ class PerfectRoutePredictor:
                               method="perfect_route_classifier")
 
 
+# route recall split by the true route probability (renormalised over a sample's routes): [low, high) bands
+ROUTE_PROB_BANDS = ((0.1, 0.3), (0.3, 0.6), (0.6, 1.01))
+
+
+def band_label(low: float, high: float) -> str:
+    return f"p in [{low:g}, {min(high, 1.0):g}{']' if high > 1.0 else ')'}"
+
+
 def _per_sample(pred: ModePrediction, batch: TrajectoryBatch, alt: Alternatives) -> dict[str, np.ndarray]:
     xy, cov, prob = pred.xy.double(), pred.cov.double(), pred.prob.double()
     a_xy, a_p, a_v = alt["alt_xy"], alt["alt_prob"], alt["alt_valid"]
     covered, eligible = route_coverage(xy, a_xy, a_p, a_v)
+    p = torch.where(a_v, a_p.double(), torch.zeros_like(a_p, dtype=torch.float64))
+    p = p / p.sum(-1, keepdim=True)
     gt = batch.fut_xy.double()
-    out = {"covered": covered.sum(-1), "eligible": eligible.sum(-1),
+    bands = {}
+    for i, (low, high) in enumerate(ROUTE_PROB_BANDS):
+        inside = (p >= low - 1e-9) & (p < high - 1e-9)
+        bands[f"covered_band{i}"], bands[f"eligible_band{i}"] = (covered & inside).sum(-1), (eligible & inside).sum(-1)
+    out = {"covered": covered.sum(-1), "eligible": eligible.sum(-1), **bands,
            "weight_tv": route_weight_tv(xy, prob, a_xy, a_p, a_v),
            "minADE": min_ade(xy, gt, batch.fut_mask), "minFDE": min_fde(xy, gt, batch.fut_mask),
            "alternatives": a_v.sum(-1)}
@@ -83,6 +97,11 @@ def _summary(cols: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, float]:
            "true_nll": float(cols["true_nll_3s"][sel].mean())}
     for k in ("true_nll_1s", "true_nll_2s", "minADE", "minFDE"):
         res[k] = float(cols[k][sel].mean())
+    res["recall_by_route_prob"] = {}
+    for i, (low, high) in enumerate(ROUTE_PROB_BANDS):
+        routes = float(cols[f"eligible_band{i}"][sel].sum())
+        recall = float(cols[f"covered_band{i}"][sel].sum() / routes) if routes else None
+        res["recall_by_route_prob"][band_label(low, high)] = {"routes": int(routes), "route_recall": recall}
     return res
 
 

@@ -62,6 +62,10 @@ def test_a_single_straight_mode_misses_the_left_route():
     assert res["weight_tv"] == pytest.approx(0.2)  # sample 0: 0.4, sample 1: 0
     assert res["multimodal"]["route_recall"] == pytest.approx(0.5)
     assert res["multimodal"]["weight_tv"] == pytest.approx(0.4)
+    by_p = res["recall_by_route_prob"]  # left (p 0.4) missed; straight (p 0.6, and 1.0) covered
+    assert by_p["p in [0.3, 0.6)"] == {"routes": 1, "route_recall": 0.0}
+    assert by_p["p in [0.6, 1]"] == {"routes": 2, "route_recall": 1.0}
+    assert by_p["p in [0.1, 0.3)"] == {"routes": 0, "route_recall": None}
 
 
 def test_close_routes_are_merged_before_scoring():
