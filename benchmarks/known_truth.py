@@ -155,7 +155,8 @@ def rescore_results(stored: dict[str, Any], budget: dict[str, Any]) -> dict[str,
     each checkpoint already holds its share). SystemExit when the budget differs."""
     if stored.get("budget") != budget:
         raise SystemExit("--rescore: the stored run was made under another budget; pass the same arguments")
-    rest = {k: v for k, v in stored.items() if k != "references"}  # the references are scored again too
+    # the references are scored again too; comparisons with other runs are made again from the new rows
+    rest = {k: v for k, v in stored.items() if k not in ("references", "vs")}
     return {**rest, "rows": {}, "wall_s": 0.0}
 
 
@@ -477,7 +478,7 @@ def comparison_lines(results: dict[str, Any]) -> list[str]:
                   "| Model | route recall [95 % CI] | weight TV [95 % CI] | true NLL 3s [95 % CI] |",
                   "|---|---|---|---|"]
         for variant, diffs in vs["rows"].items():
-            if diffs is None:
+            if diffs is None or variant not in results["rows"]:
                 continue
             cells = [f"{d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
                      + ("" if d["better"] is None else " better" if d["better"] else " worse")

@@ -184,3 +184,13 @@ def test_two_runs_compare_row_by_row_on_the_same_test_samples_only():
     assert any(line.startswith("| CUAE | +1.000 [+1.000, +1.000] better |") for line in lines)
     with pytest.raises(SystemExit, match="different test samples"):
         compare_runs(new, {**old, "test_count": n + 1})
+
+
+def test_a_rescore_empties_the_rows_and_drops_references_and_comparisons():
+    from benchmarks.known_truth import comparison_lines, rescore_results
+
+    stored = {**_stored(60), "vs": {"other": {"rows": {"cvae_k6": None}}}}
+    out = rescore_results(stored, stored["budget"])
+    assert out["rows"] == {} and "references" not in out and "vs" not in out and out["run_wall_s"] == 1800.0
+    assert comparison_lines({"rows": {}, "vs": {"other": {"rows": {"cvae_k6": {"route_recall": {}}}}}})[-1] == \
+        "|---|---|---|---|"  # a row not scored (yet) is left out
