@@ -166,9 +166,14 @@ def checkpoint_history(run_dir: Path) -> list[dict[str, Any]]:
     return json.loads(state.read_text()).get("history", []) if state.is_file() else []
 
 
+def seconds_of(history: list[dict[str, Any]]) -> float:
+    """The sum of a checkpoint history's epoch wall times."""
+    return float(sum(row.get("epoch_s", 0.0) for row in history))
+
+
 def trained_seconds(run_dir: Path) -> float:
     """Training seconds already in `run_dir`'s last checkpoint (the sum of its epochs' wall times; 0 if none)."""
-    return float(sum(row.get("epoch_s", 0.0) for row in checkpoint_history(run_dir)))
+    return seconds_of(checkpoint_history(run_dir))
 
 
 def per_model_s(args: argparse.Namespace, rows: list[str]) -> float:
@@ -330,15 +335,16 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
     out = runs_dir(args) / name
     if source_row is None:
         # the budget is cumulative: a resumed row trains what its checkpoint lacks of the stop share of its slot
-        prior_s = trained_seconds(out)
+        done = checkpoint_history(out)
+        prior_s = seconds_of(done)
         remaining_s = args.stop_share * per_row_s - prior_s
         schedule = None
         if args.lr_schedule == "cosine":  # its epochs fill the stop share; the whole slot is the guard against a
             schedule = cosine_epochs(cfg, train_ds, out, args, args.stop_share * per_row_s)  # probe too optimistic
             cfg = with_cosine(cfg, schedule["epochs"], args.lr_min)
             remaining_s = per_row_s - prior_s
-        if (remaining_s <= 0 or len(checkpoint_history(out)) >= cfg.train.epochs) and (out / "bundle").is_dir():
-            bundle, history, new_s, sps = out / "bundle", checkpoint_history(out), 0.0, None
+        if (remaining_s <= 0 or len(done) >= cfg.train.epochs) and (out / "bundle").is_dir():
+            bundle, history, new_s, sps = out / "bundle", done, 0.0, None
         else:
             t0 = time.perf_counter()
             result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,

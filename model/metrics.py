@@ -332,7 +332,13 @@ def _check_alternatives(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torc
                          f"{tuple(alt_valid.shape)}")
     if not bool(alt_valid.any(-1).all()):
         raise ValueError("alt_valid: some sample has no valid alternative")
-    p = torch.where(alt_valid, alt_prob.to(pred.dtype).clamp_min(0.0), torch.zeros_like(alt_prob, dtype=pred.dtype))
+    return route_probabilities(alt_prob, alt_valid, pred.dtype)
+
+
+def route_probabilities(alt_prob: torch.Tensor, alt_valid: torch.Tensor, dtype: torch.dtype = torch.float64
+                        ) -> torch.Tensor:
+    """(B, R) true route probabilities renormalised over each sample's valid routes (0 on invalid ones)."""
+    p = torch.where(alt_valid, alt_prob.to(dtype).clamp_min(0.0), torch.zeros_like(alt_prob, dtype=dtype))
     total = p.sum(-1, keepdim=True)
     if bool((total <= 0).any()):
         raise ValueError("alt_prob: some sample has no positive probability on a valid alternative")

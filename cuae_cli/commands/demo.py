@@ -344,10 +344,11 @@ def run(args: argparse.Namespace) -> int:
         rest_url = f"http://127.0.0.1:{rest_ready['rest_port']}"
         summary = client_calls(f"127.0.0.1:{grpc_ready['grpc_port']}", rest_url, items, out)
         if source == "celeba":
+            from model.checkpoint import read_manifest
             from model.image.configs import get_config
 
             width = get_config("celeba_cuae_demo").model.net.width
-            trained = json.loads((image / "manifest.json").read_text()).get("extra", {})
+            trained = read_manifest(image).get("extra", {})
             summary["image_note"] = IMAGE_NOTE.format(seconds=trained.get("train_seconds", args.image_seconds),
                                                       epochs=trained.get("epochs", 1), n=args.image_max_samples,
                                                       width=width)

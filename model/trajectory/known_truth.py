@@ -27,6 +27,7 @@ from model.metrics import (
     min_ade,
     min_fde,
     route_coverage,
+    route_probabilities,
     route_weight_tv,
     true_distribution_nll,
 )
@@ -72,8 +73,7 @@ def _per_sample(pred: ModePrediction, batch: TrajectoryBatch, alt: Alternatives)
     xy, cov, prob = pred.xy.double(), pred.cov.double(), pred.prob.double()
     a_xy, a_p, a_v = alt["alt_xy"], alt["alt_prob"], alt["alt_valid"]
     covered, eligible = route_coverage(xy, a_xy, a_p, a_v)
-    p = torch.where(a_v, a_p.double(), torch.zeros_like(a_p, dtype=torch.float64))
-    p = p / p.sum(-1, keepdim=True)
+    p = route_probabilities(a_p, a_v)  # as the metrics see them
     gt = batch.fut_xy.double()
     bands = {}
     for i, (low, high) in enumerate(ROUTE_PROB_BANDS):

@@ -125,10 +125,7 @@ def test_a_cosine_run_states_its_schedule_and_cannot_be_extended():
 def test_a_rows_cosine_schedule_is_kept_once_measured_and_decays_to_lr_min(tmp_path):
     import json
 
-    import torch
-
     from benchmarks.known_truth import cosine_epochs, with_cosine
-    from model.trajectory.train import make_optimizer
 
     (tmp_path / "cosine_schedule.json").write_text(json.dumps({"epochs": 4, "probe_samples_per_s": 50.0}))
     args = parse_args(["--lr", "1e-3"])
@@ -136,14 +133,8 @@ def test_a_rows_cosine_schedule_is_kept_once_measured_and_decays_to_lr_min(tmp_p
     schedule = cosine_epochs(cfg, None, tmp_path, args, 100.0)  # stored: no probe run (no data needed)
     assert schedule["epochs"] == 4
     cfg = with_cosine(cfg, schedule["epochs"], 1e-5)
-    opt, sched = make_optimizer(torch.nn.Linear(2, 2), cfg)
-    lrs = []
-    for _ in range(4):
-        lrs.append(opt.param_groups[0]["lr"])
-        opt.step()
-        sched.step()
-    assert lrs[0] == pytest.approx(1e-3) and lrs == sorted(lrs, reverse=True)
-    assert opt.param_groups[0]["lr"] == pytest.approx(1e-5)  # after the last epoch
+    # the trainer's cosine schedule itself is tested in tests/unit/trajectory/test_train.py
+    assert (cfg.train.schedule, cfg.train.epochs, cfg.train.lr, cfg.train.lr_min) == ("cosine", 4, 1e-3, 1e-5)
 
 
 def test_a_cxp_row_takes_the_cosine_schedule_its_shared_model_was_trained_under():
