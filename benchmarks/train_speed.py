@@ -7,18 +7,24 @@ sample config; synthetic batches when no cache is found):
 - reference: the plain modules (oneDNN convolutions, the step loop of the bicycle unroll, amax pool, for-loop
   AdamW) at batch 32, the setting of the profile in the convergence issue;
 - fast: the fast path (model.trajectory.cvae.set_fast_path: same maths, tests/unit/trajectory/test_fast_path.py),
-  fused AdamW, at the variant's training batch (128 for `_compact`, `--fast-batch` for the paper backbone).
+  fused AdamW, at the variant's training batch (128 for `_compact`, `--fast-batch` for the paper backbone);
+- compiled: the fast path with its temporal CNNs and polyline encoder compiled (model.trajectory.compiled, what
+  `cuae train --compile` runs; tests/unit/trajectory/test_compiled.py), same batch; its compile happens in the
+  warm-up round (inductor's cache under $TORCHINDUCTOR_CACHE_DIR makes later runs start faster), `--no-compile`
+  leaves it out.
 One optimizer step (forward on the posterior path, loss, backward, clipping, AdamW) per setup per round, round-robin,
 after a warm-up round, so load changes on a shared CPU hit both setups alike. Each step is timed twice: wall clock
 and this process's CPU time (`time.process_time`, one torch thread). On a shared machine the CPU-time figure is the
-code's throughput when it has a core to itself; `speedup_vs_reference` is the ratio of those, and the wall-clock
-figures and the load average are recorded beside it. Data loading is not timed (training prefetches it in a worker
+code's throughput when it has a core to itself; `speedup_vs_reference` is the ratio of those for the fastest setup
+(compiled, else fast; `speedup_fast_vs_reference` is the eager fast path's), and the wall-clock figures and the load
+average are recorded beside it. Data loading is not timed (training prefetches it in a worker
 thread while the step runs).
 
 Both cores (`two_cores`, for the `_k6_compact` rows, wall clock, after the one-thread round so nothing else runs):
-the fast step with two torch threads in one process, and two DDP processes (gloo, one thread each, as `torchrun
---nproc-per-node 2 ... cuae train` runs them) that each step on half of the training batch, so the global batch and
-the optimizer steps are one process's (model.trajectory.ddp.rank_batch); samples/s = global batch / median step.
+the fastest step (compiled unless `--no-compile`) with two torch threads in one process, and two DDP processes
+(gloo, one thread each, as `torchrun --nproc-per-node 2 ... cuae train` runs them) that each step on half of the
+training batch, so the global batch and the optimizer steps are one process's (model.trajectory.ddp.rank_batch);
+samples/s = global batch / median step.
 """
 
 from __future__ import annotations
@@ -68,13 +74,17 @@ def optimizer_step(model, core, opt, batch, gen) -> None:
 class Setup:
     """One model + optimizer + batches, stepped and timed."""
 
-    def __init__(self, name: str, fast: bool, batch_size: int, args: argparse.Namespace) -> None:
+    def __init__(self, name: str, fast: bool, batch_size: int, args: argparse.Namespace,
+                 compiled: bool = False) -> None:
         from model.trajectory.bundle import init_model
+        from model.trajectory.compiled import compile_fast_path
         from model.trajectory.config import get_variant
         from model.trajectory.cvae import set_fast_path
 
         cfg = get_variant(name)
         self.model = set_fast_path(init_model(cfg, 0), fast).train()
+        if compiled:
+            compile_fast_path(self.model)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.train.lr, fused=fast)
         self.gen = torch.Generator().manual_seed(0)
         self.batches, self.source = _batches(args.cache, cfg.sample, args.steps + 1, batch_size, 0)
@@ -94,13 +104,15 @@ class Setup:
                 "samples_per_s_wall": self.batch_size / float(np.median(self.wall))}
 
 
-def _ddp_worker(rank: int, world: int, port: int, name: str, steps: int, cache: str, out_file: str) -> None:
+def _ddp_worker(rank: int, world: int, port: int, name: str, steps: int, cache: str, out_file: str,
+                compiled: bool) -> None:
     """One rank of the two-process measurement: DDP over gloo, one torch thread, half the batch per rank."""
     import json
 
     import torch.distributed as dist
 
     from model.trajectory.bundle import init_model
+    from model.trajectory.compiled import compile_fast_path
     from model.trajectory.config import get_variant
     from model.trajectory.cvae import set_fast_path
 
@@ -110,10 +122,12 @@ def _ddp_worker(rank: int, world: int, port: int, name: str, steps: int, cache: 
         cfg = get_variant(name)
         per_rank = cfg.train.batch_size // world
         core = set_fast_path(init_model(cfg, 0), True).train()
+        if compiled:
+            compile_fast_path(core)
         model = torch.nn.parallel.DistributedDataParallel(core)
         opt = torch.optim.AdamW(core.parameters(), lr=cfg.train.lr, fused=True)
         gen = torch.Generator().manual_seed(rank)
-        batches, _ = _batches(cache, cfg.sample, steps + 1, per_rank, seed=rank)
+        batches, _ = _batches(cache, cfg.sample, steps + 2, per_rank, seed=rank)
         walls = []
         for batch in batches:
             dist.barrier()
@@ -122,7 +136,7 @@ def _ddp_worker(rank: int, world: int, port: int, name: str, steps: int, cache: 
             dist.barrier()
             walls.append(time.perf_counter() - w0)
         if rank == 0:
-            Path(out_file).write_text(json.dumps({"per_rank_batch": per_rank, "step_s": walls[1:]}))
+            Path(out_file).write_text(json.dumps({"per_rank_batch": per_rank, "step_s": walls[2:]}))
     finally:
         dist.destroy_process_group()
 
@@ -135,28 +149,30 @@ def two_core_figures(name: str, args: argparse.Namespace) -> dict[str, Any]:
 
     import torch.multiprocessing as mp
 
-    setup = Setup(name, True, fast_batch(name, args), args)
+    setup = Setup(name, True, fast_batch(name, args), args, compiled=args.compile)
     torch.set_num_threads(2)
     try:
         walls = []
-        for i in range(args.steps + 1):
+        for i in range(args.steps + 2):
             w0 = time.perf_counter()
             setup.step(i, record=False)
             walls.append(time.perf_counter() - w0)
     finally:
         torch.set_num_threads(1)
-    threads2 = setup.batch_size / float(np.median(walls[1:]))
+    threads2 = setup.batch_size / float(np.median(walls[2:]))  # two warm-up steps (compiling, then 2 threads)
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     with tempfile.TemporaryDirectory() as tmp:
         out_file = str(Path(tmp) / "rank0.json")
-        mp.spawn(_ddp_worker, args=(2, port, name, args.steps, args.cache, out_file), nprocs=2, join=True)
+        mp.spawn(_ddp_worker, args=(2, port, name, args.steps, args.cache, out_file, args.compile), nprocs=2,
+                 join=True)
         ddp = json.loads(Path(out_file).read_text())
     ddp2 = setup.batch_size / float(np.median(ddp["step_s"]))
     return {"global_batch": setup.batch_size, "threads2_samples_per_s": threads2,
             "ddp2_samples_per_s": ddp2, "ddp2_per_rank_batch": ddp["per_rank_batch"],
-            "train_samples_per_s": max(threads2, ddp2), "best": "ddp2" if ddp2 >= threads2 else "threads2"}
+            "train_samples_per_s": max(threads2, ddp2), "best": "ddp2" if ddp2 >= threads2 else "threads2",
+            "compiled": args.compile}
 
 
 def fast_batch(name: str, args: argparse.Namespace) -> int:
@@ -172,13 +188,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=3, help="timed steps per setup (after one warm-up)")
     p.add_argument("--fast-batch", type=int, default=128, help="batch of the fast setup of paper-backbone rows")
     p.add_argument("--variants", nargs="*")
+    p.add_argument("--no-compile", dest="compile", action="store_false",
+                   help="leave out the compiled setup (e.g. no C++ compiler)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     paper = [r[0] for r in PAPER_TABLE1]
     names = args.variants or [*paper, *(f"{n}_compact" for n in paper if not n.startswith("cxp_"))]
-    if args.quick:
+    if args.quick:  # within a minute: no compiling (a cold compile alone takes about two)
         names, args.steps, args.fast_batch = args.variants or ["tiny", "cvae_k6_compact"], 1, 32
-    setups = {n: (Setup(n, False, REFERENCE_BATCH, args), Setup(n, True, fast_batch(n, args), args)) for n in names}
+        args.compile = False
+    if args.compile:
+        from model.trajectory.compiled import compiler_missing
+
+        if missing := compiler_missing():
+            p.error(f"{missing}; run with --no-compile")
+        # every variant's models stay alive side by side, each with its own compiled variants
+        torch._dynamo.config.recompile_limit = torch._dynamo.config.accumulated_recompile_limit = 1024
+    setups = {n: (Setup(n, False, REFERENCE_BATCH, args), Setup(n, True, fast_batch(n, args), args),
+                  *([Setup(n, True, fast_batch(n, args), args, compiled=True)] if args.compile else []))
+              for n in names}
     load0 = os.getloadavg()[0]
     for i in range(args.steps + 1):
         for pair in setups.values():
@@ -186,16 +214,19 @@ def main(argv: list[str] | None = None) -> int:
                 s.step(i, record=i > 0)
     result: dict[str, Any] = {
         "source": next(iter(setups.values()))[0].source, "steps": args.steps, "quick": args.quick, "threads": 1,
-        "reference_batch": REFERENCE_BATCH, "load_average": [load0, os.getloadavg()[0]],
+        "reference_batch": REFERENCE_BATCH, "compiled": args.compile, "load_average": [load0, os.getloadavg()[0]],
         "environment": environment(), "timing": "median per step; speedup from CPU time (see the docstring)",
         "variants": {},
     }
-    for name, (ref, fast) in setups.items():
+    for name, (ref, fast, *compiled) in setups.items():
         r, f = ref.figures(), fast.figures()
+        best = compiled[0].figures() if compiled else f
         result["variants"][name] = {
-            "reference": r, "fast": f, "train_samples_per_s": f["samples_per_s_cpu"],
-            "speedup_vs_reference": f["samples_per_s_cpu"] / r["samples_per_s_cpu"],
-            "speedup_vs_reference_wall": f["samples_per_s_wall"] / r["samples_per_s_wall"],
+            "reference": r, "fast": f, **({"compiled": best} if compiled else {}),
+            "train_samples_per_s": best["samples_per_s_cpu"],
+            "speedup_vs_reference": best["samples_per_s_cpu"] / r["samples_per_s_cpu"],
+            "speedup_vs_reference_wall": best["samples_per_s_wall"] / r["samples_per_s_wall"],
+            "speedup_fast_vs_reference": f["samples_per_s_cpu"] / r["samples_per_s_cpu"],
             "params": sum(q.numel() for q in fast.model.parameters()),
         }
     for name in [n for n in names if n.endswith("_k6_compact")]:

@@ -43,6 +43,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (1 is fastest on a shared CPU)")
     parser.add_argument("--no-fit-mixture", action="store_true", help="CXP variants: do not fit the mixture")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--compile", action="store_true",
+                        help="trajectory models: torch.compile the fast path's temporal CNNs and polyline encoder "
+                             "(same maths; about 1.4x faster on CPU after a first step that compiles; needs g++)")
     add_image_flags(parser, "train")
 
 
@@ -60,6 +63,11 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, flag)
         if value is not None and value < 1:
             raise UsageError(f"--{flag.replace('_', '-')} must be >= 1, got {value}")
+    if args.compile:
+        from model.trajectory.compiled import compiler_missing
+
+        if missing := compiler_missing():
+            raise UsageError(f"--compile: {missing}")
     set_threads(args.threads)
     out = Path(args.out or f"runs/{args.config}")
     cache = cache_path(args, out / "cache")
@@ -75,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     opts = TrainOptions(
         epochs=epochs, max_samples=max_samples, batch_size=args.batch_size, device=args.device, seed=args.seed,
         resume=args.resume, val_samples=args.val_samples, progress=not args.no_progress, init_from=args.init_from,
-        data_manifest={"cache": str(cache), "cache_manifest_sha": _manifest_sha(cache)},
+        compile=args.compile, data_manifest={"cache": str(cache), "cache_manifest_sha": _manifest_sha(cache)},
     )
     try:
         result = train(cfg, train_ds, val_ds, out, opts)

@@ -16,6 +16,7 @@ stay the reference: tests check outputs and gradients agree within 1e-5.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
 
 import torch
@@ -130,10 +131,12 @@ class TempCNN(nn.Module):
         self.merge = Res1d(out_dim, out_dim)
         self.out_dim = out_dim
         self.fast = False  # True: the channels-last matmul path (same maths, same parameters)
+        # `forward_fast` compiled (model.trajectory.compiled.compile_fast_path); None: eager
+        self.compiled: Callable[[torch.Tensor], torch.Tensor] | None = None
 
     def forward(self, seq: torch.Tensor) -> torch.Tensor:  # (R, L, C) -> (R, out_dim)
         if self.fast:
-            return self.forward_fast(seq)
+            return (self.compiled or self.forward_fast)(seq)
         return self.forward_reference(seq)
 
     def forward_fast(self, seq: torch.Tensor) -> torch.Tensor:  # (R, L, C) -> (R, out_dim)
@@ -157,7 +160,9 @@ class TempCNN(nn.Module):
 
     @staticmethod
     def _upsample(x: torch.Tensor, size: int) -> torch.Tensor:  # (R, L_in, C) -> (R, size, C)
-        mat = _linear_interp_matrix(x.shape[1], size).to(dtype=x.dtype, device=x.device)
+        # under torch.compile the matrix is traced as constants (dynamo does not trace through lru_cache)
+        build = _linear_interp_matrix.__wrapped__ if torch.compiler.is_compiling() else _linear_interp_matrix
+        mat = build(x.shape[1], size).to(dtype=x.dtype, device=x.device)
         return torch.matmul(mat, x)
 
     def forward_reference(self, seq: torch.Tensor) -> torch.Tensor:  # (R, L, C) -> (R, out_dim)

@@ -17,6 +17,8 @@ encodes the ground-truth future actions with a third one (the authors encode act
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -122,6 +124,8 @@ class PolylineEncoder(nn.Module):
         # a float32 ELU computes a tensor's last elements (fewer than two SIMD vectors) by a scalar formula that
         # differs in the last bit, and which rows are last depends on the batch
         self.row_invariant = False
+        # the fast path's `segment_tokens` compiled (model.trajectory.compiled.compile_fast_path); None: eager
+        self.compiled: Callable[..., torch.Tensor] | None = None
 
     def forward(
         self, target: torch.Tensor, map_xy: torch.Tensor, map_type: torch.Tensor, map_mask: torch.Tensor
@@ -139,16 +143,22 @@ class PolylineEncoder(nn.Module):
         onehot = F.one_hot(map_type[b_idx, p_idx].clamp(0, NUM_MAP_TYPES - 1), NUM_MAP_TYPES).to(xy.dtype)
         feats = torch.cat([xy[:, :-1], xy[:, 1:], onehot[:, None].expand(-1, L - 1, -1)], -1)  # (S, L-1, 11)
         feats = feats * vmask[..., None]
-        outer = self.vector_in(feats)  # (S, L-1, d)
-        centre = target[b_idx]  # (S, d)
+        segment = self.compiled if (self.fast and self.compiled is not None) else self.segment_tokens
+        return tokens.index_put((b_idx, p_idx), segment(feats, target[b_idx], vmask)), valid
+
+    def segment_tokens(self, feats: torch.Tensor, centre: torch.Tensor, vmask: torch.Tensor) -> torch.Tensor:
+        """The dense part: vector features (S, V, 11), centre (S, d), vector mask (S, V) -> segment tokens (S, d).
+
+        Only S varies between batches (no data-dependent shapes inside), which is what lets training compile it
+        (model.trajectory.compiled)."""
+        outer = self.vector_in(feats)  # (S, V, d)
         elu = _elu_float64 if self.row_invariant else F.elu
         centre, outer = self.gat1(centre, outer, vmask)
         centre, outer = elu(self.norm1(centre)), elu(self.norm1(outer))
         centre, outer = self.gat2(centre, outer, vmask)
         centre, outer = elu(self.norm2(centre)), elu(self.norm2(outer))
         pooled = _masked_max(outer, vmask, self.fast)  # (S, d)
-        tokens = tokens.index_put((b_idx, p_idx), torch.maximum(pooled, centre))
-        return tokens, valid
+        return torch.maximum(pooled, centre)
 
 
 def _elu_float64(x: torch.Tensor) -> torch.Tensor:

@@ -35,6 +35,7 @@ from model.checkpoint import BundleError
 from model.data.batch import TrajectoryBatch
 from model.trajectory import ddp
 from model.trajectory.bundle import init_model, load_model, save_bundle
+from model.trajectory.compiled import compile_fast_path, uncompile
 from model.trajectory.config import ModelConfig
 from model.trajectory.cvae import TrajectoryCVAE, set_fast_path
 from model.trajectory.losses import compute_loss
@@ -62,6 +63,8 @@ class TrainOptions:
     # a warm start: a bundle or checkpoint of the same architecture whose weights start the run (the optimizer and
     # the schedule start afresh); ignored when resuming this run's own checkpoint
     init_from: str | None = None
+    # compile the fast path's dense parts (model.trajectory.compiled; same maths, needs a C++ compiler)
+    compile: bool = False
     data_manifest: dict[str, Any] = field(default_factory=dict)
 
 
@@ -387,6 +390,8 @@ def train(
     indices = training_indices(len(train_ds), cfg.train.max_samples, opts.seed)
     gen = torch.Generator(device=device).manual_seed(opts.seed * 1000 + dist.rank)
     set_fast_path(core, True)  # same maths as the plain modules (tests/unit/trajectory/test_fast_path.py)
+    if opts.compile:
+        compile_fast_path(core)  # tests/unit/trajectory/test_compiled.py
     curves = _Curves(out, is_main)
     t_train, n_seen = 0.0, 0
     wall0 = time.perf_counter()
@@ -427,7 +432,7 @@ def train(
         if opts.time_budget_s is not None and time.perf_counter() - wall0 > opts.time_budget_s:
             break
     curves.close()
-    set_fast_path(core, False)
+    set_fast_path(uncompile(core), False)
     bundle_dir = out / "bundle"
     if is_main:
         if not last_dir.exists():  # resumed after the last epoch: nothing new was trained
