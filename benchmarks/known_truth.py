@@ -88,6 +88,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "committed run)")
     p.add_argument("--rows", nargs="*", help="only these variants (default: every Table I row)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--compile", action="store_true",
+                   help="train with the compiled fast path (model.trajectory.compiled; same maths, needs g++)")
     p.add_argument("--quick", action="store_true",
                    help="smoke run (~1 min): 30 s of intersection traffic, 2 rows, tiny budget, own files")
     p.add_argument("--fresh", action="store_true", help="discard stored rows of another budget")
@@ -124,7 +126,8 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "minutes_per_scenario": args.minutes, "scenarios": list(args.scenarios),
             "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
             "epochs": "rounds of train_samples_per_epoch drawn without repeats from the whole training split",
-            "process": f"{args.workers} process(es), {args.threads} torch thread(s) each"}
+            "process": f"{args.workers} process(es), {args.threads} torch thread(s) each",
+            **({"compiled": True} if args.compile else {})}
 
 
 EXTENDABLE = ("training_wall_min_all_rows", "training_wall_s_per_row")  # budget fields --extend may raise
@@ -244,7 +247,7 @@ def cosine_epochs(cfg, train_ds, out: Path, args: argparse.Namespace, budget_s: 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         history = train(probe, train_ds, None, Path(tmp), TrainOptions(seed=args.seed, val_samples=0, progress=False,
-                                                                       device="cpu")).history
+                                                                       device="cpu", compile=args.compile)).history
     epoch_s = history[-1]["epoch_s"] * args.train_samples / PROBE_SAMPLES
     schedule = {"epochs": max(1, int(budget_s / epoch_s)), "probe_epoch_s": round(history[-1]["epoch_s"], 2),
                 "probe_samples_per_s": round(PROBE_SAMPLES / history[-1]["epoch_s"], 1),
@@ -349,7 +352,8 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
             t0 = time.perf_counter()
             result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
                                                                   progress=False, device="cpu",
-                                                                  time_budget_s=max(remaining_s, 0.0)))
+                                                                  time_budget_s=max(remaining_s, 0.0),
+                                                                  compile=args.compile))
             bundle, history, new_s, sps = result.bundle, result.history, time.perf_counter() - t0, result.samples_per_s
         trained = {"train_s": round(prior_s + new_s, 1), "train_s_resumed_from": round(prior_s, 1),
                    "epochs": len(history), "train_samples_per_s": None if sps is None else round(sps, 1),

@@ -116,7 +116,7 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     result = train(cfg, train_ds, sel_ds, out, TrainOptions(
         device="cpu", seed=seed, resume=True, val_samples=args.selection_samples, progress=False,
         time_budget_s=max(args.job_cap_s - spent, 1.0) if args.job_cap_s else None,
-        init_from=str(source) if source else None))
+        init_from=str(source) if source else None, compile=args.compile))
     spent += time.perf_counter() - t0
     hist = result.history
     stopped_by = "plateau rule" if hist and hist[-1].get("stop") else (
@@ -242,6 +242,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--warm-start", default="",
                    help="a runs dir of an earlier table: each job starts from that job's best checkpoint")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--compile", action="store_true",
+                   help="train with the compiled fast path (model.trajectory.compiled; same maths, needs g++)")
     p.add_argument("--quick", action="store_true", help="a smoke budget (two short jobs, own runs dir)")
     return p.parse_args(argv)
 

@@ -7,7 +7,9 @@ sample config; synthetic batches when no cache is found):
 - reference: the plain modules (oneDNN convolutions, the step loop of the bicycle unroll, amax pool, for-loop
   AdamW) at batch 32, the setting of the profile in the convergence issue;
 - fast: the fast path (model.trajectory.cvae.set_fast_path: same maths, tests/unit/trajectory/test_fast_path.py),
-  fused AdamW, at the variant's training batch (128 for `_compact`, `--fast-batch` for the paper backbone);
+  fused AdamW, at the variant's training batch (128 for `_compact`; `--fast-batch`, 32, for the paper backbone: on
+  this CPU its step is memory-bound and a sample costs more in a larger batch, cvae_k6 fast 25.9 / 21.1 / 17.9
+  samples/s at batch 32 / 64 / 128, the reference 20.7 / 13.7 at 32 / 128);
 - compiled: the fast path with its temporal CNNs and polyline encoder compiled (model.trajectory.compiled, what
   `cuae train --compile` runs; tests/unit/trajectory/test_compiled.py), same batch; its compile happens in the
   warm-up round (inductor's cache under $TORCHINDUCTOR_CACHE_DIR makes later runs start faster), `--no-compile`
@@ -87,7 +89,8 @@ class Setup:
             compile_fast_path(self.model)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.train.lr, fused=fast)
         self.gen = torch.Generator().manual_seed(0)
-        self.batches, self.source = _batches(args.cache, cfg.sample, args.steps + 1, batch_size, 0)
+        # the warm-up step(s) and the timed ones (two_core_figures warms up twice)
+        self.batches, self.source = _batches(args.cache, cfg.sample, args.steps + 2, batch_size, 0)
         self.batch_size, self.fast = batch_size, fast
         self.wall: list[float] = []
         self.cpu: list[float] = []
@@ -105,8 +108,8 @@ class Setup:
 
 
 def _ddp_worker(rank: int, world: int, port: int, name: str, steps: int, cache: str, out_file: str,
-                compiled: bool) -> None:
-    """One rank of the two-process measurement: DDP over gloo, one torch thread, half the batch per rank."""
+                compiled: bool, global_batch: int) -> None:
+    """One rank of the two-process measurement: DDP over gloo, one torch thread, 1/world of the global batch."""
     import json
 
     import torch.distributed as dist
@@ -120,7 +123,7 @@ def _ddp_worker(rank: int, world: int, port: int, name: str, steps: int, cache: 
     dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
     try:
         cfg = get_variant(name)
-        per_rank = cfg.train.batch_size // world
+        per_rank = global_batch // world
         core = set_fast_path(init_model(cfg, 0), True).train()
         if compiled:
             compile_fast_path(core)
@@ -165,8 +168,8 @@ def two_core_figures(name: str, args: argparse.Namespace) -> dict[str, Any]:
         port = sock.getsockname()[1]
     with tempfile.TemporaryDirectory() as tmp:
         out_file = str(Path(tmp) / "rank0.json")
-        mp.spawn(_ddp_worker, args=(2, port, name, args.steps, args.cache, out_file, args.compile), nprocs=2,
-                 join=True)
+        mp.spawn(_ddp_worker, nprocs=2, join=True,
+                 args=(2, port, name, args.steps, args.cache, out_file, args.compile, setup.batch_size))
         ddp = json.loads(Path(out_file).read_text())
     ddp2 = setup.batch_size / float(np.median(ddp["step_s"]))
     return {"global_batch": setup.batch_size, "threads2_samples_per_s": threads2,
@@ -186,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--cache", default=DEFAULT_CACHE)
     p.add_argument("--steps", type=int, default=3, help="timed steps per setup (after one warm-up)")
-    p.add_argument("--fast-batch", type=int, default=128, help="batch of the fast setup of paper-backbone rows")
+    p.add_argument("--fast-batch", type=int, default=32, help="batch of the fast setup of paper-backbone rows")
     p.add_argument("--variants", nargs="*")
     p.add_argument("--no-compile", dest="compile", action="store_false",
                    help="leave out the compiled setup (e.g. no C++ compiler)")
