@@ -45,7 +45,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--compile", action="store_true",
                         help="trajectory models: torch.compile the fast path's temporal CNNs and polyline encoder "
-                             "(same maths; about 1.4x faster on CPU after a first step that compiles; needs g++)")
+                             "(same maths; 1.1-1.3x the eager fast path on CPU, benchmarks.train_speed, after a first "
+                             "step that compiles; needs g++)")
     add_image_flags(parser, "train")
 
 
