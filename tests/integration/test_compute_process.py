@@ -9,6 +9,7 @@ import signal
 import grpc
 import numpy as np
 import pytest
+import torch
 
 from clients.grpc_client import ClientConfig, CuaeClient
 from service.errors import InvalidRequest
@@ -23,6 +24,11 @@ pytestmark = pytest.mark.integration
 @pytest.fixture(scope="module")
 def servers(tmp_path_factory):
     traj, img = make_bundles(tmp_path_factory.mktemp("bundles"))
+    # `cuae serve` applies torch_threads to its own process (the child applies it to itself): so must this one, or
+    # the thread server computes with torch's default thread count, whose float32 reductions may split differently
+    # (on an AMD EPYC a one-agent scene then differs by 4.7e-7 m from the one-thread child)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     started = {}
     for compute in ("thread", "process"):
         settings = Settings(grpc_port=0, trajectory_bundle=traj, image_bundle=img, compute=compute, torch_threads=1,
@@ -31,6 +37,7 @@ def servers(tmp_path_factory):
     yield started
     for srv in started.values():
         srv.close()
+    torch.set_num_threads(threads)
 
 
 def _agents(resp) -> list[bytes]:

@@ -41,7 +41,10 @@ def test_em_recovers_known_mixture(dtype: str, gen: torch.Generator) -> None:
     x = _sample(truth, 6000, gen)
     fit = fit_gmm(x, EMConfig(n_components=3, dtype=dtype, chunk_size=1000), gen)
     assert fit.converged and fit.n_iter == len(fit.loglik_history)
-    assert all(b >= a - 1e-6 for a, b in zip(fit.loglik_history, fit.loglik_history[1:], strict=False))  # EM monotone
+    # EM is monotone up to the rounding of the mean log-likelihood over 6,000 points: in float32 that is about 1e-5
+    # and its sign depends on the CPU's kernels (an AMD EPYC gives -4.3e-5 on the last step, an Intel one did not)
+    slack = 1e-4 if dtype == "float32" else 1e-9
+    assert all(b >= a - slack for a, b in zip(fit.loglik_history, fit.loglik_history[1:], strict=False))
     order = torch.cdist(truth.means, fit.means).argmin(1)
     assert sorted(order.tolist()) == [0, 1, 2]
     assert torch.allclose(fit.means[order], truth.means, atol=0.1)
