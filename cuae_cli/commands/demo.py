@@ -32,11 +32,19 @@ DEFAULT_CELEBA = REPO.parent / "shared" / "data" / "celeba"
 # (the CPU table trains 2 x 2 h at width 1/4: benchmarks/results/celeba_table.md), so the demo says what its
 # faces are.
 IMAGE_NOTE = (
-    "the faces come from a model trained for {seconds:.0f} s ({epochs:g} epoch(s) of {n} CelebA faces, width "
-    "{width:g} of the UAE's): expect "
+    "the faces come from a model trained for {seconds:.0f} s ({seen} training images seen, {epochs:.2f} epochs of "
+    "{n} CelebA faces, width {width:g} of the UAE's): expect "
     "blurry average faces that need not show the asked attributes; benchmarks/results/celeba_samples.png (README, "
     "CelebA table) shows what the table's trained bundles draw"
 )
+
+
+def image_note(trained: dict[str, Any], n_faces: int, width: float) -> str:
+    """What the demo's faces are, from the image bundle's training record (manifest `extra`): a time budget may end
+    the training inside its first epoch, so the images it saw are counted, not only the finished epochs."""
+    seen = trained.get("images_seen", trained.get("epochs", 0) * n_faces)  # bundles before images_seen: epochs
+    return IMAGE_NOTE.format(seconds=trained.get("train_seconds", 0.0), seen=f"{seen:,}", epochs=seen / n_faces,
+                             n=n_faces, width=width)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -349,9 +357,7 @@ def run(args: argparse.Namespace) -> int:
 
             width = get_config("celeba_cuae_demo").model.net.width
             trained = read_manifest(image).get("extra", {})
-            summary["image_note"] = IMAGE_NOTE.format(seconds=trained.get("train_seconds", args.image_seconds),
-                                                      epochs=trained.get("epochs", 1), n=args.image_max_samples,
-                                                      width=width)
+            summary["image_note"] = image_note(trained, args.image_max_samples, width)
             print(f"[demo]   note on the faces: {summary['image_note']}")
         print(f"[demo] open the page: {rest_url}/  (tick attributes -> faces; pick a scene -> modes); "
               f"metrics: http://127.0.0.1:{grpc_ready['metrics_port']}/metrics")

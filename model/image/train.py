@@ -267,7 +267,9 @@ def write_bundle(
         "crop": cfg.data.crop,
         "meta": {k: v for k, v in train_set.meta.items() if k != "root"},
     }
-    info = {"epochs": state.epoch, "train_seconds": round(state.seconds, 1), "history": state.history[-3:]}
+    batches = state.epoch * (len(train_set) // cfg.batch_size) + state.batch_in_epoch  # a budget may end mid-epoch
+    info = {"epochs": state.epoch, "images_seen": batches * cfg.batch_size, "train_seconds": round(state.seconds, 1),
+            "history": state.history[-3:]}
     return save_image_bundle(
         out_dir,
         state.model.cpu(),

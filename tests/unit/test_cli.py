@@ -18,3 +18,11 @@ def test_train_compile_without_a_compiler_exits_2_before_touching_data(tmp_path,
     assert main(["train", "--config", "tiny", "--cache", str(cache), "--out", str(tmp_path / "run"), "--compile"]) == 2
     assert "--compile" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_the_demo_note_on_the_faces_counts_a_partial_epoch():
+    from cuae_cli.commands.demo import image_note
+
+    note = image_note({"epochs": 0, "images_seen": 1216, "train_seconds": 48.3}, 3000, 0.0625)
+    assert "48 s" in note and "1,216 training images seen, 0.41 epochs of 3000 CelebA faces" in note
+    assert "2.00 epochs" in image_note({"epochs": 2, "train_seconds": 30.0}, 3000, 0.0625)  # older bundles

@@ -24,3 +24,16 @@ def test_resume_matches_an_unbroken_run(tmp_path):
     for (k, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values(), strict=True):
         assert torch.allclose(a.float(), b.float(), atol=1e-6), k
     assert full.history[-1]["loss"] == resumed.history[-1]["loss"]
+
+
+def test_a_budget_that_ends_inside_the_first_epoch_counts_the_images_seen(tmp_path):
+    from model.checkpoint import read_manifest
+    from model.image.train import write_bundle
+
+    data = load_digits_set("train", max_samples=32)
+    c = cfg(3)
+    c.seconds_budget = 0.0  # out of time after the first step
+    state = train(c, data)
+    assert state.epoch == 0 and state.batch_in_epoch == 1
+    info = read_manifest(write_bundle(tmp_path / "bundle", state, c, data)).get("extra", {})
+    assert info["epochs"] == 0 and info["images_seen"] == 8
