@@ -186,9 +186,7 @@ def _wait_for(cond, timeout_s: float = 10.0) -> None:
 
 
 def test_deadline_cancellation_overload_and_drain(bundles):
-    # the busy forward must outlast the 0.15 s deadline and the next request's way into the queue: 0.6 s did not
-    # always on a slow CPU in the full suite (the queue had drained before the second request reached it)
-    srv = start_server(bundles[0], None, slow_s=1.5, max_batch_size=4, max_queue_size=6, grace_s=5.0)
+    srv = start_server(bundles[0], None, slow_s=0.6, max_batch_size=4, max_queue_size=6, grace_s=5.0)
     model = srv.predictor.trajectory_model
     batcher = srv.predictor.trajectory_batcher
     try:
