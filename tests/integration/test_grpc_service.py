@@ -178,11 +178,21 @@ def _dropped() -> float:
     return sum(metrics.DROPPED_TOTAL.labels("trajectory", r)._value.get() for r in ("expired", "cancelled"))
 
 
-def _wait_for(cond, timeout_s: float = 10.0) -> None:
+def _wait_for(cond, timeout_s: float = 10.0, state=None) -> None:
+    """Wait until cond() holds; on a timeout the message adds state() (what the server had reached)."""
     deadline = time.monotonic() + timeout_s
     while not cond():
-        assert time.monotonic() < deadline, "condition not reached"
+        assert time.monotonic() < deadline, f"condition not reached; {state() if state else ''}"
         time.sleep(0.005)
+
+
+def _trajectory_state(batcher) -> str:
+    """The trajectory batcher's queue and this process's drop, refusal and per-code Predict counts."""
+    def counts(counter, within: str = ""):
+        return {tuple(s.labels.values()): s.value for m in counter.collect() for s in m.samples
+                if s.name.endswith("_total") and within in str(s.labels)}
+    return (f"queued_units={batcher.queued_units} dropped={counts(metrics.DROPPED_TOTAL, 'trajectory')} "
+            f"rejected={counts(metrics.REJECTED_TOTAL)} requests={counts(metrics.REQUESTS_TOTAL, 'trajectory')}")
 
 
 def test_deadline_cancellation_overload_and_drain(bundles):
@@ -195,11 +205,15 @@ def test_deadline_cancellation_overload_and_drain(bundles):
             busy = pool.submit(c.predict, make_scene(1, n_agents=1))
             _wait_for(lambda: len(model.batch_sizes) > forwards0)  # the first forward is running
             dropped0, forwards1 = _dropped(), len(model.batch_sizes)
+            sent = time.monotonic()
             with pytest.raises(grpc.RpcError) as err:
                 c.predict(make_scene(2, n_agents=1), timeout_s=0.15)  # queued behind the busy forward
             assert err.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+            expired = (f"request 2 ended after {time.monotonic() - sent:.3f} s ({err.value.details()!r}), queued "
+                       f"units then {batcher.queued_units}, busy forward done: {busy.done()}")
             cancelled = c.trajectory.Predict.future(pb.PredictTrajectoriesRequest(scene=make_scene(3, n_agents=1)))
-            _wait_for(lambda: batcher.queued_units >= 2)  # both wait in the queue
+            _wait_for(lambda: batcher.queued_units >= 2,  # both wait in the queue
+                      state=lambda: f"{expired}; now {_trajectory_state(batcher)}, request 3 done: {cancelled.done()}")
             cancelled.cancel()
             busy.result()
             _wait_for(lambda: _dropped() >= dropped0 + 2)  # both dropped before compute ...
