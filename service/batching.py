@@ -9,16 +9,18 @@ Shell: `MicroBatcher.submit` enqueues work under a bounded budget (Overloaded be
 whose deadline lies before its estimated end (`estimated_finish_s`: the running forward's rest, the forwards queued
 ahead and its own, each a + b * units fitted to recent forwards; DeadlineUnmeetable, counted as dropped
 "deadline_unmeetable"); one loop task takes the
-first item, gathers more until `max_batch_size` units or `max_wait_ms` after that item's enqueue time, drops expired
-and cancelled items before compute (counted), groups by key (bucket) and runs each group on the single compute
-executor, so the model is only ever touched by one thread. A failing group is retried item by item, so one bad
-request fails alone and never poisons its batch.
+first item, gathers more until `max_batch_size` units or `max_wait_ms` after that item's enqueue time, drops before
+compute (counted) the cancelled and expired items and those its forward would answer after their deadline (an
+answer nobody can receive is compute taken from the work behind it), groups by key (bucket) and runs each group on
+the single compute executor, so the model is only ever touched by one thread. A failing group is retried item by
+item, so one bad request fails alone and never poisons its batch.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections.abc import Callable, Hashable, Sequence
 from concurrent.futures import Executor
@@ -34,7 +36,9 @@ from service.errors import DeadlineExpired, DeadlineUnmeetable, ModelNotReady, O
 
 log = logging.getLogger(__name__)
 
-UNMEETABLE_MARGIN = 0.25  # refuse a deadline only when the estimate exceeds the time left by this share
+MAX_SPREAD = 2.0  # forward_high_s never more than twice the fitted time
+RATIO_FORGET = 0.95  # the spread of forward times is forgotten more slowly than the fit (about 20 forwards)
+
 
 # fields whose second axis is the neighbour / map-segment slot
 NEIGHBOUR_FIELDS = ("neigh_xy", "neigh_yaw", "neigh_vel", "neigh_size", "neigh_type", "neigh_mask")
@@ -193,6 +197,7 @@ class MicroBatcher:
         self._busy_since = 0.0
         self._running_s = 0.0  # the estimated length of the running forward
         self._fit = (0.0, 0.0, 0.0, 0.0, 0.0)  # forgotten sums n, units, seconds, units^2, units*seconds
+        self._ratio = (0.0, 0.0, 0.0)  # forgotten sums of weight, ratio, ratio^2 (a forward's time / its fit)
         self._task: asyncio.Task | None = None
         self._accepting = False
         self._idle = asyncio.Event()
@@ -215,7 +220,26 @@ class MicroBatcher:
         a = (sy - b * sx) / n
         return max(0.0, a) + max(0.0, b) * units
 
+    def forward_high_s(self, units: int) -> float | None:
+        """A forward of `units` estimated high, as deadline decisions need it: the fit times how far recent
+        forwards ran over their fitted time (the mean plus two standard deviations of their ratio to it, at
+        least 1). On a shared CPU a forward of the same size varies by +-30 %; deciding on the mean let half of
+        the batches packed up to their deadlines end after them."""
+        mean_s = self.forward_s(units)
+        if mean_s is None:
+            return None
+        w, m, m2 = self._ratio
+        spread = 1.0
+        if w > 0:
+            var = max(0.0, m2 / w - (m / w) ** 2)
+            spread = max(1.0, m / w + 2.0 * math.sqrt(var))
+        return mean_s * min(spread, MAX_SPREAD)
+
     def _learn(self, units: int, seconds: float, forget: float = 0.8) -> None:
+        fitted = self.forward_s(units)
+        if fitted:  # how this forward compares with what the fit expected of it (slowly forgotten)
+            r, (w, m, m2) = seconds / fitted, (v * RATIO_FORGET for v in self._ratio)
+            self._ratio = (w + 1.0, m + r, m2 + r * r)
         n, sx, sy, sxx, sxy = (v * forget for v in self._fit)
         self._fit = (n + 1, sx + units, sy + seconds, sxx + units * units, sxy + units * seconds)
 
@@ -223,24 +247,24 @@ class MicroBatcher:
         """When `units` more submitted now would be computed: the running forward's rest, then the queued units
         ahead in full forwards, then the forward holding these units (None before any forward was timed)."""
         per_forward = self.cfg.max_batch_size if self.cfg.enabled else 1
-        full = self.forward_s(per_forward)
+        full = self.forward_high_s(per_forward)
         if full is None:
             return None
         now = self._clock()
         running = max(0.0, self._running_s - (now - self._busy_since)) if self._busy else 0.0
         ahead, rest = divmod(self._queued_units, per_forward)
-        last = self.forward_s(min(per_forward, rest + units)) or 0.0
+        last = self.forward_high_s(min(per_forward, rest + units)) or 0.0
         return now + running + ahead * full + last
 
     def refuse_unmeetable(self, deadline_s: float | None, units: int = 1) -> None:
-        """Raise DeadlineUnmeetable (counted) when the estimated end of the work lies clearly after `deadline_s`:
-        by more than UNMEETABLE_MARGIN of the time left (an estimate is noisy; work that does expire in the queue
-        is still dropped before compute)."""
+        """Raise DeadlineUnmeetable (counted) when the estimated end of the work lies after `deadline_s`. Work
+        admitted on an estimate that proves short is dropped before compute when its batch forms (`_drop_late`),
+        so a refusal here only answers sooner what could not have been answered in time."""
         if deadline_s is None:
             return
         finish = self.estimated_finish_s(units)
         now = self._clock()
-        if finish is not None and finish - now > (1.0 + UNMEETABLE_MARGIN) * (deadline_s - now):
+        if finish is not None and finish > deadline_s:
             metrics.DROPPED_TOTAL.labels(self.name, "deadline_unmeetable").inc()
             raise DeadlineUnmeetable(f"{self.name}: the deadline is {(deadline_s - now) * 1e3:.0f} ms away, the "
                                      f"forward would end in about {(finish - now) * 1e3:.0f} ms")
@@ -345,7 +369,8 @@ class MicroBatcher:
         return batch
 
     def _admit(self, batch: list[_Pending]) -> list[_Pending]:
-        """Drop expired and cancelled work before compute (counted)."""
+        """Drop before compute (counted) what was cancelled, what has expired, and what this forward could not
+        finish before its deadline (`_drop_late`)."""
         now, alive = self._clock(), []
         for item in batch:
             if item.future.done():  # cancelled by the awaiting coroutine
@@ -359,16 +384,42 @@ class MicroBatcher:
                                                           f"{(now - item.enqueued_s) * 1e3:.1f} ms in the queue"))
             else:
                 alive.append(item)
-        return alive
+        return self._drop_late(alive, now)
+
+    def _drop_late(self, items: list[_Pending], now: float) -> list[_Pending]:
+        """The items this forward can answer in time, in their queue order; the others are dropped (counted
+        "deadline_unmeetable"). Under overload an answer computed after its deadline is compute lost twice: it
+        reaches nobody, and it delayed the work behind it into missing its own deadline too.
+
+        Kept: the largest set whose forward (a + b * its units, `forward_s`) ends before the earliest deadline in
+        it, taken latest deadline first (work without a deadline first of all, never dropped). The end grows and
+        the deadlines shrink along that order, so the first item that would end late ends the set. Nothing is
+        dropped before a forward has been timed."""
+        if self.forward_high_s(1) is None or all(item.deadline_s is None for item in items):
+            return items
+        order = sorted(items, key=lambda item: -math.inf if item.deadline_s is None else -item.deadline_s)
+        kept, units, end_s = 0, 0, now
+        for item in order:
+            end_s = now + (self.forward_high_s(units + item.size) or 0.0)
+            if item.deadline_s is not None and item.deadline_s < end_s:
+                break
+            kept, units = kept + 1, units + item.size
+        for item in order[kept:]:
+            metrics.DROPPED_TOTAL.labels(self.name, "deadline_unmeetable").inc()
+            item.future.set_exception(DeadlineUnmeetable(
+                f"{self.name}: the deadline is {(item.deadline_s - now) * 1e3:.0f} ms away, a forward with it would "
+                f"end in about {(end_s - now) * 1e3:.0f} ms or later; dropped before compute"))
+        late = {id(item) for item in order[kept:]}
+        return [item for item in items if id(item) not in late]
 
     async def _loop(self) -> None:
         loop = asyncio.get_running_loop()
         while True:
             batch = await self._gather()
             self._busy, self._busy_since = True, self._clock()
-            self._running_s = self.forward_s(sum(i.size for i in batch)) or 0.0
             try:
                 alive = self._admit(batch)
+                self._running_s = self.forward_high_s(sum(i.size for i in alive)) or 0.0
                 groups: dict[Hashable, list[_Pending]] = {}
                 for item in alive:
                     groups.setdefault(item.key, []).append(item)

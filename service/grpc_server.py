@@ -146,10 +146,16 @@ class _Servicer:
         async def call(received: float) -> bytes:
             self.p.admission.enter(self.domain)
             try:
-                self.p.check_deadline(self.domain, _deadline_s(context))
-                req = await self.p.offload(lambda: to_request(parse_request(data, message_type)))
+                deadline_s = _deadline_s(context)
+                self.p.check_deadline(self.domain, deadline_s)
+
+                def parse() -> Any:  # asked again when a conversion thread is free: the wait may have used it up
+                    self.p.check_deadline(self.domain, deadline_s)
+                    return to_request(parse_request(data, message_type))
+
+                req = await self.p.offload(parse)
                 resp = await run(req, received, context)
-                answer = await self.p.offload(lambda: to_proto(resp).SerializeToString())
+                answer = await self.p.offload_answer(lambda: to_proto(resp).SerializeToString())
                 if _call_over(context):  # grpc could not send it: the client already has its status
                     raise DeadlineExpired("request: the deadline passed (or the client left) while the answer "
                                           "was being prepared; not sent")

@@ -129,8 +129,11 @@ class Predictor:
         self.device = device
         self.ready = False
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cuae-compute")
-        # parsing, validation, feature building and response writing: off the event loop (issue 11)
+        # parsing, validation, feature building and response writing: off the event loop (issue 11); answers have
+        # their own thread, so a computed answer never waits behind the parsing of newer requests (under overload
+        # that wait made answers miss the deadlines their forward had met)
         self._prepare = ThreadPoolExecutor(max_workers=settings.conversion_threads, thread_name_prefix="cuae-convert")
+        self._answer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cuae-answer")
         self.admission = Admission(settings.max_inflight_requests)  # shared by both transports of this process
         self.loop_monitor = LoopMonitor()
         cfg = BatcherConfig(settings.max_batch_size, settings.max_wait_ms, settings.max_queue_size, settings.batching)
@@ -195,12 +198,18 @@ class Predictor:
         await self.loop_monitor.stop()
         self._executor.shutdown(wait=True, cancel_futures=True)
         self._prepare.shutdown(wait=True, cancel_futures=True)
+        self._answer.shutdown(wait=True, cancel_futures=True)
         if self._process is not None:
             self._process.close()
 
     async def offload(self, fn: Callable[[], Any]) -> Any:
-        """Run `fn()` on the conversion threads (never on the event loop) and return its value."""
+        """Run `fn()` on the conversion threads (never on the event loop) and return its value: a request's
+        parsing, validation and features."""
         return await asyncio.get_running_loop().run_in_executor(self._prepare, fn)
+
+    async def offload_answer(self, fn: Callable[[], Any]) -> Any:
+        """Run `fn()` on the answer thread (never on the event loop): writing a computed answer."""
+        return await asyncio.get_running_loop().run_in_executor(self._answer, fn)
 
     def check_deadline(self, domain: str, deadline_s: float | None) -> None:
         """Refuse at the front door a deadline that even one unit of work could not meet (DeadlineUnmeetable)."""
@@ -320,7 +329,8 @@ class Predictor:
         key = f"{op}:{bucket.name}"
         pred, stats = await self.trajectory_batcher.submit(key, arrays, len(req.target_ids), deadline_s,
                                                            is_cancelled)
-        agents = await self.offload(lambda: scene_modes(arrays, pred, req.target_ids, with_metrics=op == "reconstruct"))
+        agents = await self.offload_answer(lambda: scene_modes(arrays, pred, req.target_ids,
+                                                               with_metrics=op == "reconstruct"))
         mean = None
         if op == "reconstruct":
             mean = {k: float(np.nanmean([a.metrics[k] for a in agents])) for k in ("min_ade_m", "min_fde_m", "nll")}

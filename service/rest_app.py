@@ -188,10 +188,13 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
             deadline_s = deadline(header)
             predictor.check_deadline(domain, deadline_s)
             data = await read_body(request, predictor.settings.max_body_bytes)
-            req = await predictor.offload(lambda: to_request(parse_body(data, schema, message_type,
-                                                                        predictor.settings)))
+            def parse() -> Any:  # asked again when a conversion thread is free: the wait may have used it up
+                predictor.check_deadline(domain, deadline_s)
+                return to_request(parse_body(data, schema, message_type, predictor.settings))
+
+            req = await predictor.offload(parse)
             resp = await run(req, received, deadline_s)
-            return await predictor.offload(lambda: convert.proto_to_json(to_proto(resp)))
+            return await predictor.offload_answer(lambda: convert.proto_to_json(to_proto(resp)))
         finally:
             predictor.admission.leave()
 

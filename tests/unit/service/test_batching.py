@@ -23,7 +23,7 @@ from service.batching import (
     stack_requests,
     trim_to_bucket,
 )
-from service.errors import DeadlineExpired, ModelNotReady, Overloaded
+from service.errors import DeadlineExpired, DeadlineUnmeetable, ModelNotReady, Overloaded
 
 CFG = SampleConfig()
 
@@ -183,4 +183,46 @@ async def test_drain_finishes_work_then_refuses(executor):
     assert [(await t)[0] for t in tasks] == [0, 2, 4]
     with pytest.raises(ModelNotReady):
         await b.submit("k", 9)
+    await b.stop()
+
+
+def test_forward_high_is_the_fit_when_forwards_keep_time_and_above_it_when_they_vary(executor):
+    steady = MicroBatcher("t", Recorder(), BatcherConfig(), executor)
+    for _ in range(10):
+        steady._learn(4, 0.2)
+    assert steady.forward_high_s(4) == pytest.approx(0.2)
+    varying = MicroBatcher("t", Recorder(), BatcherConfig(), executor)
+    for seconds in (0.2, 0.3, 0.15, 0.3, 0.14, 0.28):
+        varying._learn(4, seconds)
+    assert varying.forward_s(4) < varying.forward_high_s(4) <= 2.0 * varying.forward_s(4)
+    assert MicroBatcher("t", Recorder(), BatcherConfig(), executor).forward_high_s(4) is None  # nothing timed yet
+
+
+class OverrunRecorder(Recorder):
+    """Forwards of 0.1 s, except the third, which overruns to 0.4 s (a busy machine)."""
+
+    def __call__(self, key, payloads):
+        self.delay_s = 0.4 if len(self.groups) == 2 else 0.1
+        return super().__call__(key, payloads)
+
+
+async def test_work_the_forward_would_answer_after_its_deadline_is_dropped_before_compute(executor):
+    rec = OverrunRecorder()
+    b = MicroBatcher("t", rec, BatcherConfig(max_batch_size=8), executor)
+    b.start()
+    for i in range(2):  # the batcher times forwards of about 0.1 s
+        await b.submit("k", i)
+    busy = asyncio.create_task(b.submit("k", 2))
+    await asyncio.sleep(0.02)  # its forward is running (and will overrun); the next ones queue behind it
+    now = time.monotonic()
+    # admitted on the estimate (the running forward's rest, then 0.1 s), but when the overrun forward ends at
+    # about now + 0.38 the next forward cannot end by now + 0.43: dropped, and its batch computes without it
+    doomed = asyncio.create_task(b.submit("k", 3, deadline_s=now + 0.43))
+    fine = asyncio.create_task(b.submit("k", 4, deadline_s=now + 5.0))
+    free = asyncio.create_task(b.submit("k", 5))
+    await busy
+    with pytest.raises(DeadlineUnmeetable, match="dropped before compute"):
+        await doomed
+    assert (await fine)[0] == 8 and (await free)[0] == 10
+    assert rec.groups[-1] == [4, 5]  # the doomed item never reached the model
     await b.stop()

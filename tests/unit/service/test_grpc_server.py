@@ -97,6 +97,9 @@ class _Predictor:
     async def offload(self, fn):
         return fn()
 
+    async def offload_answer(self, fn):
+        return fn()
+
 
 class _EndingContext(_Context):
     """A call whose deadline passes while the answer is computed."""
