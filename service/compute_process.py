@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import threading
 from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any
@@ -62,7 +63,9 @@ def _child_main(conn: Connection, settings_json: str) -> None:
         try:
             domain, key, payloads = conn.recv()
         except (EOFError, OSError):
-            return
+            # the parent has drained and closed the pipe: nothing here is left to flush or save, so skip the
+            # interpreter's teardown of torch (about 1.2 s on this CPU, which the parent's exit waited for)
+            os._exit(0)
         try:
             answer: tuple[str, Any] = ("ok", predictor.run_group(domain, key, payloads))
         except Exception as exc:

@@ -85,3 +85,14 @@ def test_a_child_that_cannot_load_says_why_in_the_parent(tmp_path):
     with pytest.raises(BundleError, match="missing"):
         process.start()  # the child's own error, pickled back: not BrokenProcessPool
     assert process.pid() is None  # nothing left running
+
+
+def test_a_closed_pipe_ends_the_child_by_itself_with_code_0(tmp_path):
+    from service.compute_process import ComputeProcess
+
+    traj, _ = make_bundles(tmp_path)
+    process = ComputeProcess(Settings(trajectory_bundle=traj, compute="process", torch_threads=1))
+    process.start()
+    child = process._proc
+    process.close()  # the parent's drain is over: the child leaves at once (os._exit), not killed after a wait
+    assert child is not None and child.exitcode == 0 and process.pid() is None
