@@ -39,7 +39,6 @@ log = logging.getLogger(__name__)
 MAX_SPREAD = 2.0  # forward_high_s never more than twice the fitted time
 RATIO_FORGET = 0.95  # the spread of forward times is forgotten more slowly than the fit (about 20 forwards)
 
-
 # fields whose second axis is the neighbour / map-segment slot
 NEIGHBOUR_FIELDS = ("neigh_xy", "neigh_yaw", "neigh_vel", "neigh_size", "neigh_type", "neigh_mask")
 SEGMENT_FIELDS = ("map_xy", "map_type", "map_mask")
@@ -391,10 +390,10 @@ class MicroBatcher:
         "deadline_unmeetable"). Under overload an answer computed after its deadline is compute lost twice: it
         reaches nobody, and it delayed the work behind it into missing its own deadline too.
 
-        Kept: the largest set whose forward (a + b * its units, `forward_s`) ends before the earliest deadline in
-        it, taken latest deadline first (work without a deadline first of all, never dropped). The end grows and
-        the deadlines shrink along that order, so the first item that would end late ends the set. Nothing is
-        dropped before a forward has been timed."""
+        Kept: the largest set whose forward, estimated high (`forward_high_s` of its units), ends before the
+        earliest deadline in it, taken latest deadline first (work without a deadline first of all, never
+        dropped). The end grows and the deadlines shrink along that order, so the first item that would end late
+        ends the set. Nothing is dropped before a forward has been timed."""
         if self.forward_high_s(1) is None or all(item.deadline_s is None for item in items):
             return items
         order = sorted(items, key=lambda item: -math.inf if item.deadline_s is None else -item.deadline_s)
