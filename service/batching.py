@@ -264,9 +264,13 @@ class MicroBatcher:
         finish = self.estimated_finish_s(units)
         now = self._clock()
         if finish is not None and finish > deadline_s:
-            metrics.DROPPED_TOTAL.labels(self.name, "deadline_unmeetable").inc()
-            raise DeadlineUnmeetable(f"{self.name}: the deadline is {(deadline_s - now) * 1e3:.0f} ms away, the "
-                                     f"forward would end in about {(finish - now) * 1e3:.0f} ms")
+            raise self._unmeetable(f"{self.name}: the deadline is {(deadline_s - now) * 1e3:.0f} ms away, the "
+                                   f"forward would end in about {(finish - now) * 1e3:.0f} ms")
+
+    def _unmeetable(self, message: str) -> DeadlineUnmeetable:
+        """The error for work whose deadline its forward cannot meet, counted as dropped "deadline_unmeetable"."""
+        metrics.DROPPED_TOTAL.labels(self.name, "deadline_unmeetable").inc()
+        return DeadlineUnmeetable(message)
 
     def start(self) -> None:
         if self._task is None:
@@ -399,13 +403,12 @@ class MicroBatcher:
         order = sorted(items, key=lambda item: -math.inf if item.deadline_s is None else -item.deadline_s)
         kept, units, end_s = 0, 0, now
         for item in order:
-            end_s = now + (self.forward_high_s(units + item.size) or 0.0)
+            end_s = now + self.forward_high_s(units + item.size)
             if item.deadline_s is not None and item.deadline_s < end_s:
                 break
             kept, units = kept + 1, units + item.size
         for item in order[kept:]:
-            metrics.DROPPED_TOTAL.labels(self.name, "deadline_unmeetable").inc()
-            item.future.set_exception(DeadlineUnmeetable(
+            item.future.set_exception(self._unmeetable(
                 f"{self.name}: the deadline is {(item.deadline_s - now) * 1e3:.0f} ms away, a forward with it would "
                 f"end in about {(end_s - now) * 1e3:.0f} ms or later; dropped before compute"))
         late = {id(item) for item in order[kept:]}

@@ -148,12 +148,8 @@ class _Servicer:
             try:
                 deadline_s = _deadline_s(context)
                 self.p.check_deadline(self.domain, deadline_s)
-
-                def parse() -> Any:  # asked again when a conversion thread is free: the wait may have used it up
-                    self.p.check_deadline(self.domain, deadline_s)
-                    return to_request(parse_request(data, message_type))
-
-                req = await self.p.offload(parse)
+                req = await self.p.prepare_request(self.domain, deadline_s,
+                                                 lambda: to_request(parse_request(data, message_type)))
                 resp = await run(req, received, context)
                 answer = await self.p.offload_answer(lambda: to_proto(resp).SerializeToString())
                 if _call_over(context):  # grpc could not send it: the client already has its status

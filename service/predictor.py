@@ -207,6 +207,15 @@ class Predictor:
         parsing, validation and features."""
         return await asyncio.get_running_loop().run_in_executor(self._prepare, fn)
 
+    async def prepare_request(self, domain: str, deadline_s: float | None, parse: Callable[[], Any]) -> Any:
+        """`parse()` on a conversion thread, after asking the deadline again there: the wait for a free thread may
+        have used it up, and nothing is parsed for a request that cannot be answered (DeadlineUnmeetable)."""
+        def checked() -> Any:
+            self.check_deadline(domain, deadline_s)
+            return parse()
+
+        return await self.offload(checked)
+
     async def offload_answer(self, fn: Callable[[], Any]) -> Any:
         """Run `fn()` on the answer thread (never on the event loop): writing a computed answer."""
         return await asyncio.get_running_loop().run_in_executor(self._answer, fn)

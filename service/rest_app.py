@@ -188,11 +188,8 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
             deadline_s = deadline(header)
             predictor.check_deadline(domain, deadline_s)
             data = await read_body(request, predictor.settings.max_body_bytes)
-            def parse() -> Any:  # asked again when a conversion thread is free: the wait may have used it up
-                predictor.check_deadline(domain, deadline_s)
-                return to_request(parse_body(data, schema, message_type, predictor.settings))
-
-            req = await predictor.offload(parse)
+            req = await predictor.prepare_request(
+                domain, deadline_s, lambda: to_request(parse_body(data, schema, message_type, predictor.settings)))
             resp = await run(req, received, deadline_s)
             return await predictor.offload_answer(lambda: convert.proto_to_json(to_proto(resp)))
         finally:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -30,13 +31,22 @@ def celeba_root() -> Path:
     return root
 
 
+@contextlib.contextmanager
+def torch_threads(n: int):
+    """torch at `n` threads inside the block, the earlier count restored after it."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.fixture()
 def one_torch_thread():
     """One torch thread for the test (fast on a shared CPU, and the thread count the serving checks assume)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+    with torch_threads(1):
+        yield
 
 
 @pytest.fixture()

@@ -54,6 +54,10 @@ class TrainState:
     batch_in_epoch: int = 0
     sums: dict[str, float] = field(default_factory=dict)  # the running epoch's loss sums
 
+    def images_seen(self, n_batches_epoch: int, batch_size: int) -> int:
+        """Training images seen so far, the running epoch's batches included (a budget may end mid-epoch)."""
+        return (self.epoch * n_batches_epoch + self.batch_in_epoch) * batch_size
+
 
 def new_state(cfg: TrainConfig) -> TrainState:
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -228,7 +232,7 @@ def _fold(state: TrainState, sums: dict[str, torch.Tensor]) -> None:
 def _curve_point(state, cfg, model, val, start, n_batches_epoch, log) -> None:
     point = {
         "epoch": round(state.epoch + state.batch_in_epoch / n_batches_epoch, 3),
-        "samples_seen": (state.epoch * n_batches_epoch + state.batch_in_epoch) * cfg.batch_size,
+        "samples_seen": state.images_seen(n_batches_epoch, cfg.batch_size),
         "seconds": round(time.perf_counter() - start, 1),
         "train_loss": state.sums["loss"] / state.batch_in_epoch,  # running mean over this epoch so far
         "train_rec": state.sums["rec"] / state.batch_in_epoch,
@@ -267,8 +271,8 @@ def write_bundle(
         "crop": cfg.data.crop,
         "meta": {k: v for k, v in train_set.meta.items() if k != "root"},
     }
-    batches = state.epoch * (len(train_set) // cfg.batch_size) + state.batch_in_epoch  # a budget may end mid-epoch
-    info = {"epochs": state.epoch, "images_seen": batches * cfg.batch_size, "train_seconds": round(state.seconds, 1),
+    seen = state.images_seen(len(train_set) // cfg.batch_size, cfg.batch_size)
+    info = {"epochs": state.epoch, "images_seen": seen, "train_seconds": round(state.seconds, 1),
             "history": state.history[-3:]}
     return save_image_bundle(
         out_dir,

@@ -9,13 +9,13 @@ import signal
 import grpc
 import numpy as np
 import pytest
-import torch
 
 from clients.grpc_client import ClientConfig, CuaeClient
 from service.errors import InvalidRequest
 from service.predictor import Predictor
 from service.requests import ImageSampleRequest
 from service.settings import Settings
+from tests.conftest import torch_threads
 from tests.integration.service_helpers import ServerThread, make_bundles, make_scene
 
 pytestmark = pytest.mark.integration
@@ -27,17 +27,15 @@ def servers(tmp_path_factory):
     # `cuae serve` applies torch_threads to its own process (the child applies it to itself): so must this one, or
     # the thread server computes with torch's default thread count, whose float32 reductions may split differently
     # (on an AMD EPYC a one-agent scene then differs by 4.7e-7 m from the one-thread child)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    started = {}
-    for compute in ("thread", "process"):
-        settings = Settings(grpc_port=0, trajectory_bundle=traj, image_bundle=img, compute=compute, torch_threads=1,
-                            max_batch_size=16)
-        started[compute] = ServerThread(Predictor.load(settings), settings)
-    yield started
-    for srv in started.values():
-        srv.close()
-    torch.set_num_threads(threads)
+    with torch_threads(1):
+        started = {}
+        for compute in ("thread", "process"):
+            settings = Settings(grpc_port=0, trajectory_bundle=traj, image_bundle=img, compute=compute,
+                                torch_threads=1, max_batch_size=16)
+            started[compute] = ServerThread(Predictor.load(settings), settings)
+        yield started
+        for srv in started.values():
+            srv.close()
 
 
 def _agents(resp) -> list[bytes]:

@@ -100,6 +100,9 @@ class _Predictor:
     async def offload_answer(self, fn):
         return fn()
 
+    async def prepare_request(self, domain, deadline_s, parse):
+        return parse()
+
 
 class _EndingContext(_Context):
     """A call whose deadline passes while the answer is computed."""
