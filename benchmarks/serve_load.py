@@ -20,9 +20,11 @@ not depend on how fast the forward happened to be. Weights are random-init (spee
 With the PyTriton venv present (`bash benchmarks/triton_setup.sh`; `--no-triton` skips it), NVIDIA Triton (PyTriton
 0.7, dynamic batching, the project's own conversion and model in its bound function: benchmarks/triton_side.py)
 serves the same bundle and requests next to cuae servers, interleaved per client count (1, 8, 64; its load client
-is tritonclient's asyncio gRPC in its own process). cuae runs in several configurations (`--configs`, COMPUTE:BATCH:
-the forwards on a thread or in a compute process, service.compute_process; the batch bound) and Triton with several
-dynamic-batching bounds (`--triton-batches`); `vs_triton.<clients>.throughput_ratio` is the first configuration
+is tritonclient's asyncio gRPC in its own process). cuae runs in several configurations (`--configs`,
+COMPUTE:BATCH[:PIN]: the forwards on a thread or in a compute process, service.compute_process; the batch bound; the
+compute process's CPU split, service.cpu_pinning) and Triton with several dynamic-batching bounds
+(`--triton-batches`), each unpinned and with the same CPU split as cuae's (`--triton-pins`: the bound function's
+process on the model's CPU, tritonserver on the rest); `vs_triton.<clients>.throughput_ratio` is the first configuration
 (`cuae serve`'s defaults) over the best Triton configuration at that client count, `.configs.<name>` gives every
 configuration's ratio, with `p99_ratio` and whether every first response's modes are bit-identical.
 `--float64-network` repeats it with Triton serving the float64 network (`vs_triton_float64_network`, what cuae
@@ -125,7 +127,8 @@ def start_server(bundle: Path, threads: int, batching: bool, config: ServerConfi
     config = config or ServerConfig()
     cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(bundle), "--grpc-port", "0",
            "--metrics-port", "0", "--torch-threads", str(threads), "--max-batch-size", str(config.max_batch_size),
-           "--max-queue-size", "100000", "--compute", config.compute, "--log-level", "WARNING"]
+           "--max-queue-size", "100000", "--compute", config.compute, "--pin-cpus", config.pin_cpus,
+           "--log-level", "WARNING"]
     if not batching:
         cmd.append("--no-batching")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")])}
@@ -142,13 +145,14 @@ TRITON_VENV = REPO / ".venv-triton"  # bash benchmarks/triton_setup.sh
 
 
 def start_triton(bundle: Path, threads: int, precision: str = "auto", max_batch_size: int = 64,
-                 timeout_s: float = 300.0) -> tuple[subprocess.Popen, int]:
+                 pin_cpus: str = "off", timeout_s: float = 300.0) -> tuple[subprocess.Popen, int]:
     """benchmarks/triton_side.py serve under the PyTriton venv; Triton's own log shares stdout, so the ready line
     is looked for among its lines."""
     import select
 
     cmd = [str(TRITON_VENV / "bin" / "python"), str(REPO / "benchmarks" / "triton_side.py"), "serve", "--bundle",
-           str(bundle), "--threads", str(threads), "--precision", precision, "--max-batch-size", str(max_batch_size)]
+           str(bundle), "--threads", str(threads), "--precision", precision, "--max-batch-size", str(max_batch_size),
+           "--pin-cpus", pin_cpus]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "proto")])}
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
     deadline = time.monotonic() + timeout_s
@@ -190,29 +194,35 @@ async def cuae_closed(port: int, scenes, clients: int, duration_s: float) -> tup
 
 @dataclasses.dataclass(frozen=True)
 class ServerConfig:
-    """One cuae server configuration of the Triton comparison (`cuae serve --compute C --max-batch-size B`)."""
+    """One cuae server configuration of the Triton comparison (`cuae serve --compute C --max-batch-size B
+    --pin-cpus P`)."""
 
     compute: str = "process"  # the defaults of `cuae serve`
     max_batch_size: int = 64
+    pin_cpus: str = "auto"
 
     @property
     def name(self) -> str:
-        return f"{self.compute}_b{self.max_batch_size}"
+        unpinned = self.compute == "process" and self.pin_cpus == "off"
+        return f"{self.compute}_b{self.max_batch_size}" + ("_unpinned" if unpinned else "")
 
     @classmethod
     def parse(cls, text: str) -> ServerConfig:
-        compute, _, batch = text.partition(":")
-        return cls(compute, int(batch or 64))
+        compute, batch, pin = (text.split(":") + ["", ""])[:3]
+        return cls(compute, int(batch or 64), pin or "auto")
 
 
-DEFAULT_CONFIGS = (ServerConfig("process", 64), ServerConfig("thread", 64))  # cuae serve's defaults first
+# cuae serve's defaults first
+DEFAULT_CONFIGS = (ServerConfig("process", 64), ServerConfig("process", 64, "off"), ServerConfig("thread", 64))
 
 
 def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s: float, tmp: Path,
               triton_precision: str = "auto", configs: tuple[ServerConfig, ...] = (ServerConfig(),),
-              triton_batches: tuple[int, ...] = (64,), repeats: int = 1) -> dict:
+              triton_batches: tuple[int, ...] = (64,), repeats: int = 1, triton_pins: tuple[str, ...] = ("off",)
+              ) -> dict:
     """cuae (its default precision, each of `configs`) and Triton (`triton_precision`: "auto" = the same model as
-    cuae's; dynamic batching up to each of `triton_batches`) side by side on the same bundle and requests: every
+    cuae's; dynamic batching up to each of `triton_batches`, each unpinned and/or with cuae's CPU split as
+    `triton_pins` say: triton_side.pin_like_cuae) side by side on the same bundle and requests: every
     server up at once, and per client count `repeats` rounds in which every server takes the load in turn. Each
     server's figures are the medians over its rounds (this box's throughput drifts by 10-15 % between minutes);
     the headline `throughput_ratio` is the first configuration (cuae's defaults) over the best Triton configuration
@@ -225,14 +235,17 @@ def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s
     write_requests(requests_file, [pb.PredictTrajectoriesRequest(scene=s).SerializeToString() for s in scenes])
     procs, cuae_ports, triton_ports = [], {}, {}
     out: dict = {"triton_precision": triton_precision, "cuae_configs": [c.name for c in configs],
-                 "triton_max_batch_sizes": list(triton_batches), "repeats": repeats, "seconds_per_run": duration_s}
+                 "triton_max_batch_sizes": list(triton_batches), "triton_pins": list(triton_pins), "repeats": repeats,
+                 "seconds_per_run": duration_s}
     try:
         for cfg in configs:
             proc, cuae_ports[cfg.name] = start_server(bundle, threads, True, cfg)
             procs.append(proc)
         for b in triton_batches:
-            proc, triton_ports[f"b{b}"] = start_triton(bundle, threads, triton_precision, b)
-            procs.append(proc)
+            for pin in triton_pins:
+                name = f"b{b}" + ("_pinned" if pin == "auto" else "")
+                proc, triton_ports[name] = start_triton(bundle, threads, triton_precision, b, pin)
+                procs.append(proc)
         for c in clients:
             cuae_runs: dict[str, list[dict]] = {name: [] for name in cuae_ports}
             triton_runs: dict[str, list[dict]] = {name: [] for name in triton_ports}
@@ -384,8 +397,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-triton", dest="triton", action="store_false",
                         help="skip the side-by-side with NVIDIA Triton (PyTriton venv: benchmarks/triton_setup.sh)")
     parser.add_argument("--configs", nargs="+", type=ServerConfig.parse, default=None,
-                        help="cuae server configurations against Triton, COMPUTE:MAX_BATCH (first = the headline); "
-                             "default process:64 (cuae serve's defaults) thread:64")
+                        help="cuae server configurations against Triton, COMPUTE:MAX_BATCH[:PIN_CPUS] (first = the "
+                             "headline); default process:64 (cuae serve's defaults) process:64:off thread:64")
     parser.add_argument("--repeats", type=int, default=0,
                         help="rounds per client count against Triton, every server in turn (0: 3; --quick: 1)")
     parser.add_argument("--triton-duration-s", type=float, default=0.0,
@@ -394,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="also compare with Triton serving the float64 network (what cuae served before)")
     parser.add_argument("--triton-batches", nargs="+", type=int, default=None,
                         help="Triton max_batch_size values tried (default 64 16; --quick: 64)")
+    parser.add_argument("--triton-pins", nargs="+", choices=("off", "auto"), default=None,
+                        help="Triton unpinned (off) and/or with cuae's CPU split (auto); default both (--quick: off)")
     args = parser.parse_args(argv)
     import torch
 
@@ -431,7 +446,8 @@ def main(argv: list[str] | None = None) -> int:
             print("served vs Triton (interleaved per client count):", flush=True)
             side = {"configs": tuple(args.configs or DEFAULT_CONFIGS),
                     "triton_batches": tuple(args.triton_batches or ((64,) if args.quick else (64, 16))),
-                    "repeats": args.repeats or (1 if args.quick else 3)}
+                    "repeats": args.repeats or (1 if args.quick else 3),
+                    "triton_pins": tuple(args.triton_pins or (("off",) if args.quick else ("off", "auto")))}
             triton_clients = [1, 8] if args.quick else [1, 8, 64]
             triton_s = args.triton_duration_s or (2.0 if args.quick else 15.0)
             triton = vs_triton(bundle, scenes, args.threads, triton_clients, triton_s, Path(tmp), **side)

@@ -1,11 +1,12 @@
 """The NVIDIA Triton side of benchmarks.serve_load: PyTriton serving the project's own conversion and model.
 
 Runs under the PyTriton venv (`bash benchmarks/triton_setup.sh`; PYTHONPATH = the repository and proto/):
-  serve: `triton_side.py serve --bundle DIR [--threads 1]`: Triton (dynamic batching, max batch 64, no queue delay)
-         with one bound function: serialized PredictTrajectoriesRequest bytes in, PredictTrajectoriesResponse bytes
-         out, through the same service.convert validation, model.trajectory.serving features, service.batching
-         stacking and TrajectoryPredictor forward as `cuae serve`. Prints {"event": "ready", "grpc_port": ...}, serves
-         until SIGTERM.
+  serve: `triton_side.py serve --bundle DIR [--threads 1] [--pin-cpus off]`: Triton (dynamic batching, max batch
+         64, no queue delay) with one bound function: serialized PredictTrajectoriesRequest bytes in,
+         PredictTrajectoriesResponse bytes out, through the same service.convert validation,
+         model.trajectory.serving features, service.batching stacking and TrajectoryPredictor forward as `cuae serve`.
+         `--pin-cpus auto` splits the CPUs as `cuae serve` does (pin_like_cuae). Prints {"event": "ready",
+         "grpc_port": ...}, serves until SIGTERM.
   load:  `triton_side.py load --port P --clients C --duration-s D --requests FILE`: a closed loop of C clients
          (tritonclient.grpc.aio) over the requests in FILE (length-prefixed serialized requests); prints one JSON
          line with targets/s and p50/p90/p99, like serve_load's own closed loop.
@@ -88,6 +89,35 @@ def make_infer(bundle: Path, precision: str = "auto"):
     return infer_one_batch
 
 
+def descendants(pid: int) -> list[int]:
+    """Every process below `pid` (Linux /proc: tritonserver and its Python-backend stub, under PyTriton)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").iterdir():
+            kids = [int(k) for k in (task / "children").read_text().split()]
+            out += kids
+            todo += kids
+    return out
+
+
+def pin_like_cuae(threads: int) -> dict | None:
+    """The CPU split `cuae serve --pin-cpus auto` makes, applied to PyTriton: this process (the bound function:
+    conversion and forward, in series) on the last `threads` CPUs, tritonserver and its stub (gRPC, batching) on
+    the rest. Triton's own host policies place model instances the same way."""
+    import os
+
+    from service.cpu_pinning import available_cpus, pin_process, pin_this_process, plan_split
+
+    split = plan_split("auto", "process", threads, available_cpus())
+    if split is None:
+        return None
+    for pid in descendants(os.getpid()):
+        pin_process(pid, split.serving_cpus)
+    pin_this_process(split.compute_cpus)
+    return {"model_cpus": list(split.compute_cpus), "server_cpus": list(split.serving_cpus)}
+
+
 def serve(args) -> int:
     import torch
     from pytriton.decorators import batch
@@ -116,7 +146,8 @@ def serve(args) -> int:
                                        batcher=DynamicBatcher(max_queue_delay_microseconds=0)),
                     strict=False)
         triton.run()
-        sys.stdout.write(json.dumps({"event": "ready", "grpc_port": grpc_port}) + "\n")
+        pinned = pin_like_cuae(args.threads) if args.pin_cpus == "auto" else None
+        sys.stdout.write(json.dumps({"event": "ready", "grpc_port": grpc_port, "cpu_split": pinned}) + "\n")
         sys.stdout.flush()
         while not stop["now"]:
             time.sleep(0.1)
@@ -169,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--max-batch-size", type=int, default=64, help="Triton's dynamic batcher bound")
     s.add_argument("--precision", choices=("auto", "float32", "float64"), default="auto",
                    help="the trajectory network's precision (service.settings.Settings.precision)")
+    s.add_argument("--pin-cpus", choices=("auto", "off"), default="off",
+                   help="auto: the bound function's process and tritonserver on disjoint CPUs, as cuae serve does")
     lo = sub.add_parser("load")
     lo.add_argument("--port", type=int, required=True)
     lo.add_argument("--clients", type=int, required=True)

@@ -23,6 +23,7 @@ import threading
 from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any
 
+from service.cpu_pinning import CpuSplit, available_cpus, pin_this_process, plan_split
 from service.errors import ModelNotReady
 
 if TYPE_CHECKING:
@@ -35,10 +36,13 @@ log = logging.getLogger(__name__)
 STOP_WAIT_S = 10.0  # close(): how long the child may take to exit after its pipe closed
 
 
-def _child_main(conn: Connection, settings_json: str) -> None:
-    """The child: load the bundles, say ("ready", None) or ("error", exc), then answer groups until the pipe
-    closes."""
+def _child_main(conn: Connection, settings_json: str, compute_cpus: tuple[int, ...] | None = None) -> None:
+    """The child: pin itself to `compute_cpus` (when given), load the bundles, say ("ready", None) or
+    ("error", exc), then answer groups until the pipe closes."""
     import signal
+
+    if compute_cpus:
+        pin_this_process(compute_cpus)  # before torch starts its threads (they inherit the mask)
 
     # the parent owns the shutdown (NOT_SERVING, drain, then it closes the pipe): a Ctrl-C to the process group or a
     # SIGTERM must not kill the child under the batches still draining; a dead parent closes the pipe
@@ -87,6 +91,10 @@ class ComputeProcess:
 
     def __init__(self, settings: Settings):
         self._settings_json = settings.model_copy(update={"compute": "thread"}).model_dump_json()
+        # planned once, from the mask the parent had before any pinning: a child started again after a death gets
+        # the same CPUs (the serving parent, pinned by service.server, no longer sees them in its own mask)
+        self.cpu_split: CpuSplit | None = plan_split(settings.pin_cpus, settings.compute, settings.torch_threads,
+                                                     available_cpus())
         self._proc: BaseProcess | None = None
         self._conn: Connection | None = None
         self._lock = threading.Lock()  # one group at a time on the pipe
@@ -97,7 +105,9 @@ class ComputeProcess:
             return self._conn
         ctx = multiprocessing.get_context("spawn")
         here, there = ctx.Pipe(duplex=True)
-        proc = ctx.Process(target=_child_main, args=(there, self._settings_json), name="cuae-compute", daemon=True)
+        cpus = self.cpu_split.compute_cpus if self.cpu_split is not None else None
+        proc = ctx.Process(target=_child_main, args=(there, self._settings_json, cpus), name="cuae-compute",
+                           daemon=True)
         proc.start()
         there.close()
         self.starts += 1

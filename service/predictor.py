@@ -46,6 +46,7 @@ from service.batching import (
     stack_requests,
 )
 from service.compute_process import ComputeProcess
+from service.cpu_pinning import CpuSplit
 from service.errors import InvalidRequest, ModelNotLoaded, ModelNotReady
 from service.loop_monitor import LoopMonitor
 from service.requests import (
@@ -249,6 +250,11 @@ class Predictor:
             raise ModelNotReady("server is warming up or draining")
 
     # ------------------------------------------------------------ info
+
+    @property
+    def cpu_split(self) -> CpuSplit | None:
+        """The CPUs of the compute child and of this serving process (service.cpu_pinning), None when unpinned."""
+        return self._process.cpu_split if self._process is not None else None
 
     def _model_version(self, info: dict[str, Any]) -> dict[str, str]:
         return {k: str(info.get(k, "")) for k in ("name", "version", "bundle_hash", "variant")}

@@ -17,10 +17,25 @@ from prometheus_client import start_http_server
 
 from model.checkpoint import BundleError
 from model.errors import UsageError
+from service.cpu_pinning import pin_this_process
 from service.grpc_server import GrpcServer
 from service.predictor import Predictor
 from service.rest_app import create_app, load_demo_scenes
 from service.settings import Settings
+
+log = logging.getLogger(__name__)
+
+
+def _pin_serving_threads(predictor: Predictor) -> None:
+    """The serving side of the CPU split (the child pinned itself): every thread of this process, before the
+    servers start theirs (they inherit the mask)."""
+    split = predictor.cpu_split
+    if split is None:
+        log.info("CPU pinning off: the scheduler places the serving and compute threads")
+        return
+    threads = pin_this_process(split.serving_cpus)
+    log.info("CPU split: compute process on CPUs %s, serving process (%d threads so far) on CPUs %s",
+             list(split.compute_cpus), threads, list(split.serving_cpus))
 
 
 async def serve(settings: Settings, on_ready: Callable[..., None]) -> int:
@@ -30,6 +45,7 @@ async def serve(settings: Settings, on_ready: Callable[..., None]) -> int:
         scenes = load_demo_scenes(settings.demo_scenes) if settings.enable_rest else []
     except (BundleError, ValueError, RuntimeError, OSError) as exc:
         raise UsageError(str(exc)) from exc
+    _pin_serving_threads(predictor)
     grpc_server = GrpcServer(predictor, settings) if settings.enable_grpc else None
     ports: dict[str, int] = {}
     if grpc_server is not None:
@@ -64,7 +80,6 @@ async def serve(settings: Settings, on_ready: Callable[..., None]) -> int:
     await grpc_server.start()
     on_ready(**ports)
     await stop.wait()
-    log = logging.getLogger(__name__)
     log.info("signal received: NOT_SERVING, serving on for %.1f s, then draining for up to %.1f s",
              settings.drain_delay_s, settings.grace_s)
     await grpc_server.stop()

@@ -34,6 +34,10 @@ class Settings(BaseSettings):
     # not share the GIL with gRPC and conversion (service.compute_process; benchmarks.serve_load measures both);
     # "thread" = one compute thread of this process (one process, one copy of the weights)
     compute: Literal["thread", "process"] = "process"
+    # with compute "process" and torch_threads >= 1: "auto" = the child runs on the last torch_threads CPUs of this
+    # process's affinity mask and the serving parent on the rest, when at least one is left for the parent
+    # (service.cpu_pinning: +15 % targets/s at 64 clients on 2 cores); "off" = the scheduler places both
+    pin_cpus: Literal["auto", "off"] = "auto"
 
     # transports
     host: str = "127.0.0.1"

@@ -245,6 +245,20 @@ def test_deadline_cancellation_overload_and_drain(bundles):
         srv.close()
 
 
+def _assert_cpu_split(pid: int) -> None:
+    """`--torch-threads 1` with the default compute process and --pin-cpus auto: on a machine with two CPUs or
+    more, every serving thread runs on all CPUs but the last, every thread of the compute child on the last."""
+    from service.cpu_pinning import available_cpus, plan_split, thread_affinities
+
+    split = plan_split("auto", "process", 1, available_cpus())
+    if split is None:
+        return  # one CPU: nothing is pinned
+    assert set(map(frozenset, thread_affinities(pid).values())) == {frozenset(split.serving_cpus)}  # gRPC's threads too
+    children = [int(k) for t in Path(f"/proc/{pid}/task").iterdir() for k in (t / "children").read_text().split()]
+    child_masks = [set(map(frozenset, thread_affinities(k).values())) for k in children]
+    assert {frozenset(split.compute_cpus)} in child_masks  # the compute child (beside multiprocessing's tracker)
+
+
 @pytest.mark.slow
 def test_subprocess_server_sigterm_drains_and_exits(bundles, tmp_path):
     cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(bundles[0]), "--image-bundle",
@@ -258,6 +272,7 @@ def test_subprocess_server_sigterm_drains_and_exits(bundles, tmp_path):
             assert len(c.predict(make_scene(4)).agents) == 4
             text = urllib.request.urlopen(f"http://127.0.0.1:{ready['metrics_port']}/metrics", timeout=5).read()
             assert b'cuae_requests_total{code="OK",method="trajectory.Predict",transport="grpc"}' in text
+            _assert_cpu_split(proc.pid)
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(30) == 0
     finally:
