@@ -36,8 +36,9 @@ class Settings(BaseSettings):
     compute: Literal["thread", "process"] = "process"
     # with compute "process" and torch_threads >= 1: "auto" = the child runs on the last torch_threads CPUs of this
     # process's affinity mask and the serving parent on the rest, when at least one is left for the parent
-    # (service.cpu_pinning: +15 % targets/s at 64 clients on 2 cores); "off" = the scheduler places both
-    pin_cpus: Literal["auto", "off"] = "auto"
+    # (service.cpu_pinning; opt-in: for CPUs this server has to itself, e.g. a cpuset; no steady gain measured on
+    # 2 shared cores); "off" = the scheduler places both
+    pin_cpus: Literal["auto", "off"] = "off"
 
     # transports
     host: str = "127.0.0.1"

@@ -246,7 +246,7 @@ def test_deadline_cancellation_overload_and_drain(bundles):
 
 
 def _assert_cpu_split(pid: int) -> None:
-    """`--torch-threads 1` with the default compute process and --pin-cpus auto: on a machine with two CPUs or
+    """`--torch-threads 1 --pin-cpus auto` with the default compute process: on a machine with two CPUs or
     more, every serving thread runs on all CPUs but the last, every thread of the compute child on the last."""
     from service.cpu_pinning import available_cpus, plan_split, thread_affinities
 
@@ -262,7 +262,8 @@ def _assert_cpu_split(pid: int) -> None:
 @pytest.mark.slow
 def test_subprocess_server_sigterm_drains_and_exits(bundles, tmp_path):
     cmd = [sys.executable, "-m", "cuae_cli", "serve", "--trajectory-bundle", str(bundles[0]), "--image-bundle",
-           str(bundles[1]), "--grpc-port", "0", "--metrics-port", "0", "--grace-s", "5", "--torch-threads", "1"]
+           str(bundles[1]), "--grpc-port", "0", "--metrics-port", "0", "--grace-s", "5", "--torch-threads", "1",
+           "--pin-cpus", "auto"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         ready = json.loads(proc.stdout.readline())
