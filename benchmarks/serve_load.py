@@ -199,21 +199,21 @@ class ServerConfig:
 
     compute: str = "process"  # the defaults of `cuae serve`
     max_batch_size: int = 64
-    pin_cpus: str = "off"
+    pin_cpus: str = "auto"
 
     @property
     def name(self) -> str:
-        pinned = self.compute == "process" and self.pin_cpus == "auto"
-        return f"{self.compute}_b{self.max_batch_size}" + ("_pinned" if pinned else "")
+        unpinned = self.compute == "process" and self.pin_cpus == "off"
+        return f"{self.compute}_b{self.max_batch_size}" + ("_unpinned" if unpinned else "")
 
     @classmethod
     def parse(cls, text: str) -> ServerConfig:
         compute, batch, pin = (text.split(":") + ["", ""])[:3]
-        return cls(compute, int(batch or 64), pin or "off")
+        return cls(compute, int(batch or 64), pin or "auto")
 
 
 # cuae serve's defaults first
-DEFAULT_CONFIGS = (ServerConfig("process", 64), ServerConfig("process", 64, "auto"), ServerConfig("thread", 64))
+DEFAULT_CONFIGS = (ServerConfig("process", 64), ServerConfig("process", 64, "off"), ServerConfig("thread", 64))
 
 
 def vs_triton(bundle: Path, scenes, threads: int, clients: list[int], duration_s: float, tmp: Path,
@@ -398,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="skip the side-by-side with NVIDIA Triton (PyTriton venv: benchmarks/triton_setup.sh)")
     parser.add_argument("--configs", nargs="+", type=ServerConfig.parse, default=None,
                         help="cuae server configurations against Triton, COMPUTE:MAX_BATCH[:PIN_CPUS] (first = the "
-                             "headline); default process:64 (cuae serve's defaults) process:64:auto thread:64")
+                             "headline); default process:64 (cuae serve's defaults) process:64:off thread:64")
     parser.add_argument("--repeats", type=int, default=0,
                         help="rounds per client count against Triton, every server in turn (0: 3; --quick: 1)")
     parser.add_argument("--triton-duration-s", type=float, default=0.0,

@@ -23,7 +23,7 @@ import threading
 from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any
 
-from service.cpu_pinning import CpuSplit, available_cpus, pin_this_process, plan_split
+from service.cpu_pinning import CpuSplit, available_cpus, cpu_quota, pin_this_process, plan_split
 from service.errors import ModelNotReady
 
 if TYPE_CHECKING:
@@ -94,7 +94,7 @@ class ComputeProcess:
         # planned once, from the mask the parent had before any pinning: a child started again after a death gets
         # the same CPUs (the serving parent, pinned by service.server, no longer sees them in its own mask)
         self.cpu_split: CpuSplit | None = plan_split(settings.pin_cpus, settings.compute, settings.torch_threads,
-                                                     available_cpus())
+                                                     available_cpus(), cpu_quota())
         self._proc: BaseProcess | None = None
         self._conn: Connection | None = None
         self._lock = threading.Lock()  # one group at a time on the pipe

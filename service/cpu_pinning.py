@@ -1,17 +1,20 @@
-"""The CPU split between the serving process and its compute process (`Settings.pin_cpus`).
+"""The CPU split between the serving process and its compute process (`Settings.pin_cpus`, default "auto").
 
 With `Settings.compute = "process"` two processes share the machine's CPUs: the parent (gRPC, conversion, admission,
 batching, metrics: many short bursts on several threads) and the child (the forwards: `torch_threads` threads that
-want their cores to themselves). Left to the scheduler, the parent's bursts land on the child's cores and preempt a
-forward midway, and the forward migrates between cores (its weights and activations leave the core's caches). On
-this project's 2-core machine, 64 closed-loop clients on `cuae serve --torch-threads 1` served 15 % more targets per
-second with the child on one CPU and the parent on the other than unpinned (docs/service.md). Triton's host
-policies (`--host-policy=...,cpu-cores=...`) make the same split available for its model instances.
+want their cores to themselves). Left to the scheduler, the parent's bursts can land on the child's core and
+preempt a forward midway, and the forward can migrate between cores. Triton's host policies
+(`--host-policy=...,cpu-cores=...`) offer the same placement for its model instances. Measured on this project's
+2-core shared VM (`python -m benchmarks.serve_load`, pinned and unpinned servers interleaved; docs/service.md,
+"CPU split"): +23 / +11 / +17 % targets/s at 1 / 8 / 64 clients in one run, -3 / -2 / 0 % in another, and a lower
+p99 at 64 clients in both.
 
 "auto" splits when it can give the child `torch_threads` CPUs of its own and still leave the parent at least one:
 the child takes the last `torch_threads` CPUs of the process's affinity mask (in the order the kernel numbers them),
 the parent the rest. Nothing is pinned when `torch_threads` is 0 (torch's default uses every CPU), when the mask is
-too small, or with the in-process compute thread. Pinning goes through `os.sched_setaffinity` on every thread of the
+too small, when the cgroup's CPU quota is smaller than the mask (a container on a bigger node: the mask is not the
+server's own, and pinning would tie the child to one CPU that other work shares), or with the in-process compute
+thread. Pinning goes through `os.sched_setaffinity` on every thread of the
 process (Linux: each thread has its own mask; threads started later inherit their creator's).
 """
 
@@ -34,12 +37,38 @@ class CpuSplit:
     serving_cpus: tuple[int, ...]
 
 
-def plan_split(mode: str, compute: str, torch_threads: int, available_cpus: Iterable[int]) -> CpuSplit | None:
-    """The split `Settings.pin_cpus = mode` asks for, or None when nothing is to be pinned."""
+def plan_split(mode: str, compute: str, torch_threads: int, available_cpus: Iterable[int],
+               cpu_quota: float | None = None) -> CpuSplit | None:
+    """The split `Settings.pin_cpus = mode` asks for, or None when nothing is to be pinned. `cpu_quota` (CPUs'
+    worth of time the cgroup may use, None = no quota): below the mask's size the mask is not this server's own
+    (a container on a bigger node), and nothing is pinned."""
     cpus = sorted(set(available_cpus))
     if mode != "auto" or compute != "process" or torch_threads < 1 or len(cpus) < torch_threads + 1:
         return None
+    if cpu_quota is not None and cpu_quota < len(cpus):
+        return None
     return CpuSplit(compute_cpus=tuple(cpus[-torch_threads:]), serving_cpus=tuple(cpus[:-torch_threads]))
+
+
+CGROUP_ROOT = Path("/sys/fs/cgroup")
+
+
+def cpu_quota(root: Path = CGROUP_ROOT) -> float | None:
+    """The CPU quota of this process's cgroup in CPUs (cgroup v2 `cpu.max`, v1 `cpu.cfs_quota_us` over
+    `cpu.cfs_period_us`, as a container sees its own cgroup at the root), None where there is none or it cannot
+    be read."""
+    try:
+        v2 = root / "cpu.max"
+        if v2.is_file():
+            quota, period = v2.read_text().split()[:2]
+            return None if quota == "max" else int(quota) / int(period)
+        for v1 in (root / "cpu", root / "cpu,cpuacct"):
+            if (v1 / "cpu.cfs_quota_us").is_file():
+                quota_us = int((v1 / "cpu.cfs_quota_us").read_text())
+                return None if quota_us < 0 else quota_us / int((v1 / "cpu.cfs_period_us").read_text())
+    except (OSError, ValueError):
+        return None
+    return None
 
 
 def available_cpus() -> set[int]:

@@ -35,10 +35,10 @@ class Settings(BaseSettings):
     # "thread" = one compute thread of this process (one process, one copy of the weights)
     compute: Literal["thread", "process"] = "process"
     # with compute "process" and torch_threads >= 1: "auto" = the child runs on the last torch_threads CPUs of this
-    # process's affinity mask and the serving parent on the rest, when at least one is left for the parent
-    # (service.cpu_pinning; opt-in: for CPUs this server has to itself, e.g. a cpuset; no steady gain measured on
-    # 2 shared cores); "off" = the scheduler places both
-    pin_cpus: Literal["auto", "off"] = "off"
+    # process's affinity mask and the serving parent on the rest, when at least one is left for the parent and no
+    # cgroup CPU quota says the mask is shared (service.cpu_pinning; +17 % targets/s at 64 clients in one serve_load
+    # run on 2 cores, +0 % in another); "off" = the scheduler places both
+    pin_cpus: Literal["auto", "off"] = "auto"
 
     # transports
     host: str = "127.0.0.1"

@@ -32,7 +32,7 @@ _FLAGS: list[tuple[str, str, dict[str, Any]]] = [
     ("--compute", "compute", {"choices": ["thread", "process"],
                               "help": "forwards on a thread of this process or in a child process (own GIL)"}),
     ("--pin-cpus", "pin_cpus", {"choices": ["auto", "off"],
-                                "help": "auto: compute child and serving parent on disjoint CPUs (default off)"}),
+                                "help": "auto (default): compute child and serving parent on disjoint CPUs"}),
     ("--host", "host", {}),
     ("--grpc-port", "grpc_port", {"type": int, "help": "0 = a free port"}),
     ("--metrics-port", "metrics_port", {"type": int, "help": "Prometheus port of the gRPC process (0 = free)"}),

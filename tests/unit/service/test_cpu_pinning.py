@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from service.cpu_pinning import CpuSplit, plan_split, thread_affinities
+from service.cpu_pinning import CpuSplit, cpu_quota, plan_split, thread_affinities
 from tests.conftest import REPO
 
 
@@ -55,3 +55,24 @@ def test_pinning_reaches_every_thread_before_and_after_it():
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_a_cpu_quota_below_the_mask_means_the_mask_is_shared_and_nothing_is_pinned():
+    assert plan_split("auto", "process", 1, range(64), cpu_quota=2.0) is None  # a 2-CPU pod on a 64-core node
+    assert plan_split("auto", "process", 1, {0, 1}, cpu_quota=2.0) == CpuSplit((1,), (0,))  # the quota is the mask
+    assert plan_split("auto", "process", 1, {0, 1}, cpu_quota=None) == CpuSplit((1,), (0,))
+
+
+@pytest.mark.parametrize(("files", "quota"), [
+    ({"cpu.max": "max 100000\n"}, None),  # cgroup v2, no quota
+    ({"cpu.max": "250000 100000\n"}, 2.5),
+    ({"cpu/cpu.cfs_quota_us": "-1\n", "cpu/cpu.cfs_period_us": "100000\n"}, None),  # cgroup v1, no quota
+    ({"cpu,cpuacct/cpu.cfs_quota_us": "400000\n", "cpu,cpuacct/cpu.cfs_period_us": "100000\n"}, 4.0),
+    ({"cpu.max": "garbage\n"}, None),  # unreadable: treated as no quota
+    ({}, None),  # no cgroup files at all
+])
+def test_the_cgroup_cpu_quota_is_read_from_v2_or_v1_files(tmp_path, files, quota):
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    assert cpu_quota(tmp_path) == quota
