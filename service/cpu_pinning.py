@@ -6,16 +6,17 @@ want their cores to themselves). Left to the scheduler, the parent's bursts can 
 preempt a forward midway, and the forward can migrate between cores. Triton's host policies
 (`--host-policy=...,cpu-cores=...`) offer the same placement for its model instances. Measured on this project's
 2-core shared VM (`python -m benchmarks.serve_load`, pinned and unpinned servers interleaved; docs/service.md,
-"CPU split"): +23 / +11 / +17 % targets/s at 1 / 8 / 64 clients in one run, -3 / -2 / 0 % in another, and a lower
-p99 at 64 clients in both.
+"CPU split"): +4-5 % targets/s at 8 and 64 clients over nine paired rounds in three runs (+17 % in one run, 0 % in
+another), and a lower p99 at 64 clients in all three.
 
 "auto" splits when it can give the child `torch_threads` CPUs of its own and still leave the parent at least one:
 the child takes the last `torch_threads` CPUs of the process's affinity mask (in the order the kernel numbers them),
 the parent the rest. Nothing is pinned when `torch_threads` is 0 (torch's default uses every CPU), when the mask is
 too small, when the cgroup's CPU quota is smaller than the mask (a container on a bigger node: the mask is not the
 server's own, and pinning would tie the child to one CPU that other work shares), or with the in-process compute
-thread. Pinning goes through `os.sched_setaffinity` on every thread of the
-process (Linux: each thread has its own mask; threads started later inherit their creator's).
+thread. Pinning goes through `os.sched_setaffinity` on every thread of the process (Linux: each thread has its own
+mask; threads started later inherit their creator's); where the kernel refuses it (a cpuset that changed, a
+sandbox), a warning is logged and the process runs where the scheduler puts it.
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ def pin_this_process(cpus: Iterable[int]) -> int:
 
 def pin_process(pid: int | str, cpus: Iterable[int]) -> int:
     """Pin every thread of process `pid` ("self": this one) to `cpus`; returns how many threads were pinned. A
-    thread that ends while this runs is skipped."""
+    thread that ends while this runs is skipped; a refusal (permission, CPUs outside the cpuset) is logged and ends
+    the pinning, never raised: placement is an optimisation."""
     if not hasattr(os, "sched_setaffinity"):
         return 0
     mask = set(cpus)
@@ -100,6 +102,10 @@ def pin_process(pid: int | str, cpus: Iterable[int]) -> int:
             pinned += 1
         except ProcessLookupError:
             continue
+        except OSError as exc:
+            log.warning("CPU pinning of process %s to CPUs %s refused (%s); the scheduler places it", pid,
+                        sorted(mask), exc)
+            break
     return pinned
 
 

@@ -76,3 +76,12 @@ def test_the_cgroup_cpu_quota_is_read_from_v2_or_v1_files(tmp_path, files, quota
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
     assert cpu_quota(tmp_path) == quota
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity on this platform")
+def test_a_refused_pinning_is_logged_not_raised(caplog):
+    from service.cpu_pinning import pin_process
+
+    impossible = {max(os.sched_getaffinity(0)) + 4096}  # no such CPU: the kernel answers EINVAL
+    assert pin_process("self", impossible) == 0
+    assert "refused" in caplog.text
