@@ -89,30 +89,25 @@ def make_infer(bundle: Path, precision: str = "auto"):
     return infer_one_batch
 
 
-def descendants(pid: int) -> list[int]:
-    """Every process below `pid` (Linux /proc: tritonserver and its Python-backend stub, under PyTriton)."""
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        for task in Path(f"/proc/{p}/task").iterdir():
-            kids = [int(k) for k in (task / "children").read_text().split()]
-            out += kids
-            todo += kids
-    return out
-
-
 def pin_like_cuae(threads: int) -> dict | None:
     """The CPU split `cuae serve --pin-cpus auto` makes, applied to PyTriton: this process (the bound function:
     conversion and forward, in series) on the last `threads` CPUs, tritonserver and its stub (gRPC, batching) on
     the rest. Triton's own host policies place model instances the same way."""
     import os
 
-    from service.cpu_pinning import available_cpus, pin_process, pin_this_process, plan_split
+    from service.cpu_pinning import (
+        available_cpus,
+        cpu_quota,
+        descendant_pids,
+        pin_process,
+        pin_this_process,
+        plan_split,
+    )
 
-    split = plan_split("auto", "process", threads, available_cpus())
+    split = plan_split("auto", "process", threads, available_cpus(), cpu_quota())
     if split is None:
         return None
-    for pid in descendants(os.getpid()):
+    for pid in descendant_pids(os.getpid()):
         pin_process(pid, split.serving_cpus)
     pin_this_process(split.compute_cpus)
     return {"model_cpus": list(split.compute_cpus), "server_cpus": list(split.serving_cpus)}

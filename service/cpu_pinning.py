@@ -109,6 +109,17 @@ def pin_process(pid: int | str, cpus: Iterable[int]) -> int:
     return pinned
 
 
+def descendant_pids(pid: int) -> list[int]:
+    """Every process below `pid` (Linux /proc: a server's compute child, tritonserver and its stub under PyTriton)."""
+    out, todo = [], [pid]
+    while todo:
+        for task in Path(f"/proc/{todo.pop()}/task").iterdir():
+            kids = [int(k) for k in (task / "children").read_text().split()]
+            out += kids
+            todo += kids
+    return out
+
+
 def thread_affinities(pid: int) -> dict[int, set[int]]:
     """Each thread of process `pid` and its CPU mask (Linux; what tests and operators check)."""
     return {int(p.name): os.sched_getaffinity(int(p.name)) for p in Path(f"/proc/{pid}/task").iterdir()}

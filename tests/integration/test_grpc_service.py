@@ -248,14 +248,13 @@ def test_deadline_cancellation_overload_and_drain(bundles):
 def _assert_cpu_split(pid: int) -> None:
     """`--torch-threads 1 --pin-cpus auto` with the default compute process: on a machine with two CPUs or
     more, every serving thread runs on all CPUs but the last, every thread of the compute child on the last."""
-    from service.cpu_pinning import available_cpus, cpu_quota, plan_split, thread_affinities
+    from service.cpu_pinning import available_cpus, cpu_quota, descendant_pids, plan_split, thread_affinities
 
     split = plan_split("auto", "process", 1, available_cpus(), cpu_quota())
     if split is None:
         return  # one CPU, or a quota below the mask: nothing is pinned
     assert set(map(frozenset, thread_affinities(pid).values())) == {frozenset(split.serving_cpus)}  # gRPC's threads too
-    children = [int(k) for t in Path(f"/proc/{pid}/task").iterdir() for k in (t / "children").read_text().split()]
-    child_masks = [set(map(frozenset, thread_affinities(k).values())) for k in children]
+    child_masks = [set(map(frozenset, thread_affinities(k).values())) for k in descendant_pids(pid)]
     assert {frozenset(split.compute_cpus)} in child_masks  # the compute child (beside multiprocessing's tracker)
 
 
