@@ -87,6 +87,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="tiny: the row with the tiny encoder/decoder; compact: the <row>_compact config (the "
                         "committed run)")
     p.add_argument("--rows", nargs="*", help="only these variants (default: every Table I row)")
+    p.add_argument("--map-segments", type=int, default=None,
+                   help="map segments a sample keeps, nearest first (default: the backbone's; at most the cache's 128)")
+    p.add_argument("--map-radius-m", type=float, default=None,
+                   help="map radius of a sample (default: the backbone's; at most the cache's 50 m)")
+    p.add_argument("--neighbour-radius-m", type=float, default=None,
+                   help="neighbour radius of a sample (default: the backbone's; at most the cache's 100 m)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--compile", action="store_true",
                    help="train with the compiled fast path (model.trajectory.compiled; same maths, needs g++)")
@@ -127,7 +133,15 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
             "epochs": "rounds of train_samples_per_epoch drawn without repeats from the whole training split",
             "process": f"{args.workers} process(es), {args.threads} torch thread(s) each",
-            **({"compiled": True} if args.compile else {})}
+            **({"compiled": True} if args.compile else {}), **view_of(args)}
+
+
+def view_of(args: argparse.Namespace) -> dict[str, Any]:
+    """The sample view that overrides the backbone's (empty when none does)."""
+    view = {"max_segments": args.map_segments, "map_radius_m": args.map_radius_m,
+            "neighbour_radius_m": args.neighbour_radius_m}
+    return {"sample_view": {k: v for k, v in view.items() if v is not None}} if any(
+        v is not None for v in view.values()) else {}
 
 
 EXTENDABLE = ("training_wall_min_all_rows", "training_wall_s_per_row")  # budget fields --extend may raise
@@ -281,6 +295,10 @@ def row_config(name: str, args: argparse.Namespace):
     train = dataclasses.replace(cfg.train, epochs=10_000, max_samples=0, round_samples=args.train_samples,
                                 batch_size=args.batch_size, lr=args.lr, milestones=(), gamma=0.5,
                                 schedule="milestones")
+    view = view_of(args).get("sample_view", {})
+    if view:  # the same network over a wider (or narrower) view of the scene
+        cfg = cfg.replace(sample=dataclasses.replace(cfg.sample, **view))
+        backbone += " (" + ", ".join(f"{k} {v:g}" for k, v in view.items()) + ")"
     return cfg.replace(name=name, train=train), backbone
 
 

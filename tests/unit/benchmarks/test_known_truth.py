@@ -25,6 +25,23 @@ def test_epochs_are_rounds_drawn_from_the_whole_training_split():
     assert (cfg.train.max_samples, cfg.train.round_samples) == (0, 4000)
 
 
+def test_a_sample_view_widens_the_rows_scene_and_is_part_of_the_budget():
+    from benchmarks.known_truth import budget_of
+    from model.trajectory.config import COMPACT_SAMPLE
+
+    args = parse_args(["--backbone", "compact", "--map-segments", "96", "--map-radius-m", "50",
+                       "--neighbour-radius-m", "100"])
+    cfg, backbone = row_config("cuae_k65", args)
+    assert (cfg.sample.max_segments, cfg.sample.map_radius_m, cfg.sample.neighbour_radius_m) == (96, 50.0, 100.0)
+    assert cfg.sample.max_neighbours == COMPACT_SAMPLE.max_neighbours  # only what was asked changes
+    assert "max_segments 96" in backbone
+    assert budget_of(args, ["cuae_k65"])["sample_view"] == {"max_segments": 96, "map_radius_m": 50.0,
+                                                            "neighbour_radius_m": 100.0}
+    plain = parse_args(["--backbone", "compact"])
+    assert row_config("cuae_k65", plain)[0].sample == COMPACT_SAMPLE
+    assert "sample_view" not in budget_of(plain, ["cuae_k65"])
+
+
 def _stored(budget_min: float) -> dict:
     from benchmarks.known_truth import budget_of
 
