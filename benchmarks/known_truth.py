@@ -27,6 +27,13 @@ row again (the earlier figures are kept under `extended_from`). Writes known_tru
 `--report-only --compare OTHER` also every row paired against the same row of the stored run OTHER) and
 known_truth.png (one intersection sample: the true alternatives with their probabilities beside every row's modes
 with their weights). Runs live under --root, outside the repository.
+
+Choosing a setting without the test samples: `--validate-on ROOT2` scores the stored run's trained rows on the
+forked recordings of another known-truth root (simulated with another `--seed`) and stores them under
+`validation.<ROOT2's name>`, with `--compare OTHER` paired against OTHER's validation of the same root. Session 14
+chose the sample view this way (`--map-segments 96 --map-radius-m 50 --neighbour-radius-m 100` instead of the
+compact backbone's 48 segments within 30 m and 16 neighbours within 50 m: the same network, a wider view of the
+scene; known_truth_view_compact.json / known_truth_view_wide.json).
 """
 
 from __future__ import annotations
@@ -106,6 +113,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="score every row of the stored run again without training further (its models are "
                         "trained to the budget already), e.g. for the per-sample figures of the paired claims")
     p.add_argument("--report-only", action="store_true", help="rewrite markdown and figure from the JSON")
+    p.add_argument("--validate-on", metavar="ROOT",
+                   help="score the stored run's trained rows on the forked recordings of another known-truth root "
+                        "(simulated with another --seed: a validation set for choosing a setting, so that the run's "
+                        "own test samples never choose), stored under validation.<ROOT's name>")
     p.add_argument("--compare", metavar="NAME",
                    help="with --report-only: pair every row with the same row of the stored run NAME on the same "
                         "test samples (paired-bootstrap 95 %% intervals), stored under vs.NAME and tabled")
@@ -480,6 +491,15 @@ def compare_runs(results: dict[str, Any], other: dict[str, Any]) -> dict[str, An
             "rows": out}
 
 
+def compare_validation(validation: dict[str, Any], other: dict[str, Any], key: str) -> dict[str, Any]:
+    """Every validated row minus the same row of `other`'s validation on the same root `key` (paired intervals)."""
+    theirs = other.get("validation", {}).get(key)
+    if theirs is None:
+        raise SystemExit(f"--compare: the other run has no validation on {key} (run it with --validate-on too)")
+    return {v: paired_differences(row, theirs["rows"][v]) for v, row in validation["rows"].items()
+            if v in theirs["rows"]}
+
+
 def by_route_prob_lines(results: dict[str, Any]) -> list[str]:
     """Route recall per band of the true route probability (model.trajectory.known_truth.ROUTE_PROB_BANDS): which
     routes the modes miss, the likely or the unlikely ones."""
@@ -713,6 +733,15 @@ def main(argv: list[str] | None = None) -> int:
         results = extend_results(stored, budget) if args.extend else rescore_results(stored, budget)
     else:
         results = resume_results(path, budget, discard=args.fresh and not args.worker)
+    if args.validate_on:
+        key = Path(args.validate_on).name
+        results.setdefault("validation", {})[key] = validation = validate(names, args)
+        if args.compare:  # the same rows of another run, scored on the same validation samples
+            validation["vs"] = {args.compare: compare_validation(validation, load_run(args.compare), key)}
+        store(path, results)
+        print(json.dumps({"validation": {r: v["route_recall"] for r, v in validation["rows"].items()},
+                          **({"vs": validation["vs"]} if "vs" in validation else {})}))
+        return 0
     if args.report_only:
         if args.compare:
             results.setdefault("vs", {})[args.compare] = compare_runs(results, load_run(args.compare))
@@ -757,6 +786,31 @@ def main(argv: list[str] | None = None) -> int:
     figure(results, RESULTS_DIR / f"{name}.png")
     write_result(name, results)
     return 0
+
+
+def validate(names: list[str], args: argparse.Namespace) -> dict[str, Any]:
+    """Every trained row of the stored run (its bundle under --root) scored on the forked test recordings of the
+    known-truth root --validate-on (a simulation with another seed), with per-sample figures for paired comparisons."""
+    from model.data.cache import open_split
+    from model.trajectory.bundle import load_bundle
+    from model.trajectory.known_truth import evaluate_known_truth
+
+    cache = Path(args.validate_on) / "cache"
+    if not (cache / "manifest.json").is_file():
+        raise SystemExit(f"--validate-on: no known-truth cache at {cache} (run this benchmark with --root "
+                         f"{args.validate_on} and another --seed first, or cuae data simulate --known-truth)")
+    out: dict[str, Any] = {"root": str(args.validate_on), "rows": {}}
+    for name in names:
+        bundle = runs_dir(args) / name / "bundle"
+        if not bundle.is_dir():
+            continue
+        predictor = load_bundle(bundle, device="cpu")
+        ds = open_split(cache, "val", sample=predictor.sample_config)
+        res = evaluate_known_truth(lambda batch, _alt: predictor.predict(batch), ds, ds.alternatives_indices())
+        out["rows"][name] = res
+        print(f"[known_truth] validation {name}: recall {res['route_recall']:.3f} ({res['count']} samples)",
+              flush=True)
+    return out
 
 
 def add_wall_time(path: Path, root: Path, key: str, seconds: float) -> None:

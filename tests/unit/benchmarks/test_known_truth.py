@@ -202,3 +202,25 @@ def test_a_rescore_empties_the_rows_and_drops_references_and_comparisons():
     assert out["rows"] == {} and "references" not in out and "vs" not in out and out["run_wall_s"] == 1800.0
     assert comparison_lines({"rows": {}, "vs": {"other": {"rows": {"cvae_k6": {"route_recall": {}}}}}})[-1] == \
         "|---|---|---|---|"  # a row not scored (yet) is left out
+
+
+def test_validation_without_a_known_truth_cache_says_so(tmp_path, monkeypatch):
+    import benchmarks.known_truth as kt
+
+    monkeypatch.setattr(kt, "RESULTS_DIR", tmp_path)
+    with pytest.raises(SystemExit, match="no known-truth cache"):
+        kt.main(["--quick", "--validate-on", str(tmp_path / "elsewhere"), "--root", str(tmp_path / "root")])
+
+
+def test_validation_rows_pair_with_the_same_rows_of_another_runs_validation():
+    from benchmarks.known_truth import compare_validation
+
+    n = 100
+    ours = {"rows": {"cuae_k65": _row([1] * n, [1] * n, [0.1] * n, [2.0] * n)}}
+    theirs = {"validation": {"sim13": {"rows": {"cuae_k65": _row([1, 0] * (n // 2), [1] * n, [0.1] * n,
+                                                                  [2.0] * n)}}}}
+    out = compare_validation(ours, theirs, "sim13")
+    assert out["cuae_k65"]["route_recall"]["diff"] == pytest.approx(0.5)
+    assert out["cuae_k65"]["route_recall"]["better"] is True
+    with pytest.raises(SystemExit, match="no validation on sim14"):
+        compare_validation(ours, theirs, "sim14")
