@@ -806,7 +806,7 @@ def validate(names: list[str], args: argparse.Namespace) -> dict[str, Any]:
             continue
         predictor = load_bundle(bundle, device="cpu")
         ds = open_split(cache, "val", sample=predictor.sample_config)
-        res = evaluate_known_truth(lambda batch, _alt: predictor.predict(batch), ds, ds.alternatives_indices())
+        res = evaluate_known_truth(lambda batch, _alt, p=predictor: p.predict(batch), ds, ds.alternatives_indices())
         out["rows"][name] = res
         print(f"[known_truth] validation {name}: recall {res['route_recall']:.3f} ({res['count']} samples)",
               flush=True)
