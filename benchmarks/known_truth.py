@@ -33,7 +33,8 @@ forked recordings of another known-truth root (simulated with another `--seed`) 
 `validation.<ROOT2's name>`, with `--compare OTHER` paired against OTHER's validation of the same root. Session 14
 chose the sample view this way (`--map-segments 96 --map-radius-m 50 --neighbour-radius-m 100` instead of the
 compact backbone's 48 segments within 30 m and 16 neighbours within 50 m: the same network, a wider view of the
-scene; known_truth_view_compact.json / known_truth_view_wide.json).
+scene; known_truth_view_compact.json / known_truth_view_wide.json). `--data-only` makes such a root: `--root R13
+--seed 13 --minutes 2 --recording-s 30 --data-only`.
 """
 
 from __future__ import annotations
@@ -113,6 +114,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="score every row of the stored run again without training further (its models are "
                         "trained to the budget already), e.g. for the per-sample figures of the paired claims")
     p.add_argument("--report-only", action="store_true", help="rewrite markdown and figure from the JSON")
+    p.add_argument("--data-only", action="store_true",
+                   help="simulate and cache --root's recordings, then stop (e.g. a validation root: --seed 13)")
     p.add_argument("--validate-on", metavar="ROOT",
                    help="score the stored run's trained rows on the forked recordings of another known-truth root "
                         "(simulated with another --seed: a validation set for choosing a setting, so that the run's "
@@ -641,8 +644,27 @@ def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> s
                   "all weight sits on it); the multimodal columns are the informative ones."]
     lines += by_route_prob_lines(results)
     lines += ["", "## The paper's claims on the known truth", "", *claims(rows), *comparison_lines(results),
-              "", f"![true alternatives and predicted modes]({figure_file})"]
+              *validation_lines(results), "", f"![true alternatives and predicted modes]({figure_file})"]
     return "\n".join(lines) + "\n"
+
+
+def validation_lines(results: dict[str, Any]) -> list[str]:
+    """Markdown: the rows scored on other simulations' forked recordings (--validate-on), with their pairings."""
+    lines: list[str] = []
+    for key, val in results.get("validation", {}).items():
+        lines += ["", f"## Validation on `{key}` (another simulation's forked recordings; never the test samples)", "",
+                  "| Model | samples | route recall | weight TV | true NLL 3s |", "|---|---|---|---|---|"]
+        for v, r in val["rows"].items():
+            label = results["rows"].get(v, {}).get("label", v)
+            lines.append(f"| {label} | {r['count']} | {_fmt(r['route_recall'])} | {_fmt(r['weight_tv'])} | "
+                         f"{_fmt(r['true_nll'])} |")
+        for other, diffs in val.get("vs", {}).items():
+            for v, d in diffs.items():
+                if d:
+                    rr = d["route_recall"]
+                    lines.append(f"\nAgainst `{other}` on the same validation samples, {v}: route recall "
+                                 f"{rr['diff']:+.3f} [{rr['ci95'][0]:+.3f}, {rr['ci95'][1]:+.3f}].")
+    return lines
 
 
 def figure(results: dict[str, Any], path: Path) -> None:
@@ -722,6 +744,11 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         raise SystemExit(f"--rows: the CXP rows reuse the models of {missing}; add them")
     budget = budget_of(args, names)
+    if args.data_only:
+        Path(args.root).mkdir(parents=True, exist_ok=True)
+        _, data_info = ensure_data(Path(args.root), args)
+        print(json.dumps({"root": args.root, "cache_counts": data_info["cache_counts"]}), flush=True)
+        return 0
     name = args.name or ("known_truth_quick" if args.quick else "known_truth")
     path = RESULTS_DIR / f"{name}.json"
     if args.report_only and path.exists():

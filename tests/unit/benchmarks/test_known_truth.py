@@ -224,3 +224,17 @@ def test_validation_rows_pair_with_the_same_rows_of_another_runs_validation():
     assert out["cuae_k65"]["route_recall"]["better"] is True
     with pytest.raises(SystemExit, match="no validation on sim14"):
         compare_validation(ours, theirs, "sim14")
+
+
+def test_data_only_simulates_and_caches_a_root_and_trains_nothing(tmp_path, monkeypatch, capsys):
+    import json
+
+    import benchmarks.known_truth as kt
+
+    monkeypatch.setattr(kt, "RESULTS_DIR", tmp_path / "results")
+    assert kt.main(["--quick", "--data-only", "--seed", "13", "--root", str(tmp_path / "val")]) == 0
+    root = tmp_path / "val_quick"  # --quick keeps its own root
+    assert (root / "cache" / "manifest.json").is_file() and not (root / "runs").exists()
+    assert not (tmp_path / "results").exists()
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["cache_counts"]["by_split"]["val"] > 0
