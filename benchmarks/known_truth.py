@@ -122,7 +122,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "own test samples never choose), stored under validation.<ROOT's name>")
     p.add_argument("--compare", metavar="NAME",
                    help="with --report-only: pair every row with the same row of the stored run NAME on the same "
-                        "test samples (paired-bootstrap 95 %% intervals), stored under vs.NAME and tabled")
+                        "test samples (paired-bootstrap 95 %% intervals), stored under vs.NAME and tabled; with "
+                        "--validate-on: the same on NAME's validation of that root")
     return p.parse_args(argv)
 
 
@@ -824,8 +825,12 @@ def validate(names: list[str], args: argparse.Namespace) -> dict[str, Any]:
 
     cache = Path(args.validate_on) / "cache"
     if not (cache / "manifest.json").is_file():
-        raise SystemExit(f"--validate-on: no known-truth cache at {cache} (run this benchmark with --root "
-                         f"{args.validate_on} and another --seed first, or cuae data simulate --known-truth)")
+        raise SystemExit(f"--validate-on: no known-truth cache at {cache} (make one with --data-only --root "
+                         f"{args.validate_on} --seed S, S other than the run's --seed)")
+    simulated = Path(args.validate_on) / "data" / "simulate.json"
+    if simulated.is_file() and json.loads(simulated.read_text()).get("seed") == args.seed:
+        raise SystemExit(f"--validate-on: {args.validate_on} was simulated with the run's own --seed {args.seed}: "
+                         "its recordings would be the test data, not a validation set")
     out: dict[str, Any] = {"root": str(args.validate_on), "rows": {}}
     for name in names:
         bundle = runs_dir(args) / name / "bundle"

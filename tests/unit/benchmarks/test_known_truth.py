@@ -238,3 +238,18 @@ def test_data_only_simulates_and_caches_a_root_and_trains_nothing(tmp_path, monk
     assert not (tmp_path / "results").exists()
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["cache_counts"]["by_split"]["val"] > 0
+
+
+def test_validation_refuses_a_root_simulated_with_the_runs_own_seed(tmp_path, monkeypatch):
+    import json
+
+    import benchmarks.known_truth as kt
+
+    monkeypatch.setattr(kt, "RESULTS_DIR", tmp_path)
+    same = tmp_path / "same"
+    (same / "cache").mkdir(parents=True)
+    (same / "cache" / "manifest.json").write_text("{}")
+    (same / "data").mkdir()
+    (same / "data" / "simulate.json").write_text(json.dumps({"seed": 12}))
+    with pytest.raises(SystemExit, match="own --seed 12"):
+        kt.main(["--quick", "--seed", "12", "--validate-on", str(same), "--root", str(tmp_path / "root")])
