@@ -148,15 +148,15 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
             "epochs": "rounds of train_samples_per_epoch drawn without repeats from the whole training split",
             "process": f"{args.workers} process(es), {args.threads} torch thread(s) each",
-            **({"compiled": True} if args.compile else {}), **view_of(args)}
+            **({"compiled": True} if args.compile else {}),
+            **({"sample_view": sample_view(args)} if sample_view(args) else {})}
 
 
-def view_of(args: argparse.Namespace) -> dict[str, Any]:
-    """The sample view that overrides the backbone's (empty when none does)."""
+def sample_view(args: argparse.Namespace) -> dict[str, Any]:
+    """The SampleConfig fields the view flags override (empty when none is given)."""
     view = {"max_segments": args.map_segments, "map_radius_m": args.map_radius_m,
             "neighbour_radius_m": args.neighbour_radius_m}
-    return {"sample_view": {k: v for k, v in view.items() if v is not None}} if any(
-        v is not None for v in view.values()) else {}
+    return {k: v for k, v in view.items() if v is not None}
 
 
 EXTENDABLE = ("training_wall_min_all_rows", "training_wall_s_per_row")  # budget fields --extend may raise
@@ -310,7 +310,7 @@ def row_config(name: str, args: argparse.Namespace):
     train = dataclasses.replace(cfg.train, epochs=10_000, max_samples=0, round_samples=args.train_samples,
                                 batch_size=args.batch_size, lr=args.lr, milestones=(), gamma=0.5,
                                 schedule="milestones")
-    view = view_of(args).get("sample_view", {})
+    view = sample_view(args)
     if view:  # the same network over a wider (or narrower) view of the scene
         cfg = cfg.replace(sample=dataclasses.replace(cfg.sample, **view))
         backbone += " (" + ", ".join(f"{k} {v:g}" for k, v in view.items()) + ")"
@@ -487,12 +487,13 @@ def compare_runs(results: dict[str, Any], other: dict[str, Any]) -> dict[str, An
     if results.get("test_count") != other.get("test_count") or results.get("data", {}).get("test_files") != \
             other.get("data", {}).get("test_files"):
         raise SystemExit("--compare: the two runs were scored on different test samples")
-    out = {}
-    for variant, row in results["rows"].items():
-        if variant in other.get("rows", {}):
-            out[variant] = paired_differences(row, other["rows"][variant])
     return {"budget": {k: other.get("budget", {}).get(k) for k in ("lr", "lr_schedule", "training_wall_min_all_rows")},
-            "rows": out}
+            "rows": paired_rows(results["rows"], other.get("rows", {}))}
+
+
+def paired_rows(rows: dict[str, Any], other_rows: dict[str, Any]) -> dict[str, Any]:
+    """Each row minus the same row of `other_rows` (scored on the same samples), where both have it."""
+    return {v: paired_differences(row, other_rows[v]) for v, row in rows.items() if v in other_rows}
 
 
 def compare_validation(validation: dict[str, Any], other: dict[str, Any], key: str) -> dict[str, Any]:
@@ -500,8 +501,7 @@ def compare_validation(validation: dict[str, Any], other: dict[str, Any], key: s
     theirs = other.get("validation", {}).get(key)
     if theirs is None:
         raise SystemExit(f"--compare: the other run has no validation on {key} (run it with --validate-on too)")
-    return {v: paired_differences(row, theirs["rows"][v]) for v, row in validation["rows"].items()
-            if v in theirs["rows"]}
+    return paired_rows(validation["rows"], theirs["rows"])
 
 
 def by_route_prob_lines(results: dict[str, Any]) -> list[str]:
