@@ -102,6 +102,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--neighbour-radius-m", type=float, default=None,
                    help="neighbour radius of a sample (default: the backbone's; at most the cache's 100 m)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--precision", choices=["float32", "bfloat16"], default="float32",
+                   help="training products of every row (TrainConfig.precision; bfloat16: autocast of the encoder "
+                        "and decoder trunk, scoring stays float32)")
     p.add_argument("--compile", action="store_true",
                    help="train with the compiled fast path (model.trajectory.compiled; same maths, needs g++)")
     p.add_argument("--quick", action="store_true",
@@ -149,6 +152,7 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "epochs": "rounds of train_samples_per_epoch drawn without repeats from the whole training split",
             "process": f"{args.workers} process(es), {args.threads} torch thread(s) each",
             **({"compiled": True} if args.compile else {}),
+            **({"train_precision": args.precision} if args.precision != "float32" else {}),
             **({"sample_view": sample_view(args)} if sample_view(args) else {})}
 
 
@@ -309,7 +313,7 @@ def row_config(name: str, args: argparse.Namespace):
     # (the compact configs' own rounds of 40,000 samples and plateau stop are for the real-data Table I)
     train = dataclasses.replace(cfg.train, epochs=10_000, max_samples=0, round_samples=args.train_samples,
                                 batch_size=args.batch_size, lr=args.lr, milestones=(), gamma=0.5,
-                                schedule="milestones")
+                                schedule="milestones", precision=args.precision)
     view = sample_view(args)
     if view:  # the same network over a wider (or narrower) view of the scene
         cfg = cfg.replace(sample=dataclasses.replace(cfg.sample, **view))

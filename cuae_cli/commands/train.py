@@ -47,6 +47,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="trajectory models: torch.compile the fast path's temporal CNNs and polyline encoder "
                              "(same maths; 1.1-1.3x the eager fast path on CPU, benchmarks.train_speed, after a first "
                              "step that compiles; needs g++)")
+    parser.add_argument("--precision", choices=("float32", "bfloat16"),
+                        help="trajectory models: the training products (default: the config's, float32); bfloat16 "
+                             "autocasts the encoder and decoder trunk (about 1.5x on a CPU with AVX512-BF16, "
+                             "benchmarks.train_speed; weights, latent heads, unroll and loss stay float32)")
     add_image_flags(parser, "train")
 
 
@@ -84,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     opts = TrainOptions(
         epochs=epochs, max_samples=max_samples, batch_size=args.batch_size, device=args.device, seed=args.seed,
         resume=args.resume, val_samples=args.val_samples, progress=not args.no_progress, init_from=args.init_from,
-        compile=args.compile, data_manifest={"cache": str(cache), "cache_manifest_sha": _manifest_sha(cache)},
+        compile=args.compile, precision=args.precision, data_manifest={"cache": str(cache), "cache_manifest_sha": _manifest_sha(cache)},
     )
     try:
         result = train(cfg, train_ds, val_ds, out, opts)

@@ -90,6 +90,9 @@ class InferenceConfig:
     weight_temperature: float = 1.0
 
 
+TRAIN_PRECISIONS = ("float32", "bfloat16")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     epochs: int = 30
@@ -108,6 +111,14 @@ class TrainConfig:
     plateau_patience: int = 3
     round_samples: int = 0  # > 0: an "epoch" is a round of this many samples drawn without repeats from the split
     lr_min: float = 0.0  # the cosine schedule's last lr
+    # "float32" | "bfloat16": the training forward's encoder and decoder-trunk products under bfloat16 autocast
+    # (model.trajectory.cvae.set_train_precision; a CPU with AVX512-BF16 or AMX, or a GPU); latent heads, unroll,
+    # loss, weights and optimizer stay float32, and evaluation and serving never use it
+    precision: str = "float32"
+
+    def __post_init__(self) -> None:
+        if self.precision not in TRAIN_PRECISIONS:
+            raise ValueError(f"train.precision must be one of {TRAIN_PRECISIONS}; got {self.precision!r}")
 
 
 @dataclass(frozen=True)

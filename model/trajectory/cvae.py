@@ -12,6 +12,7 @@ K samples per component, D latent dim, T future steps, d the encoder width.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -46,6 +47,14 @@ def set_fast_path(model: nn.Module, enabled: bool) -> nn.Module:
     return model
 
 
+def set_train_precision(model: TrajectoryCVAE, precision: str) -> TrajectoryCVAE:
+    """Training products in `precision` (TrainConfig.precision): "bfloat16" runs the encoder and the decoder trunk
+    under bfloat16 autocast while the model trains (their outputs cast back to the parameters' dtype); "float32"
+    switches it off. Eval mode (validation, serving) is never lowered."""
+    model.autocast_dtype = {"float32": None, "bfloat16": torch.bfloat16}[precision]
+    return model
+
+
 class TrajectoryCVAE(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -56,6 +65,13 @@ class TrajectoryCVAE(nn.Module):
         self.prior_head = make_head(2 * d, lat.hidden, lat.dim, lat.kind, lat.components)
         self.posterior_head = make_head(3 * d, lat.hidden, lat.dim, lat.kind, lat.components)
         self.decoder = make_decoder(2 * d + lat.dim, cfg.decoder, cfg.sample.future_frames, cfg.sample.dt_s)
+        self.autocast_dtype: torch.dtype | None = None  # set_train_precision
+
+    def _lowered(self) -> contextlib.AbstractContextManager:
+        """bfloat16 autocast of the products inside, in training with set_train_precision("bfloat16"); else none."""
+        if self.autocast_dtype is None or not self.training:
+            return contextlib.nullcontext()
+        return torch.autocast(next(self.encoder.parameters()).device.type, dtype=self.autocast_dtype)
 
     def check_batch(self, batch: TrajectoryBatch) -> None:
         """Refuse a batch whose history/future lengths differ from the config (a clear message, not a crash)."""
@@ -67,14 +83,17 @@ class TrajectoryCVAE(nn.Module):
             )
 
     def condition(self, batch: TrajectoryBatch) -> torch.Tensor:  # -> (B, 2d)
-        context, actions = self.encoder(batch)
-        return torch.cat([context, actions], -1)
+        with self._lowered():
+            context, actions = self.encoder(batch)
+        return torch.cat([context, actions], -1).to(next(self.encoder.parameters()).dtype)
 
     def prior(self, cond: torch.Tensor) -> LatentDist:
         return self.prior_head(cond)
 
     def posterior(self, cond: torch.Tensor, batch: TrajectoryBatch) -> LatentDist:
-        return self.posterior_head(torch.cat([cond, self.encoder.encode_future(batch)], -1))
+        with self._lowered():
+            future = self.encoder.encode_future(batch)
+        return self.posterior_head(torch.cat([cond, future.to(cond.dtype)], -1))
 
     def sample_train(self, dist: LatentDist, generator: torch.Generator) -> torch.Tensor:
         """K latents per component with the training sampling rule -> (B, C, K, D)."""
@@ -92,7 +111,8 @@ class TrajectoryCVAE(nn.Module):
         rows = torch.cat([cond[:, None].expand(B, S, cond.shape[-1]), z], -1).reshape(B * S, -1).to(dtype)
         speed = batch.speed[:, None].expand(B, S).reshape(-1).to(dtype)
         length = batch.size[:, 0][:, None].expand(B, S).reshape(-1).to(dtype)
-        out = self.decoder(rows, speed, length)
+        with self._lowered():
+            out = self.decoder(rows, speed, length)  # its trunk's products lowered, the unroll in `dtype`
         T = out.xy.shape[1]
         return out.xy.view(B, S, T, 2).to(cond.dtype), out.yaw.view(B, S, T).to(cond.dtype)
 

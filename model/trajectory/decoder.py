@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from model.kinematics import MAX_ACCEL_MPS2, MAX_STEER_RAD, rollout, rollout_parallel
@@ -25,6 +26,34 @@ from model.trajectory.config import DecoderConfig
 class Decoded:
     xy: torch.Tensor  # (R, T, 2) m
     yaw: torch.Tensor  # (R, T) rad
+
+
+def gru_step(gru: nn.GRU, x: torch.Tensor, hidden: torch.Tensor | None) -> torch.Tensor:
+    """One time step of the stacked `gru` on x (R, g) from `hidden` (layers, R, g), None meaning zeros -> the new
+    hidden state (layers, R, g); the top layer's output is its last row.
+
+    nn.GRU's maths on its own parameters, in ATen's order (gates r, z, n; h' = (h - n) z + n), as plain products
+    that autocast can lower (nn.GRU's fused CPU kernel stays float32 under autocast). A zero state skips its
+    product: W_hh 0 + b_hh is b_hh exactly, so the first loop costs the input products only.
+    """
+    out = []
+    for layer in range(gru.num_layers):
+        w_ih, w_hh = getattr(gru, f"weight_ih_l{layer}"), getattr(gru, f"weight_hh_l{layer}")
+        b_ih, b_hh = getattr(gru, f"bias_ih_l{layer}"), getattr(gru, f"bias_hh_l{layer}")
+        i_r, i_z, i_n = F.linear(x, w_ih, b_ih).chunk(3, -1)
+        if hidden is None:
+            h_r, h_z, h_n = b_hh.to(i_r.dtype).chunk(3, -1)
+            r, z = torch.sigmoid(h_r + i_r), torch.sigmoid(h_z + i_z)
+            n = torch.tanh(i_n + h_n * r)
+            x = n - n * z  # (0 - n) z + n
+        else:
+            h = hidden[layer]
+            h_r, h_z, h_n = F.linear(h, w_hh, b_hh).chunk(3, -1)
+            r, z = torch.sigmoid(h_r + i_r), torch.sigmoid(h_z + i_z)
+            n = torch.tanh(i_n + h_n * r)
+            x = (h.to(n.dtype) - n) * z + n
+        out.append(x)
+    return torch.stack(out)
 
 
 class _Trunk(nn.Module):
@@ -44,6 +73,7 @@ class _Trunk(nn.Module):
         self.out = nn.Linear(g, future_frames * 2)
         self.loops = cfg.gru_loops
         self.future_frames = future_frames
+        self.fast = False  # True: the GRU as plain products (gru_step: same maths, same parameters)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (R, in) -> (R, T, 2)
         R = x.shape[0]
@@ -52,8 +82,12 @@ class _Trunk(nn.Module):
         x = self.input(pad_rows(x, max(MIN_ROWS, -(-R // 8) * 8)))
         hidden = None
         for _ in range(self.loops):
-            out, hidden = self.gru(x[:, None], hidden)
-            x = self.loop_lin(out[:, 0])
+            if self.fast:
+                hidden = gru_step(self.gru, x, hidden)
+                x = self.loop_lin(hidden[-1])
+            else:
+                out, hidden = self.gru(x[:, None], hidden)
+                x = self.loop_lin(out[:, 0])
         return torch.tanh(self.out(x))[:R].view(-1, self.future_frames, 2)
 
 
@@ -67,7 +101,7 @@ class ActionDecoder(nn.Module):
 
     def forward(self, x: torch.Tensor, speed_mps: torch.Tensor, length_m: torch.Tensor) -> Decoded:
         """x (R, in), speed_mps (R,), length_m (R,) -> trajectories unrolled by the bicycle model."""
-        actions = self.trunk(x) * self.scale  # (R, T, 2)
+        actions = self.trunk(x).to(x.dtype) * self.scale  # (R, T, 2); .to: a lowered trunk's output back to x's
         unroll = rollout_parallel if self.fast else rollout
         xy, yaw, _ = unroll(actions, speed_mps, length_m, self.dt_s)
         return Decoded(xy, yaw)
@@ -81,7 +115,7 @@ class VelocityDecoder(nn.Module):
         self.dt_s = dt_s
 
     def forward(self, x: torch.Tensor, speed_mps: torch.Tensor, length_m: torch.Tensor) -> Decoded:
-        vel = self.trunk(x) * self.max_speed_mps  # (R, T, 2) m/s in the t0 frame
+        vel = self.trunk(x).to(x.dtype) * self.max_speed_mps  # (R, T, 2) m/s in the t0 frame
         xy = torch.cumsum(vel * self.dt_s, dim=1)
         yaw = torch.atan2(vel[..., 1], vel[..., 0])
         return Decoded(xy, yaw)

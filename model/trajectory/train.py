@@ -37,7 +37,7 @@ from model.trajectory import ddp
 from model.trajectory.bundle import init_model, load_model, save_bundle
 from model.trajectory.compiled import compile_fast_path, uncompile
 from model.trajectory.config import ModelConfig
-from model.trajectory.cvae import TrajectoryCVAE, set_fast_path
+from model.trajectory.cvae import TrajectoryCVAE, set_fast_path, set_train_precision
 from model.trajectory.losses import compute_loss
 
 TRAIN_STATE = "train_state"
@@ -65,6 +65,7 @@ class TrainOptions:
     init_from: str | None = None
     # compile the fast path's dense parts (model.trajectory.compiled; same maths, needs a C++ compiler)
     compile: bool = False
+    precision: str | None = None  # None: the config's train.precision ("float32" | "bfloat16")
     data_manifest: dict[str, Any] = field(default_factory=dict)
 
 
@@ -98,6 +99,8 @@ def effective_config(cfg: ModelConfig, opts: TrainOptions) -> ModelConfig:
         changes["batch_size"] = opts.batch_size
     if opts.max_samples is not None:
         changes["max_samples"] = opts.max_samples
+    if opts.precision is not None:
+        changes["precision"] = opts.precision
 
     return cfg.replace(train=dataclasses.replace(t, **changes)) if changes else cfg
 
@@ -390,6 +393,7 @@ def train(
     indices = training_indices(len(train_ds), cfg.train.max_samples, opts.seed)
     gen = torch.Generator(device=device).manual_seed(opts.seed * 1000 + dist.rank)
     set_fast_path(core, True)  # same maths as the plain modules (tests/unit/trajectory/test_fast_path.py)
+    set_train_precision(core, cfg.train.precision)  # tests/unit/trajectory/test_train_precision.py
     if opts.compile:
         compile_fast_path(core)  # tests/unit/trajectory/test_compiled.py
     curves = _Curves(out, is_main)
@@ -432,7 +436,7 @@ def train(
         if opts.time_budget_s is not None and time.perf_counter() - wall0 > opts.time_budget_s:
             break
     curves.close()
-    set_fast_path(uncompile(core), False)
+    set_train_precision(set_fast_path(uncompile(core), False), "float32")
     bundle_dir = out / "bundle"
     if is_main:
         if not last_dir.exists():  # resumed after the last epoch: nothing new was trained

@@ -14,6 +14,7 @@ from model.trajectory.blocks import TempCNN
 from model.trajectory.bundle import init_model
 from model.trajectory.config import get_variant
 from model.trajectory.cvae import set_fast_path
+from model.trajectory.decoder import gru_step
 from model.trajectory.encoder import StarGAT
 from model.trajectory.losses import compute_loss
 from model.trajectory.synthetic import synthetic_batch
@@ -73,6 +74,33 @@ def test_parallel_rollout_equals_the_step_loop():
     ga = torch.autograd.grad(sum(t.square().sum() for t in ref), actions)[0]
     gb = torch.autograd.grad(sum(t.square().sum() for t in par), actions)[0]
     torch.testing.assert_close(gb, ga, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_gru_step_equals_nn_gru_in_outputs_and_gradients(layers):
+    """The decoder's looped GRU as plain products (the zero first state's product skipped) against nn.GRU."""
+    torch.manual_seed(3)
+    for dtype in (torch.float32, torch.float64):
+        gru = torch.nn.GRU(24, 24, num_layers=layers, batch_first=True).to(dtype)
+        x0 = torch.randn(70, 24, dtype=dtype, requires_grad=True)
+        outs = []
+        for fast in (False, True):
+            x, hidden = x0, None
+            for _ in range(3):  # looped on its own output, the hidden state carried
+                if fast:
+                    hidden = gru_step(gru, x, hidden)
+                    x = hidden[-1]
+                else:
+                    out, hidden = gru(x[:, None], hidden)
+                    x = out[:, 0]
+            outs.append((x.detach(), *torch.autograd.grad(x.square().sum(), [x0, *gru.parameters()])))
+        ref, fast = outs
+        # ATen's GRU cell, operation for operation: float32 differs only where the BLAS blocks a product otherwise
+        tol = dict(rtol=1e-6, atol=1e-6) if dtype == torch.float32 else dict(rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(fast[0], ref[0], **tol)
+        if dtype == torch.float64:
+            for a, b in zip(ref[1:], fast[1:], strict=True):
+                torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("variant", ["cvae_k6_compact", "cuae_clusters_compact", "gmm_cuae_compact", "tiny"])
