@@ -77,14 +77,14 @@ class Setup:
     """One model + optimizer + batches, stepped and timed."""
 
     def __init__(self, name: str, fast: bool, batch_size: int, args: argparse.Namespace,
-                 compiled: bool = False) -> None:
+                 compiled: bool = False, precision: str = "float32") -> None:
         from model.trajectory.bundle import init_model
         from model.trajectory.compiled import compile_fast_path
         from model.trajectory.config import get_variant
-        from model.trajectory.cvae import set_fast_path
+        from model.trajectory.cvae import set_fast_path, set_train_precision
 
         cfg = get_variant(name)
-        self.model = set_fast_path(init_model(cfg, 0), fast).train()
+        self.model = set_train_precision(set_fast_path(init_model(cfg, 0), fast), precision).train()
         if compiled:
             compile_fast_path(self.model)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.train.lr, fused=fast)
@@ -193,6 +193,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", nargs="*")
     p.add_argument("--no-compile", dest="compile", action="store_false",
                    help="leave out the compiled setup (e.g. no C++ compiler)")
+    p.add_argument("--no-bfloat16", dest="bfloat16", action="store_false",
+                   help="leave out the bfloat16 setup (the eager fast path with train.precision bfloat16)")
+    p.add_argument("--name", default=None,
+                   help="results file name (default train_speed, --quick train_speed_quick), e.g. for a subset of "
+                        "--variants beside the committed full run")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     paper = [r[0] for r in PAPER_TABLE1]
@@ -208,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
         # every variant's models stay alive side by side, each with its own compiled variants
         torch._dynamo.config.recompile_limit = torch._dynamo.config.accumulated_recompile_limit = 1024
     setups = {n: (Setup(n, False, REFERENCE_BATCH, args), Setup(n, True, fast_batch(n, args), args),
-                  *([Setup(n, True, fast_batch(n, args), args, compiled=True)] if args.compile else []))
+                  *([Setup(n, True, fast_batch(n, args), args, compiled=True)] if args.compile else []),
+                  *([Setup(n, True, fast_batch(n, args), args, precision="bfloat16")] if args.bfloat16 else []))
               for n in names}
     load0 = os.getloadavg()[0]
     for i in range(args.steps + 1):
@@ -217,15 +223,20 @@ def main(argv: list[str] | None = None) -> int:
                 s.step(i, record=i > 0)
     result: dict[str, Any] = {
         "source": next(iter(setups.values()))[0].source, "steps": args.steps, "quick": args.quick, "threads": 1,
-        "reference_batch": REFERENCE_BATCH, "compiled": args.compile, "load_average": [load0, os.getloadavg()[0]],
+        "reference_batch": REFERENCE_BATCH, "compiled": args.compile, "bfloat16": args.bfloat16, "load_average": [load0, os.getloadavg()[0]],
         "environment": environment(), "timing": "median per step; speedup from CPU time (see the docstring)",
         "variants": {},
     }
-    for name, (ref, fast, *compiled) in setups.items():
+    for name, (ref, fast, *extra) in setups.items():
+        compiled = extra[:1] if args.compile else []
+        lowered = extra[-1].figures() if args.bfloat16 else None
         r, f = ref.figures(), fast.figures()
         best = compiled[0].figures() if compiled else f
         result["variants"][name] = {
             "reference": r, "fast": f, **({"compiled": best} if compiled else {}),
+            # not the same maths (bfloat16 products): beside the speedups, never in them
+            **({"bfloat16": lowered, "bfloat16_samples_per_s": lowered["samples_per_s_cpu"],
+                "bfloat16_vs_fast": lowered["samples_per_s_cpu"] / f["samples_per_s_cpu"]} if lowered else {}),
             "train_samples_per_s": best["samples_per_s_cpu"],
             "speedup_vs_reference": best["samples_per_s_cpu"] / r["samples_per_s_cpu"],
             "speedup_vs_reference_wall": best["samples_per_s_wall"] / r["samples_per_s_wall"],
@@ -235,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in [n for n in names if n.endswith("_k6_compact")]:
         result["variants"][name]["two_cores"] = two_core_figures(name, args)
     result["load_average"].append(os.getloadavg()[0])
-    write_result("train_speed_quick" if args.quick else "train_speed", result)
+    write_result(args.name or ("train_speed_quick" if args.quick else "train_speed"), result)
     return 0
 
 
