@@ -136,8 +136,10 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def schedule_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    """--schedule / --lr / --lr-min, where given: the TrainConfig fields they replace."""
+    """--schedule / --lr / --lr-min / --precision, where given: the TrainConfig fields they replace."""
     out: dict[str, Any] = {}
+    if getattr(args, "precision", "float32") != "float32":
+        out["precision"] = args.precision
     if args.schedule:
         out["schedule"] = args.schedule
     if args.lr:
@@ -179,7 +181,8 @@ def selected_jobs(args: argparse.Namespace) -> tuple[tuple[str, int], ...]:
 
 
 def schedule_record(args: argparse.Namespace) -> dict[str, Any]:
-    """What --schedule / --lr / --lr-min / --warm-start changed, for RUNS/schedule.json (read by the report)."""
+    """What --schedule / --lr / --lr-min / --precision / --warm-start changed, for RUNS/schedule.json (read by the
+    report)."""
     rec: dict[str, Any] = dict(schedule_overrides(args))
     if args.warm_start:
         rec["warm_start"] = str(args.warm_start)
@@ -244,6 +247,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--compile", action="store_true",
                    help="train with the compiled fast path (model.trajectory.compiled; same maths, needs g++)")
+    p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
+                   help="the training products (TrainConfig.precision; bfloat16: autocast of the encoder and "
+                        "decoder trunk; selection and evaluation stay float32)")
     p.add_argument("--quick", action="store_true", help="a smoke budget (two short jobs, own runs dir)")
     return p.parse_args(argv)
 

@@ -367,6 +367,8 @@ def stage_eval(args: argparse.Namespace) -> int:
                                                           for k in ("minADE", "minFDE", "miss")},
             "minADE_diff_vs_row": d["diff"], "ci95": d["ci95"]}
     results["vs_warm_start"] = gain_over_warm_start(runs, per_sample, draws_for)
+    if args.compare:  # e.g. the same jobs trained another way, side by side, scored on the same samples
+        results["vs_compare"] = paired_with_runs(Path(args.compare), per_sample, draws_for)
     best = min(results["rows"].values(), key=lambda r: r["metrics"]["minADE"]) if results["rows"] else None
     if best is not None:
         results["best_row"] = {"label": best["label"], "minADE": best["metrics"]["minADE"],
@@ -380,9 +382,12 @@ def gain_over_warm_start(runs: Path, per_sample: dict[str, dict[str, np.ndarray]
     """Per seed-0 row, this table minus the table its jobs were warm-started from (RUNS/schedule.json), paired on
     the same held-out samples: what the extra training bought. Empty without a warm start or its scored rows."""
     rec = stored_schedule(runs)
-    if not rec.get("warm_start"):
-        return {}
-    src = Path(rec["warm_start"])
+    return paired_with_runs(Path(rec["warm_start"]), per_sample, draws_for) if rec.get("warm_start") else {}
+
+
+def paired_with_runs(src: Path, per_sample: dict[str, dict[str, np.ndarray]], draws_for) -> dict[str, Any]:
+    """Per seed-0 row scored here and under the runs directory `src` (its RUNS/<row>_s0_eval.npz): this table minus
+    that one on the same held-out samples, minADE and minFDE with paired-bootstrap 95 % intervals."""
     out: dict[str, Any] = {}
     for key, cols in per_sample.items():
         npz = src / f"{key}_eval.npz"
@@ -420,6 +425,8 @@ def schedule_text(runs: Path) -> str:
     else:
         text = (f"AdamW at batch 128, lr {rec.get('lr', 2e-4):g} down to {rec.get('lr_min', 0.0):g} by a cosine over "
                 "the round budget (one step per round; no stop rule)")
+    if rec.get("precision"):
+        text += f", the encoder's and decoder trunk's products in {rec['precision']} (autocast)"
     if rec.get("warm_start"):
         text += (f", each job a warm restart (fresh optimizer) from the best round of the same job under "
                  f"{Path(rec['warm_start']).name} (its rounds are not counted here)")
@@ -495,23 +502,31 @@ def markdown(results: dict[str, Any]) -> str:
             m, ci = v["metrics"], v["ci95"]
             lines.append(f"| {key} | {_f(m['minADE'])} | {_f(m['minFDE'])} | {v['minADE_diff_vs_row']:+.3f} "
                          f"[{ci[0]:+.3f}, {ci[1]:+.3f}] |")
-    if results.get("vs_warm_start"):
-        labels = {v: label for v, label, _ in PAPER_TABLE1}
-        lines += ["", "## What this stage bought over the jobs it was warm-started from (same held-out samples, "
-                  "after - before, paired 95 % CI)", "",
-                  "| Model | minADE before -> after | diff [95 % CI] | minFDE before -> after | diff [95 % CI] |",
-                  "|---|---|---|---|---|"]
-        for row, g in results["vs_warm_start"].items():
-            a, f = g["minADE"], g["minFDE"]
-            lines.append(f"| {labels.get(row, row)} | {_f(a['before'])} -> {_f(a['after'])} | {a['diff']:+.3f} "
-                         f"[{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {_f(f['before'])} -> {_f(f['after'])} | "
-                         f"{f['diff']:+.3f} [{f['ci95'][0]:+.3f}, {f['ci95'][1]:+.3f}] |")
+    titles = {"vs_warm_start": "What this stage bought over the jobs it was warm-started from",
+              "vs_compare": "These jobs against the same jobs under --compare"}
+    for key, title in titles.items():
+        if results.get(key):
+            lines += paired_lines(results[key], title)
     rs = results["budget"]["round_samples"]
     lines += ["", f"rounds = rounds of {rs:,} training samples (the training split has about 230,000); MR = "
               "INTERPRET miss rate; NLLs are 2-D Gaussian NLLs of the ground truth at 3 s; top-mode ECE = expected "
               "calibration error of the most likely mode's weight against its hit rate (the min-ADE mode), n/a for "
               "uniform weights."]
     return "\n".join(lines) + "\n"
+
+
+def paired_lines(pairs: dict[str, Any], title: str) -> list[str]:
+    """A markdown table of paired_with_runs' rows (this run = after, the other = before)."""
+    labels = {v: label for v, label, _ in PAPER_TABLE1}
+    lines = ["", f"## {title} (same held-out samples, after - before, paired 95 % CI)", "",
+             "| Model | minADE before -> after | diff [95 % CI] | minFDE before -> after | diff [95 % CI] |",
+             "|---|---|---|---|---|"]
+    for row, g in pairs.items():
+        a, f = g["minADE"], g["minFDE"]
+        lines.append(f"| {labels.get(row, row)} | {_f(a['before'])} -> {_f(a['after'])} | {a['diff']:+.3f} "
+                     f"[{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {_f(f['before'])} -> {_f(f['after'])} | "
+                     f"{f['diff']:+.3f} [{f['ci95'][0]:+.3f}, {f['ci95'][1]:+.3f}] |")
+    return lines
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -530,6 +545,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="rows scored on a seeded subset of --subset-samples held-out samples (cost: 390 decodes)")
     p.add_argument("--subset-samples", type=int, default=5000)
     p.add_argument("--partial", action="store_true", help="also score jobs still training (their best so far)")
+    p.add_argument("--compare", metavar="RUNS2", default="",
+                   help="pair every seed-0 row with the same row scored under RUNS2 (its <job>_eval.npz, e.g. from "
+                        "its own report run) on the same held-out samples: vs_compare in the JSON")
     p.add_argument("--name", default="table1", help="results/NAME.json, NAME.md, NAME_curves/, NAME_reliability/")
     p.add_argument("--eval-samples", type=int, default=0, help="score a seeded subset of this many (0: all)")
     p.add_argument("--calibration-samples", type=int, default=0,

@@ -223,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
                 s.step(i, record=i > 0)
     result: dict[str, Any] = {
         "source": next(iter(setups.values()))[0].source, "steps": args.steps, "quick": args.quick, "threads": 1,
-        "reference_batch": REFERENCE_BATCH, "compiled": args.compile, "bfloat16": args.bfloat16, "load_average": [load0, os.getloadavg()[0]],
+        "reference_batch": REFERENCE_BATCH, "compiled": args.compile, "bfloat16": args.bfloat16,
+        "load_average": [load0, os.getloadavg()[0]],
         "environment": environment(), "timing": "median per step; speedup from CPU time (see the docstring)",
         "variants": {},
     }

@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     opts = TrainOptions(
         epochs=epochs, max_samples=max_samples, batch_size=args.batch_size, device=args.device, seed=args.seed,
         resume=args.resume, val_samples=args.val_samples, progress=not args.no_progress, init_from=args.init_from,
-        compile=args.compile, precision=args.precision, data_manifest={"cache": str(cache), "cache_manifest_sha": _manifest_sha(cache)},
+        compile=args.compile, precision=args.precision,
+        data_manifest={"cache": str(cache), "cache_manifest_sha": _manifest_sha(cache)},
     )
     try:
         result = train(cfg, train_ds, val_ds, out, opts)

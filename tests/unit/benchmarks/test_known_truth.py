@@ -42,6 +42,17 @@ def test_a_sample_view_widens_the_rows_scene_and_is_part_of_the_budget():
     assert "sample_view" not in budget_of(plain, ["cuae_k65"])
 
 
+def test_the_training_precision_reaches_every_row_and_the_budget():
+    from benchmarks.known_truth import budget_of
+
+    lowered = parse_args(["--backbone", "compact", "--precision", "bfloat16"])
+    assert row_config("cuae_k65", lowered)[0].train.precision == "bfloat16"
+    assert budget_of(lowered, ["cuae_k65"])["train_precision"] == "bfloat16"  # a stored run of another is not resumed
+    plain = parse_args(["--backbone", "compact"])
+    assert row_config("cuae_k65", plain)[0].train.precision == "float32"
+    assert "train_precision" not in budget_of(plain, ["cuae_k65"])  # earlier runs' budgets stay as they are
+
+
 def _stored(budget_min: float) -> dict:
     from benchmarks.known_truth import budget_of
 

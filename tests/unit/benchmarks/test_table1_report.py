@@ -86,3 +86,31 @@ def test_the_gain_over_a_warm_start_is_paired_on_the_same_samples(tmp_path):
     assert gain["cuae_clusters"]["minFDE"]["ci95"] == pytest.approx([-0.1, -0.1])
     assert "cosine" in schedule_text(after) and "warm restart" in schedule_text(after)
     assert "halved" in schedule_text(before)
+
+
+def test_compared_runs_are_paired_and_tabled_and_the_precision_is_stated(tmp_path):
+    import argparse
+
+    import numpy as np
+
+    from benchmarks.table1_compact import schedule_overrides, schedule_record
+    from benchmarks.table1_report import bootstrap_indices, paired_lines, paired_with_runs, schedule_text
+
+    other, this = tmp_path / "float32", tmp_path / "bfloat16"
+    other.mkdir()
+    this.mkdir()
+    idx = np.arange(30)
+    np.savez(other / "cuae_clusters_s0_eval.npz", indices=idx, minADE=np.full(30, 0.35), minFDE=np.full(30, 1.0))
+    np.savez(other / "cuae_clusters_s1_eval.npz", indices=idx, minADE=np.full(30, 9.0), minFDE=np.full(30, 9.0))
+    cols = {"indices": idx, "minADE": np.full(30, 0.33), "minFDE": np.full(30, 0.95)}
+    pairs = paired_with_runs(other, {"cuae_clusters_s0": cols, "cuae_clusters_s1": cols},
+                             lambda n: bootstrap_indices(n, 20))
+    assert list(pairs) == ["cuae_clusters"]  # seed-0 rows only, as the table
+    assert pairs["cuae_clusters"]["minADE"]["diff"] == pytest.approx(-0.02)
+    assert pairs["cuae_clusters"]["minFDE"]["before"] == pytest.approx(1.0)
+    table = "\n".join(paired_lines(pairs, "Against float32"))
+    assert "Against float32" in table and "0.350 -> 0.330" in table and "-0.050" in table
+    args = argparse.Namespace(schedule="", lr=0.0, lr_min=None, precision="bfloat16", warm_start="")
+    assert schedule_overrides(args) == {"precision": "bfloat16"}  # reaches TrainConfig.precision of every job
+    (this / "schedule.json").write_text(json.dumps(schedule_record(args)))
+    assert "bfloat16 (autocast)" in schedule_text(this) and "autocast" not in schedule_text(other)

@@ -19,6 +19,17 @@ def test_a_setup_holds_the_warm_up_and_timed_batches(tmp_path):
     assert figures["batch_size"] == 8 and figures["samples_per_s_cpu"] > 0 and len(setup.cpu) == 2
 
 
+def test_the_bfloat16_setup_trains_the_fast_path_lowered(tmp_path):
+    import torch
+
+    setup = Setup("tiny", True, 8, _args(tmp_path), precision="bfloat16")
+    assert setup.model.autocast_dtype == torch.bfloat16 and setup.fast
+    for i in range(2):
+        setup.step(i, record=i > 0)
+    assert setup.figures()["samples_per_s_cpu"] > 0
+    assert all(p.dtype == torch.float32 for p in setup.model.parameters())
+
+
 def test_two_core_figures_run_both_forms(tmp_path):
     out = two_core_figures("tiny", _args(tmp_path))
     assert out["global_batch"] == 8 and out["ddp2_per_rank_batch"] == 4 and not out["compiled"]
