@@ -41,17 +41,11 @@ def gru_step(gru: nn.GRU, x: torch.Tensor, hidden: torch.Tensor | None) -> torch
         w_ih, w_hh = getattr(gru, f"weight_ih_l{layer}"), getattr(gru, f"weight_hh_l{layer}")
         b_ih, b_hh = getattr(gru, f"bias_ih_l{layer}"), getattr(gru, f"bias_hh_l{layer}")
         i_r, i_z, i_n = F.linear(x, w_ih, b_ih).chunk(3, -1)
-        if hidden is None:
-            h_r, h_z, h_n = b_hh.to(i_r.dtype).chunk(3, -1)
-            r, z = torch.sigmoid(h_r + i_r), torch.sigmoid(h_z + i_z)
-            n = torch.tanh(i_n + h_n * r)
-            x = n - n * z  # (0 - n) z + n
-        else:
-            h = hidden[layer]
-            h_r, h_z, h_n = F.linear(h, w_hh, b_hh).chunk(3, -1)
-            r, z = torch.sigmoid(h_r + i_r), torch.sigmoid(h_z + i_z)
-            n = torch.tanh(i_n + h_n * r)
-            x = (h.to(n.dtype) - n) * z + n
+        h = None if hidden is None else hidden[layer]
+        h_r, h_z, h_n = (b_hh.to(i_r.dtype) if h is None else F.linear(h, w_hh, b_hh)).chunk(3, -1)
+        r, z = torch.sigmoid(h_r + i_r), torch.sigmoid(h_z + i_z)
+        n = torch.tanh(i_n + h_n * r)
+        x = n - n * z if h is None else (h.to(n.dtype) - n) * z + n  # (0 - n) z + n is n - n z exactly
         out.append(x)
     return torch.stack(out)
 
