@@ -178,6 +178,17 @@ def two_core_figures(name: str, args: argparse.Namespace) -> dict[str, Any]:
             "compiled": args.compile}
 
 
+def variant_setups(name: str, args: argparse.Namespace) -> dict[str, Setup]:
+    """The setups of one variant, in stepping order: reference, fast, then compiled and bfloat16 where asked."""
+    batch = fast_batch(name, args)
+    setups = {"reference": Setup(name, False, REFERENCE_BATCH, args), "fast": Setup(name, True, batch, args)}
+    if args.compile:
+        setups["compiled"] = Setup(name, True, batch, args, compiled=True)
+    if args.bfloat16:
+        setups["bfloat16"] = Setup(name, True, batch, args, precision="bfloat16")
+    return setups
+
+
 def fast_batch(name: str, args: argparse.Namespace) -> int:
     from model.trajectory.config import get_variant
 
@@ -212,29 +223,26 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"{missing}; run with --no-compile")
         # every variant's models stay alive side by side, each with its own compiled variants
         torch._dynamo.config.recompile_limit = torch._dynamo.config.accumulated_recompile_limit = 1024
-    setups = {n: (Setup(n, False, REFERENCE_BATCH, args), Setup(n, True, fast_batch(n, args), args),
-                  *([Setup(n, True, fast_batch(n, args), args, compiled=True)] if args.compile else []),
-                  *([Setup(n, True, fast_batch(n, args), args, precision="bfloat16")] if args.bfloat16 else []))
-              for n in names}
+    setups = {n: variant_setups(n, args) for n in names}
     load0 = os.getloadavg()[0]
     for i in range(args.steps + 1):
-        for pair in setups.values():
-            for s in pair:
+        for variant in setups.values():
+            for s in variant.values():
                 s.step(i, record=i > 0)
     result: dict[str, Any] = {
-        "source": next(iter(setups.values()))[0].source, "steps": args.steps, "quick": args.quick, "threads": 1,
-        "reference_batch": REFERENCE_BATCH, "compiled": args.compile, "bfloat16": args.bfloat16,
+        "source": next(iter(setups.values()))["reference"].source, "steps": args.steps, "quick": args.quick,
+        "threads": 1, "reference_batch": REFERENCE_BATCH, "compiled": args.compile, "bfloat16": args.bfloat16,
         "load_average": [load0, os.getloadavg()[0]],
         "environment": environment(), "timing": "median per step; speedup from CPU time (see the docstring)",
         "variants": {},
     }
-    for name, (ref, fast, *extra) in setups.items():
-        compiled = extra[:1] if args.compile else []
-        lowered = extra[-1].figures() if args.bfloat16 else None
-        r, f = ref.figures(), fast.figures()
-        best = compiled[0].figures() if compiled else f
+    for name, variant in setups.items():
+        figs = {k: s.figures() for k, s in variant.items()}
+        r, f = figs["reference"], figs["fast"]
+        best = figs.get("compiled", f)
+        lowered = figs.get("bfloat16")
         result["variants"][name] = {
-            "reference": r, "fast": f, **({"compiled": best} if compiled else {}),
+            "reference": r, "fast": f, **({"compiled": best} if "compiled" in figs else {}),
             # not the same maths (bfloat16 products): beside the speedups, never in them
             **({"bfloat16": lowered, "bfloat16_samples_per_s": lowered["samples_per_s_cpu"],
                 "bfloat16_vs_fast": lowered["samples_per_s_cpu"] / f["samples_per_s_cpu"]} if lowered else {}),
@@ -242,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
             "speedup_vs_reference": best["samples_per_s_cpu"] / r["samples_per_s_cpu"],
             "speedup_vs_reference_wall": best["samples_per_s_wall"] / r["samples_per_s_wall"],
             "speedup_fast_vs_reference": f["samples_per_s_cpu"] / r["samples_per_s_cpu"],
-            "params": sum(q.numel() for q in fast.model.parameters()),
+            "params": sum(q.numel() for q in variant["fast"].model.parameters()),
         }
     for name in [n for n in names if n.endswith("_k6_compact")]:
         result["variants"][name]["two_cores"] = two_core_figures(name, args)

@@ -68,17 +68,31 @@ def test_the_budget_lists_the_jobs_that_have_run_directories(tmp_path):
     assert trained_jobs(tmp_path) == [("cuae_clusters", 0), ("cvae_clusters", 0), ("cuae_k6", 4)]
 
 
+def _scored_runs(tmp_path, names: tuple[str, str], n: int, stored: dict[str, tuple[float, float]]):
+    """Two runs directories; the first holds per-sample scores (constant minADE, minFDE) of the `stored` jobs."""
+    import numpy as np
+
+    dirs = [tmp_path / name for name in names]
+    for d in dirs:
+        d.mkdir()
+    for key, (ade, fde) in stored.items():
+        np.savez(dirs[0] / f"{key}_eval.npz", indices=np.arange(n), minADE=np.full(n, ade), minFDE=np.full(n, fde))
+    return dirs
+
+
+def _cols(indices, ade: float, fde: float) -> dict:
+    import numpy as np
+
+    return {"indices": indices, "minADE": np.full(len(indices), ade), "minFDE": np.full(len(indices), fde)}
+
+
 def test_the_gain_over_a_warm_start_is_paired_on_the_same_samples(tmp_path):
     import numpy as np
 
     from benchmarks.table1_report import bootstrap_indices, gain_over_warm_start, schedule_text
 
-    before, after = tmp_path / "stage1", tmp_path / "stage2"
-    before.mkdir()
-    after.mkdir()
-    idx = np.arange(50)
-    np.savez(before / "cuae_clusters_s0_eval.npz", indices=idx, minADE=np.full(50, 0.4), minFDE=np.full(50, 1.0))
-    cols = {"indices": idx[10:], "minADE": np.full(40, 0.3), "minFDE": np.full(40, 0.9)}
+    before, after = _scored_runs(tmp_path, ("stage1", "stage2"), 50, {"cuae_clusters_s0": (0.4, 1.0)})
+    cols = _cols(np.arange(50)[10:], 0.3, 0.9)
     assert gain_over_warm_start(after, {"cuae_clusters_s0": cols}, lambda n: bootstrap_indices(n, 20)) == {}
     (after / "schedule.json").write_text(json.dumps({"schedule": "cosine", "lr": 1e-4, "warm_start": str(before)}))
     gain = gain_over_warm_start(after, {"cuae_clusters_s0": cols}, lambda n: bootstrap_indices(n, 20))
@@ -96,13 +110,9 @@ def test_compared_runs_are_paired_and_tabled_and_the_precision_is_stated(tmp_pat
     from benchmarks.table1_compact import schedule_overrides, schedule_record
     from benchmarks.table1_report import bootstrap_indices, paired_lines, paired_with_runs, schedule_text
 
-    other, this = tmp_path / "float32", tmp_path / "bfloat16"
-    other.mkdir()
-    this.mkdir()
-    idx = np.arange(30)
-    np.savez(other / "cuae_clusters_s0_eval.npz", indices=idx, minADE=np.full(30, 0.35), minFDE=np.full(30, 1.0))
-    np.savez(other / "cuae_clusters_s1_eval.npz", indices=idx, minADE=np.full(30, 9.0), minFDE=np.full(30, 9.0))
-    cols = {"indices": idx, "minADE": np.full(30, 0.33), "minFDE": np.full(30, 0.95)}
+    other, this = _scored_runs(tmp_path, ("float32", "bfloat16"), 30,
+                               {"cuae_clusters_s0": (0.35, 1.0), "cuae_clusters_s1": (9.0, 9.0)})
+    cols = _cols(np.arange(30), 0.33, 0.95)
     pairs = paired_with_runs(other, {"cuae_clusters_s0": cols, "cuae_clusters_s1": cols},
                              lambda n: bootstrap_indices(n, 20))
     assert list(pairs) == ["cuae_clusters"]  # seed-0 rows only, as the table

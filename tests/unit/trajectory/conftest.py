@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -9,6 +10,19 @@ from model.data.batch import SampleConfig
 from model.trajectory.synthetic import synthetic_batch
 
 SMALL = SampleConfig(max_neighbours=8, max_segments=12)
+
+
+class SyntheticSplit:
+    """A dataset of `n` seeded synthetic SMALL samples (len, get_batch), what model.trajectory.train reads."""
+
+    def __init__(self, n: int, seed: int) -> None:
+        self.b = synthetic_batch(n, torch.Generator().manual_seed(seed), SMALL)
+
+    def __len__(self) -> int:
+        return self.b.batch_size
+
+    def get_batch(self, idx):
+        return self.b.index(torch.as_tensor(np.asarray(idx)))
 
 
 @pytest.fixture(autouse=True)

@@ -8,7 +8,6 @@ import torch
 
 from model.trajectory.bundle import load_bundle
 from model.trajectory.config import get_variant
-from model.trajectory.synthetic import synthetic_batch
 from model.trajectory.train import (
     TrainOptions,
     effective_config,
@@ -18,18 +17,7 @@ from model.trajectory.train import (
     warm_start,
 )
 
-from .conftest import SMALL
-
-
-class _DS:
-    def __init__(self, n: int, seed: int) -> None:
-        self.b = synthetic_batch(n, torch.Generator().manual_seed(seed), SMALL)
-
-    def __len__(self) -> int:
-        return self.b.batch_size
-
-    def get_batch(self, idx):
-        return self.b.index(torch.as_tensor(np.asarray(idx)))
+from .conftest import SyntheticSplit
 
 
 def _opts(**kw) -> TrainOptions:
@@ -51,7 +39,7 @@ def test_schedule_halves_the_rate_at_the_paper_epochs():
 
 def test_training_reduces_the_loss_and_writes_checkpoints_logs_and_bundle(tmp_path):
     cfg = get_variant("tiny")
-    res = train(cfg, _DS(64, 0), _DS(16, 1), tmp_path, _opts(epochs=3))
+    res = train(cfg, SyntheticSplit(64, 0), SyntheticSplit(16, 1), tmp_path, _opts(epochs=3))
     losses = [h["loss"] for h in res.history]
     assert losses[-1] < losses[0]
     assert (tmp_path / "checkpoints" / "last" / "train_state.json").is_file()
@@ -65,7 +53,7 @@ def test_training_reduces_the_loss_and_writes_checkpoints_logs_and_bundle(tmp_pa
 
 def test_resume_continues_exactly_where_it_stopped(tmp_path):
     cfg = get_variant("tiny")  # sigma points "all": no random draws in training, so resuming is exact
-    ds = _DS(48, 2)
+    ds = SyntheticSplit(48, 2)
     full = train(cfg, ds, None, tmp_path / "a", _opts(epochs=2))
     train(cfg, ds, None, tmp_path / "b", _opts(epochs=1))
     resumed = train(cfg, ds, None, tmp_path / "b", _opts(epochs=2, resume=True))
@@ -76,7 +64,7 @@ def test_resume_continues_exactly_where_it_stopped(tmp_path):
 
 
 def test_resume_refuses_another_config(tmp_path):
-    ds = _DS(16, 3)
+    ds = SyntheticSplit(16, 3)
     train(get_variant("tiny"), ds, None, tmp_path, _opts(epochs=1))
     with pytest.raises(ValueError, match="different config"):
         train(get_variant("tiny_cvae"), ds, None, tmp_path, _opts(epochs=1, resume=True))
@@ -85,7 +73,7 @@ def test_resume_refuses_another_config(tmp_path):
 def test_resume_may_change_the_patience_and_inference_settings_but_not_the_lr(tmp_path):
     import dataclasses
 
-    ds = _DS(16, 3)
+    ds = SyntheticSplit(16, 3)
     cfg = get_variant("tiny")
     train(cfg, ds, None, tmp_path, _opts(epochs=1))
     patient = cfg.replace(train=dataclasses.replace(cfg.train, plateau_patience=7),
@@ -107,7 +95,7 @@ def test_overrides_and_subsets_are_deterministic():
 
 @pytest.mark.parametrize("name", ["tiny_cvae", "tiny_gmm"])
 def test_other_losses_train(tmp_path, name):
-    res = train(get_variant(name), _DS(32, 4), None, tmp_path, _opts(epochs=1))
+    res = train(get_variant(name), SyntheticSplit(32, 4), None, tmp_path, _opts(epochs=1))
     assert math.isfinite(res.history[-1]["loss"])
 
 
@@ -127,7 +115,7 @@ def test_cosine_schedule_runs_from_lr_to_lr_min_over_the_epochs():
 def test_a_cosine_run_may_not_resume_with_another_length(tmp_path):
     cfg = get_variant("tiny")
     cfg = cfg.replace(train=dataclasses.replace(cfg.train, schedule="cosine", epochs=2))
-    ds = _DS(32, 5)
+    ds = SyntheticSplit(32, 5)
     train(cfg, ds, None, tmp_path, _opts())
     longer = cfg.replace(train=dataclasses.replace(cfg.train, epochs=3))
     with pytest.raises(ValueError, match="different config"):
@@ -136,7 +124,7 @@ def test_a_cosine_run_may_not_resume_with_another_length(tmp_path):
 
 def test_warm_start_takes_the_weights_and_refuses_another_architecture(tmp_path):
     cfg = get_variant("tiny")
-    ds = _DS(32, 6)
+    ds = SyntheticSplit(32, 6)
     first = train(cfg, ds, None, tmp_path / "a", _opts(epochs=1))
     warm = cfg.replace(train=dataclasses.replace(cfg.train, schedule="cosine", epochs=1, lr=1e-4))
     model = warm_start(warm, first.bundle)

@@ -5,7 +5,6 @@ precision changes and that the result still trains: the outputs the loss reads a
 forward, the gradients point the same way, eval mode is never lowered, and a run trains and exports float32 weights.
 """
 
-import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -18,7 +17,7 @@ from model.trajectory.losses import compute_loss
 from model.trajectory.synthetic import synthetic_batch
 from model.trajectory.train import TrainOptions, train
 
-from .conftest import SMALL
+from .conftest import SMALL, SyntheticSplit
 
 
 def _model(precision: str, variant: str = "tiny"):
@@ -73,20 +72,9 @@ def test_an_unknown_precision_is_refused_by_name():
         TrainConfig(precision="float16")
 
 
-class _DS:
-    def __init__(self, n: int, seed: int) -> None:
-        self.b = synthetic_batch(n, torch.Generator().manual_seed(seed), SMALL)
-
-    def __len__(self) -> int:
-        return self.b.batch_size
-
-    def get_batch(self, idx):
-        return self.b.index(torch.as_tensor(np.asarray(idx)))
-
-
 def test_a_bfloat16_run_trains_and_exports_float32_weights(tmp_path):
     opts = TrainOptions(progress=False, val_samples=16, device="cpu", epochs=3, precision="bfloat16")
-    res = train(get_variant("tiny"), _DS(64, 0), _DS(16, 1), tmp_path, opts)
+    res = train(get_variant("tiny"), SyntheticSplit(64, 0), SyntheticSplit(16, 1), tmp_path, opts)
     losses = [h["loss"] for h in res.history]
     assert losses[-1] < losses[0]
     weights = load_file(res.bundle / "weights.safetensors")
