@@ -15,8 +15,8 @@ iterations). `--workers` processes (one torch thread each) share the rows; each 
 `--budget-min` / (trained models) minutes of training wall time, in epochs of `--train-samples` samples drawn
 without repeats from the whole training split, Adam lr `--lr` constant, or with `--lr-schedule cosine` decayed to
 `--lr-min` over the epochs a short probe run says fit the row's slot (`cosine_epochs`); `--precision bfloat16`
-trains every row with its encoder's and decoder trunk's products under bfloat16 autocast (TrainConfig.precision:
-more epochs in the same slot on a CPU with AVX512-BF16; scoring stays float32). Each row, a
+trains every row with its encoder's and decoder trunk's products under bfloat16 autocast (TrainConfig.precision;
+scoring stays float32; at batch 32 with the wide view it measured no faster step, see README). Each row, a
 constant-velocity baseline (floor) and a perfect route classifier (the true alternatives with their true weights;
 ceiling) are scored on the same test samples by model.trajectory.known_truth: route recall, route-weight total
 variation, the true-distribution NLL at 3 s, minADE/minFDE against the observed future, overall and on the multimodal

@@ -49,8 +49,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "step that compiles; needs g++)")
     parser.add_argument("--precision", choices=("float32", "bfloat16"),
                         help="trajectory models: the training products (default: the config's, float32); bfloat16 "
-                             "autocasts the encoder and decoder trunk (about 1.5x on a CPU with AVX512-BF16, "
-                             "benchmarks.train_speed; weights, latent heads, unroll and loss stay float32)")
+                             "autocasts the encoder and decoder trunk (weights, latent heads, unroll and loss stay "
+                             "float32; on an AVX512-BF16 CPU the step ran 1.15-1.6x, a whole run 1.1-1.2x and gave "
+                             "a worse model in the one measured comparison: README)")
     add_image_flags(parser, "train")
 
 
