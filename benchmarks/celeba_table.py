@@ -30,6 +30,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import torch
 from safetensors.torch import load_file, save_file
@@ -37,7 +38,7 @@ from safetensors.torch import load_file, save_file
 from benchmarks.common import RESULTS_DIR, environment, write_result
 from model.image.bundle import load_image_bundle
 from model.image.classifier import AttributeClassifier, ClassifierConfig, faithfulness, train_classifier
-from model.image.configs import DataConfig, TrainConfig, get_config
+from model.image.configs import LR_SCHEDULES, DataConfig, TrainConfig, get_config
 from model.image.evaluate import reconstruct_all, sample_all
 from model.image.fid import InceptionFeatures, compute_features, fid_from_features
 from model.image.grid import save_grid
@@ -80,6 +81,10 @@ class Budget:
     # to 3600 s, session 8 to 7200 s); the two models train in parallel, one process and one thread each; the JSON
     # records the epochs
     train_seconds_cap: float = 7200.0
+    # the learning rate over the budget: "plateau" (the paper's halving on a 5-epoch plateau; it never fired within
+    # 24 epochs) or "cosine" (5e-3 to lr_min over the time budget; model.image.configs.TrainConfig.lr_schedule)
+    lr_schedule: str = "plateau"
+    lr_min: float = 5e-5
     train_max: int | None = None
     fid_images: int = 1300  # generated (and real-floor) images per FID: the whole validation split
     fid_reference_images: int = 1300  # real reference: the whole validation split
@@ -135,6 +140,7 @@ def model_config(budget: Budget, key: str, data_root: str) -> TrainConfig:
         cfg.data.root = data_root
         cfg.data.max_samples = budget.train_max
     cfg.epochs, cfg.seconds_budget, cfg.seed = budget.epochs, budget.train_seconds_cap, budget.seed
+    cfg.lr_schedule, cfg.lr_min = budget.lr_schedule, budget.lr_min
     cfg.step = replace(FAST, threads=budget.threads)
     cfg.eval_every_batches, cfg.valid_images = budget.eval_every_batches, budget.valid_images
     cfg.expost.samples_per_image = budget.expost_samples_per_image
@@ -158,7 +164,8 @@ def grid_attrs(names: list[str], base: torch.Tensor) -> tuple[torch.Tensor, list
 
 
 TRAIN_FIELDS = (  # budget fields the trained models depend on; the others only change the evaluation
-    "data", "width", "epochs", "train_seconds_cap", "train_max", "expost_samples_per_image", "expost_max_iter",
+    "data", "width", "epochs", "train_seconds_cap", "lr_schedule", "lr_min", "train_max", "expost_samples_per_image",
+    "expost_max_iter",
     "threads", "seed", "eval_every_batches", "valid_images", "speed_steps",
 )  # fmt: skip
 
@@ -224,8 +231,9 @@ def orderings(rows: dict, six: list[str]) -> dict:
 
 
 class Table:
-    def __init__(self, mode: str, data_root: str, work: Path) -> None:
-        self.mode, self.budget, self.data_root = mode, BUDGETS[mode], data_root
+    def __init__(self, mode: str, data_root: str, work: Path, **budget_overrides: Any) -> None:
+        self.mode, self.budget, self.data_root = mode, replace(BUDGETS[mode], **budget_overrides), data_root
+        self.overrides = budget_overrides  # passed on to the parallel training child (override_flags)
         self.work = work
         self.work.mkdir(parents=True, exist_ok=True)
         self.state_path = work / "state.json"
@@ -362,7 +370,7 @@ class Table:
             import subprocess
 
             cmd = [sys.executable, "-m", "benchmarks.celeba_table", "--data", self.data_root, "--work", str(self.work)]
-            child = subprocess.Popen([*cmd, "--train-checkpoint", "cuae"])
+            child = subprocess.Popen([*cmd, *override_flags(self.overrides), "--train-checkpoint", "cuae"])
         for key in ("cvae", "cuae"):
             if key == "cuae" and child is not None and child.wait() != 0:
                 raise RuntimeError(f"the cuae training process exited with {child.returncode}")
@@ -622,6 +630,12 @@ def refit_line(b: dict, models: dict) -> str:
             f"iterations, tolerance 1e-3) on {on}; iterations used: {fits}.")
 
 
+def lr_words(b: dict) -> str:
+    if b.get("lr_schedule", "plateau") == "cosine":
+        return f"cosine decay to {b['lr_min']:g} over the time budget"
+    return "halved on a 5-epoch plateau of the training loss"
+
+
 def markdown(result: dict) -> str:
     b, t, o = result["budget"], result["train"], result["orderings"]
     six = [a for a, _ in GRID_ATTRIBUTES]
@@ -631,8 +645,8 @@ def markdown(result: dict) -> str:
         "",
         f"Data: {result['protocol']['n_train']} training faces (shared subset, square centre crop, 64x64); "
         f"models at width {b['width']} of the UAE channels, D = 64, 4 latent samples per image, KL weight 0.00025, "
-        f"Adam 5e-3, batch 64, {b['threads']} CPU thread, at most {b['train_seconds_cap']:.0f} s of training per "
-        f"model (epochs reached: {t['epochs_reached']}). "
+        f"Adam 5e-3 ({lr_words(b)}), batch 64, {b['threads']} CPU thread, at most {b['train_seconds_cap']:.0f} s "
+        f"of training per model (epochs reached: {t['epochs_reached']}). "
         f"FID: FID-Inception ({result['protocol']['feature_net']}) on {result['fid_images']} generated images "
         f"against the {result['fid_reference_images']} real validation images; {result['fid_images']} real "
         f"training faces against the same reference score FID {result['real_floor_fid']:.1f} (the floor at this "
@@ -717,6 +731,25 @@ def work_dir(arg: str | None, name: str, quick: bool) -> Path:
     return Path(os.environ.get("CUAE_CACHE", "/work/cache")) / (name + ("_quick" if quick else ""))
 
 
+OVERRIDE_FLAGS = {"lr_schedule": "--lr-schedule", "train_seconds_cap": "--train-seconds"}
+
+
+def override_flags(overrides: dict[str, Any]) -> list[str]:
+    """The command-line flags that give a child process the same budget overrides."""
+    return [arg for key, value in overrides.items() for arg in (OVERRIDE_FLAGS[key], str(value))]
+
+
+def budget_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if args.lr_schedule is not None:
+        out["lr_schedule"] = args.lr_schedule
+    if args.train_seconds is not None:
+        if args.train_seconds <= 0:
+            raise SystemExit("error: --train-seconds must be > 0")
+        out["train_seconds_cap"] = args.train_seconds
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="digits set, tiny budget (about a minute)")
@@ -725,6 +758,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fresh", action="store_true", help="ignore finished rows and cached models")
     parser.add_argument("--stage", choices=("train", "all"), default="all", help="train: only train the two models")
     parser.add_argument("--train-checkpoint", choices=("cvae", "cuae"), help=argparse.SUPPRESS)  # parallel child
+    parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None,
+                        help="learning rate over the budget (default: the budget's, plateau)")
+    parser.add_argument("--train-seconds", type=float, default=None,
+                        help="training seconds per model (default: the budget's, 7200 full / 8 quick)")
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite benchmarks/results/celeba_table.md from its JSON (nothing is run)")
     args = parser.parse_args(argv)
@@ -743,7 +780,7 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(work)
     if missing_data(mode, args.data):
         return 2
-    table = Table(mode, args.data, work)
+    table = Table(mode, args.data, work, **budget_overrides(args))
     if args.train_checkpoint:
         table.train_checkpoint(args.train_checkpoint, *table.data())
         return 0

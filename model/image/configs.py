@@ -21,6 +21,7 @@ from model.image.step import FAST, StepConfig
 from model.image.xp import ExPostConfig
 
 DEFAULT_CELEBA_ROOT = "../shared/data/celeba"
+LR_SCHEDULES = ("plateau", "cosine")
 
 
 @dataclass
@@ -47,11 +48,22 @@ class TrainConfig:
     lr: float = 5e-3
     plateau_patience: int = 5
     plateau_factor: float = 0.5
+    # "plateau": the paper's ReduceLROnPlateau above; "cosine": lr decays from `lr` to `lr_min` over the budget's
+    # progress (elapsed / seconds_budget with a time budget, else batches / the epochs' batches), for CPU runs whose
+    # time budget ends long before a plateau would (benchmarks.celeba_table --lr-schedule)
+    lr_schedule: str = "plateau"
+    lr_min: float = 5e-5
     seed: int = 1265
     seconds_budget: float | None = None  # stop training after this many seconds (checked per batch)
     step: StepConfig = field(default_factory=StepConfig)  # speed-ups of the training step (model.image.step)
     eval_every_batches: int = 0  # > 0: validation loss (learning curve) and a resumable checkpoint this often
     valid_images: int = 512  # validation images for the learning curve (first N of the valid split)
+
+    def __post_init__(self) -> None:
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}; got {self.lr_schedule!r}")
+        if not 0.0 <= self.lr_min <= self.lr:
+            raise ValueError(f"lr_min must lie in [0, lr={self.lr}]; got {self.lr_min}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

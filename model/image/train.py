@@ -1,7 +1,8 @@
 """Training of the conditional image models, resumable, plus building a full bundle (model + XP/CXP mixtures).
 
 The loop follows the UAE setup: Adam (lr 5e-3, no weight decay), batch 64, ReduceLROnPlateau(0.5, patience 5) on the
-epoch's mean training loss, the last epoch kept. Every random choice (init, shuffling, latent draws) comes from
+epoch's mean training loss, the last epoch kept; or (cfg.lr_schedule "cosine") a cosine decay to cfg.lr_min over
+the budget's progress, set before every step. Every random choice (init, shuffling, latent draws) comes from
 one torch.Generator seeded by the config, so a run is reproducible. An optional `seconds_budget` stops training
 mid-epoch (CPU runs). With `out_dir`, the state (weights, Adam moments, scheduler, generator, history) is written
 after every epoch as out_dir/checkpoint.safetensors + checkpoint.json; `resume=True` continues from it.
@@ -10,6 +11,7 @@ after every epoch as out_dir/checkpoint.safetensors + checkpoint.json; `resume=T
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -124,6 +126,25 @@ def load_checkpoint(out_dir: Path, cfg: TrainConfig) -> TrainState:
     return state
 
 
+def budget_progress(cfg: TrainConfig, elapsed_s: float, batches_done: int, n_batches_epoch: int) -> float:
+    """The share of the training budget spent, in [0, 1]: the larger of elapsed / seconds_budget (when there is a
+    time budget) and batches / (epochs * batches per epoch), so the schedule ends where training ends."""
+    share = batches_done / max(cfg.epochs * n_batches_epoch, 1)
+    if cfg.seconds_budget is not None and cfg.seconds_budget > 0:
+        share = max(share, elapsed_s / cfg.seconds_budget)
+    return min(share, 1.0)
+
+
+def cosine_lr(cfg: TrainConfig, progress: float) -> float:
+    """cfg.lr at progress 0 falling to cfg.lr_min at 1 along half a cosine."""
+    return cfg.lr_min + 0.5 * (cfg.lr - cfg.lr_min) * (1.0 + math.cos(math.pi * progress))
+
+
+def set_lr(optimizer: torch.optim.Optimizer, lr: float) -> None:
+    for group in optimizer.param_groups:
+        group["lr"] = lr
+
+
 @torch.no_grad()
 def validation_loss(model: ConditionalImageVAE, images: torch.Tensor, attrs: torch.Tensor, seed: int) -> dict:
     """Mean loss parts on a fixed validation set (eval mode, fixed latent draws from `seed`), batches of 128."""
@@ -178,6 +199,10 @@ def train(
             state.perm, state.batch_in_epoch, state.sums = torch.randperm(N, generator=state.generator), 0, {}
         sums = {k: torch.zeros((), device=device) for k in ("loss", "rec", "reg")}
         for b in range(state.batch_in_epoch, n_batches_epoch):
+            if cfg.lr_schedule == "cosine":
+                progress = budget_progress(cfg, time.perf_counter() - start, state.epoch * n_batches_epoch + b,
+                                           n_batches_epoch)
+                set_lr(state.optimizer, cosine_lr(cfg, progress))
             idx = state.perm[b * cfg.batch_size : (b + 1) * cfg.batch_size].to(device)
             parts = train_step(
                 model, state.optimizer, batch_images(images, idx, cfg.step), attrs_all[idx], state.generator
@@ -201,7 +226,8 @@ def train(
                 save_checkpoint(out, state, cfg)  # mid-epoch: a resumed run finishes this epoch
             break
         means = {k: state.sums.get(k, 0.0) / max(done, 1) for k in ("loss", "rec", "reg")}
-        state.scheduler.step(means["loss"])
+        if cfg.lr_schedule == "plateau":
+            state.scheduler.step(means["loss"])
         state.epoch += 1
         state.seconds = time.perf_counter() - start
         entry = {
@@ -236,6 +262,7 @@ def _curve_point(state, cfg, model, val, start, n_batches_epoch, log) -> None:
         "seconds": round(time.perf_counter() - start, 1),
         "train_loss": state.sums["loss"] / state.batch_in_epoch,  # running mean over this epoch so far
         "train_rec": state.sums["rec"] / state.batch_in_epoch,
+        "lr": state.optimizer.param_groups[0]["lr"],
         **validation_loss(model, val[0], val[1], cfg.seed + 7),
     }
     state.curve.append(point)

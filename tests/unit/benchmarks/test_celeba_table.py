@@ -25,3 +25,16 @@ def test_xp_and_cxp_features_are_cached_per_refit_and_prior_rows_per_model():
     assert sample_tag("XP-CUAE", "xp", means) != sample_tag("XP-CUAE", "xp", longer)
     assert sample_tag("XP-CUAE", "xp", means) == sample_tag("XP-CUAE", "xp", dict(means))
     assert sample_tag("XP-CUAE", "xp", {"batches": 7}) == "samples_XP-CUAE_b7"  # nothing refitted yet
+
+
+def test_a_schedule_override_reaches_the_models_the_child_and_the_state(tmp_path):
+    from benchmarks.celeba_table import Table, model_config, override_flags
+
+    overrides = {"lr_schedule": "cosine", "train_seconds_cap": 90.0}
+    table = Table("quick", "unused", tmp_path, **overrides)
+    cfg = model_config(table.budget, "cuae", "unused")
+    assert (cfg.lr_schedule, cfg.seconds_budget, cfg.lr_min) == ("cosine", 90.0, table.budget.lr_min)
+    assert override_flags(overrides) == ["--lr-schedule", "cosine", "--train-seconds", "90.0"]
+    # a stored run of the other schedule is a training change: nothing of it is kept
+    stored = {"budget": asdict(BUDGETS["quick"]), "models": {"cuae": {"batches": 4}}, "rows": {}, "timings": {}}
+    assert reconcile_state(stored, asdict(table.budget))["models"] == {}
