@@ -739,14 +739,12 @@ def override_flags(overrides: dict[str, Any]) -> list[str]:
     return [arg for key, value in overrides.items() for arg in (OVERRIDE_FLAGS[key], str(value))]
 
 
-def budget_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    if args.lr_schedule is not None:
-        out["lr_schedule"] = args.lr_schedule
-    if args.train_seconds is not None:
-        if args.train_seconds <= 0:
-            raise SystemExit("error: --train-seconds must be > 0")
-        out["train_seconds_cap"] = args.train_seconds
+def budget_overrides(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any]:
+    """The budget fields set on the command line (OVERRIDE_FLAGS), by field name; a bad value exits 2."""
+    out = {field: getattr(args, flag[2:].replace("-", "_")) for field, flag in OVERRIDE_FLAGS.items()}
+    out = {field: value for field, value in out.items() if value is not None}
+    if out.get("train_seconds_cap", 1.0) <= 0:
+        parser.error("--train-seconds must be > 0")
     return out
 
 
@@ -780,7 +778,7 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(work)
     if missing_data(mode, args.data):
         return 2
-    table = Table(mode, args.data, work, **budget_overrides(args))
+    table = Table(mode, args.data, work, **budget_overrides(args, parser))
     if args.train_checkpoint:
         table.train_checkpoint(args.train_checkpoint, *table.data())
         return 0
