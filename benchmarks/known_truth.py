@@ -578,7 +578,8 @@ def claims(rows: dict[str, dict]) -> list[str]:
              ("cxp_cvae_clusters", "cvae_clusters", "CXP improves on prior sampling (CVAE+clusters)"),
              ("gmm_cuae", "cuae_clusters", "A GMM latent beats clusters of a Gaussian latent (CUAE)"),
              ("gmm_cuae", "gmm_cvae", "GMM-CUAE beats GMM-CVAE")]
-    return [line for a, b, what in pairs if (line := cmp(a, b, what)) is not None]
+    lines = [line for a, b, what in pairs if (line := cmp(a, b, what)) is not None]
+    return lines or ["None checked: this run has no pair of the claims' rows (" + ", ".join(sorted(rows)) + ")."]
 
 
 def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> str:

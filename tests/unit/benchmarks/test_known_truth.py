@@ -264,3 +264,10 @@ def test_validation_refuses_a_root_simulated_with_the_runs_own_seed(tmp_path, mo
     (same / "data" / "simulate.json").write_text(json.dumps({"seed": 12}))
     with pytest.raises(SystemExit, match="own --seed 12"):
         kt.main(["--quick", "--seed", "12", "--validate-on", str(same), "--root", str(tmp_path / "root")])
+
+
+def test_claims_without_a_pair_of_rows_say_so():
+    from benchmarks.known_truth import claims
+
+    (line,) = claims({"cuae_k65": {"route_recall": 0.9, "weight_tv": 0.03, "true_nll": 4.0, "label": "CUAE K=M=65"}})
+    assert line.startswith("None checked") and "cuae_k65" in line
