@@ -20,8 +20,11 @@ straight / left / right at the intersection and the roundabout, keep / change la
 on-ramp always merges). A car draws its route from them with the seeded generator. For test samples the scene is
 forked at t0 (the road with every car, and the generator that drives later arrivals, deep-copied) and the same car is
 rolled out F frames once per route still possible at t0, with its new plan; everything else is unchanged. highway-env's
-IDM/MOBIL dynamics are deterministic given the state, so one rollout per route is the whole conditional
-distribution, and the fork along the observed route reproduces the recorded future exactly.
+IDM/MOBIL dynamics are deterministic given the state, so the fork along the observed route reproduces the recorded
+future exactly, and one rollout per route is the whole conditional distribution given the full state. That state
+includes each car's hidden behaviour (IDM target speed and exponent, drawn at spawn; `redraw_hidden`), which no
+recording shows: given only what a predictor sees, the future along a route is spread further
+(`benchmarks.known_truth_noise` measures how far).
 """
 
 from __future__ import annotations
@@ -65,6 +68,9 @@ MERGE_CHANGE_EDGE = ("b", "c")  # a merge-highway car that draws "change" switch
 # yield rules can deadlock the intersection (at 4 simulated minutes the share of stopped car-frames per 30 s recording
 # grew 9 %, 51 %, 76 %, 91 % ... 100 %: a frozen junction), which made most of its samples stationary.
 STUCK_S = 20.0
+# A car's hidden behaviour (never in the recordings): its IDM target speed is its spawn speed times a factor drawn
+# from this range, its IDM exponent DELTA is drawn from highway-env's DELTA_RANGE (randomize_behavior)
+TARGET_SPEED_FACTOR = (0.9, 1.2)
 STOPPED_MPS = 0.5
 REACH_ACCEL_MPS2 = 3.0
 REACH_MARGIN_M = 5.0
@@ -199,7 +205,8 @@ def _spawn(road, spec: ScenarioSpec, rng: np.random.Generator, entry: tuple[str,
     vehicle = _vehicle_class()(road, pos, heading=lane.heading_at(2.0), speed=speed)
     vehicle.LENGTH = float(rng.uniform(4.2, 5.2))  # per-instance size (class default 5 x 2 m)
     vehicle.WIDTH = float(rng.uniform(1.75, 2.0))
-    vehicle.target_speed = speed * float(rng.uniform(0.9, 1.2))
+    vehicle.spawn_speed_mps = speed  # hidden, like the factor drawn from it: what redraw_hidden starts from
+    vehicle.target_speed = speed * float(rng.uniform(*TARGET_SPEED_FACTOR))
     label = draw_route(routes, rng)
     _apply_route(vehicle, routes, label, scenario)
     vehicle.randomize_behavior()  # IDM parameters drawn from road.np_random (seeded through env.reset)
@@ -295,13 +302,24 @@ def _state(v) -> tuple[float, float, float, float, float]:
     return float(x), float(y), float(vx), float(vy), _wrap(-v.heading)
 
 
-def fork_rollout(traffic: _Traffic, vehicle, label: str | None, frames: int) -> np.ndarray:
-    """Copy the scene (road, every car, the arrival generator), give `vehicle` route `label` (None: keep its plan)
-    and roll out `frames` frames; returns its recorded states (frames, 5): x, y, vx, vy, psi (recorded frame)."""
+def redraw_hidden(vehicle, rng: np.random.Generator) -> None:
+    """Draw `vehicle`'s hidden behaviour again from its priors: the IDM target speed (spawn speed x
+    TARGET_SPEED_FACTOR) and the IDM exponent DELTA; everything a recording shows (state, size, route) is kept."""
+    vehicle.target_speed = vehicle.spawn_speed_mps * float(rng.uniform(*TARGET_SPEED_FACTOR))
+    vehicle.DELTA = float(rng.uniform(*vehicle.DELTA_RANGE))
+
+
+def fork_rollout(traffic: _Traffic, vehicle, label: str | None, frames: int,
+                 hidden_rng: np.random.Generator | None = None) -> np.ndarray:
+    """Copy the scene (road, every car, the arrival generator), give `vehicle` route `label` (None: keep its plan),
+    with `hidden_rng` also its hidden behaviour drawn again (redraw_hidden), and roll out `frames` frames; returns
+    its recorded states (frames, 5): x, y, vx, vy, psi (recorded frame)."""
     memo = {id(traffic.road.network): traffic.road.network}  # the road network never changes: share it
     twin, car = copy.deepcopy((traffic, vehicle), memo)
     if label is not None:
         twin.replan(car, label)
+    if hidden_rng is not None:
+        redraw_hidden(car, hidden_rng)
     out = np.empty((frames, 5))
     for f in range(frames):
         twin.frame(keep=car)
@@ -320,9 +338,12 @@ class SimulationRun:
 def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int, warmup_s: float = WARMUP_S,
                    scenario: str | None = None, alternatives_from_t: int | None = None,
                    recording_frames: int = int(round(RECORDING_S / DT_S)), stride: int = 10,
-                   history_frames: int = 10, future_frames: int = 30) -> SimulationRun:
+                   history_frames: int = 10, future_frames: int = 30, redraws: int = 0) -> SimulationRun:
     """Run the traffic; with `alternatives_from_t` fork every car at the t0 grid of the recordings from that frame on
-    (t0 with frame_id % stride == 0 and a full history and future inside its recording file)."""
+    (t0 with frame_id % stride == 0 and a full history and future inside its recording file). With `redraws`, every
+    forked route (the observed one included) is also rolled out that many times with the car's hidden behaviour
+    drawn again (`redrawn`: route -> (redraws, F, 5); generator seeded by (seed, track, t0)); the recordings and
+    the alternatives themselves do not change."""
     scenario = scenario or SCENARIO_OF_MAP[spec.name]
     env, road = _make_road(spec, seed)
     traffic = _Traffic(road, spec, scenario, np.random.default_rng(seed))
@@ -368,6 +389,11 @@ def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int, warmup_s: floa
             alts.append({"track_id": tid, "t": t, "observed": observed, "routes": open_, "forked": forked,
                          "stated": [stated[r]["p"] for r in open_], "prob": [stated[r]["p"] / total for r in open_],
                          "futures": futures})
+            if redraws:
+                hidden_rng = np.random.default_rng([seed, tid, t])
+                alts[-1]["redrawn"] = {r: np.stack([fork_rollout(traffic, v, None if r == observed else r,
+                                                                 future_frames, hidden_rng) for _ in range(redraws)])
+                                       for r in [observed, *forked]}
     env.close()
     stated_list = [{"entry": "->".join(map(str, e)), "probabilities": {r: i["p"] for r, i in sorted(tb.items())}}
                    for e, tb in zip(spec.entries, traffic.table, strict=True)]
@@ -506,6 +532,21 @@ def _write_alternatives(run: SimulationRun, folder: Path, recording_frames: int,
     return paths
 
 
+def scenario_seed(seed: int, k: int) -> int:
+    """The generator seed of the k-th scenario of a `simulate(..., seed)` call."""
+    return int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
+
+
+def forked_test_recording(scenario: str, k: int, minutes: float, seed: int, recording_s: float = RECORDING_S,
+                          stride: int = 10, redraws: int = 0, warmup_s: float = WARMUP_S) -> list[dict]:
+    """The alternatives of scenario `scenario` (the k-th of a `simulate(..., seed, known_truth=True)` call, one test
+    file) as that call forks them, without writing files; with `redraws`, each also carries `redrawn`."""
+    rf = int(round(recording_s / DT_S))
+    n_files = int(math.ceil(round(60.0 * minutes / DT_S) / rf))
+    return _simulate_rows(SCENARIOS[scenario], 60.0 * minutes, scenario_seed(seed, k), warmup_s, scenario,
+                          max(0, n_files - 1) * rf, rf, stride, redraws=redraws).alternatives
+
+
 def simulate(out_dir, minutes: float, seed: int, scenarios=("intersection", "roundabout", "merge"),
              recording_s: float = RECORDING_S, warmup_s: float = WARMUP_S, known_truth: bool = False,
              test_files: int = 1, stride: int = 10, history_frames: int = 10, future_frames: int = 30) -> dict:
@@ -525,7 +566,7 @@ def simulate(out_dir, minutes: float, seed: int, scenarios=("intersection", "rou
         if name not in SCENARIOS:
             raise ValueError(f"unknown scenario {name!r} (choose from {list(SCENARIOS)})")
         spec = SCENARIOS[name]
-        sub_seed = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
+        sub_seed = scenario_seed(seed, k)
         n_files = int(math.ceil(round(60.0 * minutes / DT_S) / rf))
         alt_from = max(0, n_files - test_files) * rf if known_truth else None
         run = _simulate_rows(spec, 60.0 * minutes, sub_seed, warmup_s, name, alt_from, rf, stride, history_frames,

@@ -147,3 +147,46 @@ def test_a_car_stopped_longer_than_the_teleport_time_leaves_and_a_moving_one_sta
         assert any(v is moving for v in traffic.road.vehicles) and traffic.stopped_s[moving] == 0.0
     finally:
         env.close()
+
+
+@pytest.mark.slow
+def test_redrawn_hidden_behaviour_is_seeded_within_its_priors_and_keeps_what_a_recording_shows():
+    import copy
+
+    from model.data.simulate import TARGET_SPEED_FACTOR, fork_rollout, redraw_hidden
+
+    env, traffic = _traffic("intersection", 5)
+    for _ in range(150):
+        traffic.frame()
+    car = max(traffic.road.vehicles, key=lambda v: v.speed)
+    twin = copy.deepcopy(car)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        redraw_hidden(twin, rng)
+        assert TARGET_SPEED_FACTOR[0] <= twin.target_speed / car.spawn_speed_mps <= TARGET_SPEED_FACTOR[1]
+        assert twin.DELTA_RANGE[0] <= twin.DELTA <= twin.DELTA_RANGE[1]
+    np.testing.assert_array_equal(twin.position, car.position)
+    assert twin.speed == car.speed and twin.route == car.route
+    first = fork_rollout(traffic, car, None, 30, np.random.default_rng(7))
+    again = fork_rollout(traffic, car, None, 30, np.random.default_rng(7))
+    kept = fork_rollout(traffic, car, None, 30)
+    others = [fork_rollout(traffic, car, None, 30, np.random.default_rng(s)) for s in (8, 9, 10)]
+    env.close()
+    np.testing.assert_array_equal(first, again)
+    assert max(np.abs(o - kept).max() for o in [first, *others]) > 1e-3  # the hidden behaviour moves the future
+
+
+@pytest.mark.slow
+def test_redraws_leave_the_alternatives_alone_and_cover_every_forked_route():
+    from model.data.simulate import forked_test_recording
+
+    kw = dict(minutes=0.25, seed=4, recording_s=7.5, stride=10, warmup_s=5.0)
+    plain = forked_test_recording("intersection", 0, **kw)
+    redrawn = forked_test_recording("intersection", 0, redraws=2, **kw)
+    assert len(plain) == len(redrawn) > 0
+    for a, b in zip(plain, redrawn, strict=True):
+        assert (a["track_id"], a["t"], a["routes"]) == (b["track_id"], b["t"], b["routes"])
+        for r in a["routes"]:
+            np.testing.assert_array_equal(a["futures"][r], b["futures"][r])
+        assert list(b["redrawn"]) == [b["observed"], *b["forked"]] and "redrawn" not in a
+        assert all(x.shape == (2, 30, 5) and np.isfinite(x).all() for x in b["redrawn"].values())
