@@ -542,9 +542,14 @@ def forked_test_recording(scenario: str, k: int, minutes: float, seed: int, reco
     """The alternatives of scenario `scenario` (the k-th of a `simulate(..., seed, known_truth=True)` call, one test
     file) as that call forks them, without writing files; with `redraws`, each also carries `redrawn`."""
     rf = int(round(recording_s / DT_S))
-    n_files = int(math.ceil(round(60.0 * minutes / DT_S) / rf))
     return _simulate_rows(SCENARIOS[scenario], 60.0 * minutes, scenario_seed(seed, k), warmup_s, scenario,
-                          max(0, n_files - 1) * rf, rf, stride, redraws=redraws).alternatives
+                          first_test_frame(minutes, rf, 1), rf, stride, redraws=redraws).alternatives
+
+
+def first_test_frame(minutes: float, recording_frames: int, test_files: int) -> int:
+    """The first frame of the last `test_files` recordings of `minutes` cut into files of `recording_frames`."""
+    n_files = int(math.ceil(round(60.0 * minutes / DT_S) / recording_frames))
+    return max(0, n_files - test_files) * recording_frames
 
 
 def simulate(out_dir, minutes: float, seed: int, scenarios=("intersection", "roundabout", "merge"),
@@ -567,8 +572,7 @@ def simulate(out_dir, minutes: float, seed: int, scenarios=("intersection", "rou
             raise ValueError(f"unknown scenario {name!r} (choose from {list(SCENARIOS)})")
         spec = SCENARIOS[name]
         sub_seed = scenario_seed(seed, k)
-        n_files = int(math.ceil(round(60.0 * minutes / DT_S) / rf))
-        alt_from = max(0, n_files - test_files) * rf if known_truth else None
+        alt_from = first_test_frame(minutes, rf, test_files) if known_truth else None
         run = _simulate_rows(spec, 60.0 * minutes, sub_seed, warmup_s, name, alt_from, rf, stride, history_frames,
                              future_frames)
         env, road = _make_road(spec, sub_seed)
