@@ -68,12 +68,12 @@ MERGE_CHANGE_EDGE = ("b", "c")  # a merge-highway car that draws "change" switch
 # yield rules can deadlock the intersection (at 4 simulated minutes the share of stopped car-frames per 30 s recording
 # grew 9 %, 51 %, 76 %, 91 % ... 100 %: a frozen junction), which made most of its samples stationary.
 STUCK_S = 20.0
-# A car's hidden behaviour (never in the recordings): its IDM target speed is its spawn speed times a factor drawn
-# from this range, its IDM exponent DELTA is drawn from highway-env's DELTA_RANGE (randomize_behavior)
-TARGET_SPEED_FACTOR = (0.9, 1.2)
 STOPPED_MPS = 0.5
 REACH_ACCEL_MPS2 = 3.0
 REACH_MARGIN_M = 5.0
+# A car's hidden behaviour (never in the recordings): its IDM target speed is its spawn speed times a factor drawn
+# from this range, its IDM exponent DELTA is drawn from highway-env's DELTA_RANGE (randomize_behavior)
+TARGET_SPEED_FACTOR = (0.9, 1.2)
 
 
 @dataclass(frozen=True)
