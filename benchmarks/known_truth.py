@@ -661,11 +661,15 @@ def validation_lines(results: dict[str, Any]) -> list[str]:
     lines: list[str] = []
     for key, val in results.get("validation", {}).items():
         lines += ["", f"## Validation on `{key}` (another simulation's forked recordings; never the test samples)", "",
-                  "| Model | samples | route recall | weight TV | true NLL 3s |", "|---|---|---|---|---|"]
+                  "| Model | samples | route recall | weight TV | true NLL 3s | multimodal recall (samples) | "
+                  "recall by route probability |", "|---|---|---|---|---|---|---|"]
         for v, r in val["rows"].items():
             label = results["rows"].get(v, {}).get("label", v)
+            mm = r.get("multimodal", {})
+            bands = " / ".join(f"{b} {_fmt(x['route_recall'])}" for b, x in r.get("recall_by_route_prob", {}).items())
             lines.append(f"| {label} | {r['count']} | {_fmt(r['route_recall'])} | {_fmt(r['weight_tv'])} | "
-                         f"{_fmt(r['true_nll'])} |")
+                         f"{_fmt(r['true_nll'])} | {_fmt(mm.get('route_recall'))} ({mm.get('count', '-')}) | "
+                         f"{bands or '-'} |")
         for other, diffs in val.get("vs", {}).items():
             for v, d in diffs.items():
                 if d:

@@ -271,3 +271,18 @@ def test_claims_without_a_pair_of_rows_say_so():
 
     (line,) = claims({"cuae_k65": {"route_recall": 0.9, "weight_tv": 0.03, "true_nll": 4.0, "label": "CUAE K=M=65"}})
     assert line.startswith("None checked") and "cuae_k65" in line
+
+
+def test_validation_table_shows_the_multimodal_recall_and_the_probability_bands():
+    from benchmarks.known_truth import validation_lines
+
+    row = {"count": 404, "route_recall": 0.89, "weight_tv": 0.03, "true_nll": 3.7,
+           "multimodal": {"count": 40, "route_recall": 0.6},
+           "recall_by_route_prob": {"p in [0.1, 0.3)": {"route_recall": 0.5, "routes": 17},
+                                    "p in [0.6, 1]": {"route_recall": 0.93, "routes": 378}}}
+    results = {"rows": {"cuae_k65": {"label": "CUAE K=M=65"}}, "validation": {"val13": {"rows": {"cuae_k65": row}}}}
+    line = next(x for x in validation_lines(results) if x.startswith("| CUAE"))
+    assert "| 0.600 (40) |" in line and "p in [0.1, 0.3) 0.500 / p in [0.6, 1] 0.930" in line
+    del row["multimodal"], row["recall_by_route_prob"]  # a run scored before they existed
+    line = next(x for x in validation_lines(results) if x.startswith("| CUAE"))
+    assert line.endswith("| - (-) | - |")
