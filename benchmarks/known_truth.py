@@ -68,6 +68,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=12)
     p.add_argument("--recording-s", type=float, default=60.0, help="seconds per recording (the last one: test)")
     p.add_argument("--alt-stride", type=int, default=ALT_STRIDE, help="t0 grid of the forked test samples")
+    p.add_argument("--redraws", type=int, default=0,
+                   help="rollouts per route of each forked test sample with the car's hidden behaviour drawn again "
+                        "(scored as the rollout recall and rollout NLL beside the one-rollout figures)")
     p.add_argument("--scenarios", nargs="*", default=["intersection", "roundabout", "merge"],
                    help="simulated scenarios (the figure shows an intersection sample)")
     p.add_argument("--budget-min", type=float, default=None,
@@ -234,13 +237,13 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
     data, cache = root / "data", root / "cache"
     summary_path = data / "simulate.json"
     wanted = {"minutes": args.minutes, "seed": args.seed, "recording_s": args.recording_s, "stride": args.alt_stride,
-              "scenarios": list(args.scenarios)}
+              "scenarios": list(args.scenarios), **({"redraws": args.redraws} if args.redraws else {})}
     if not summary_path.exists():
         t = time.perf_counter()
         quick = {"warmup_s": 5.0} if args.quick else {}
         summary = simulate(data, minutes=args.minutes, seed=args.seed, known_truth=True, test_files=1,
                            recording_s=args.recording_s,
-                           stride=args.alt_stride, scenarios=tuple(args.scenarios), **quick)
+                           stride=args.alt_stride, scenarios=tuple(args.scenarios), redraws=args.redraws, **quick)
         summary["seconds"] = round(time.perf_counter() - t, 1)
         summary["arguments"] = wanted
         summary_path.write_text(json.dumps(summary, indent=1) + "\n")
@@ -651,9 +654,36 @@ def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> s
                   "every test sample, most of which have a single distinct future over the horizon (TV 0 whenever "
                   "all weight sits on it); the multimodal columns are the informative ones."]
     lines += by_route_prob_lines(results)
+    lines += rollout_lines(results)
     lines += ["", "## The paper's claims on the known truth", "", *claims(rows), *comparison_lines(results),
               *validation_lines(results), "", f"![true alternatives and predicted modes]({figure_file})"]
     return "\n".join(lines) + "\n"
+
+
+def rollout_lines(results: dict[str, Any]) -> list[str]:
+    """Markdown: the rows against the redrawn rollouts (--redraws: each route rolled out N times with the car's
+    hidden behaviour drawn again), where the run has them."""
+    from benchmarks.paper_figures import PAPER_TABLE1
+
+    trained = [results["rows"][v] for v, _, _ in PAPER_TABLE1 if v in results["rows"]]
+    rows = [r for r in [*trained, *results.get("references", {}).values()] if "rollout_recall" in r]
+    if not rows:
+        return []
+    n = results.get("data", {}).get("simulate", {}).get("redraws", "N")
+    lines = ["", f"## Against the hidden behaviour ({n} redrawn rollouts per route)", "",
+             "No recording shows a car's IDM target speed and exponent (drawn at spawn), so the one rollout per "
+             f"route above is one draw of its future. Each route is also rolled out {n} times with both drawn again "
+             "(model.data.simulate.redraw_hidden): rollout recall = each eligible route counts the share of its "
+             "rollouts that a mode reaches within 2 m FDE; rollout NLL = sum_r p_r / N x mixture NLL of each "
+             "rollout at 3 s. The perfect route classifier (one rollout per route as its modes) shows what knowing "
+             "the route without the hidden behaviour is worth.", "",
+             "| Model | route recall (one rollout) | rollout recall | true NLL 3s (one rollout) | rollout NLL 3s | "
+             "multimodal rollout recall |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append("| " + " | ".join([r["label"], _fmt(r["route_recall"]), _fmt(r["rollout_recall"]),
+                                        _fmt(r["true_nll"]), _fmt(r["true_nll_rollouts"]),
+                                        _fmt(r.get("multimodal", {}).get("rollout_recall"))]) + " |")
+    return lines
 
 
 def validation_lines(results: dict[str, Any]) -> list[str]:

@@ -426,3 +426,32 @@ def true_distribution_nll(pred: torch.Tensor, cov: torch.Tensor, prob: torch.Ten
         nll = mixture_nll(pred, cov, prob, alt_xy[:, r].to(pred.dtype), step_idx)
         out = out + torch.where(p[:, r] > 0, p[:, r] * nll, torch.zeros_like(nll))
     return out
+
+
+def flatten_rollouts(rollouts_xy: torch.Tensor, alt_prob: torch.Tensor, alt_valid: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Several rollouts per route as alternatives of their own: rollouts_xy (B, R, N, T, 2) -> alt_xy (B, R*N, T, 2),
+    alt_prob (B, R*N) = p_r / N (p_r renormalised over the valid routes), alt_valid (B, R*N)."""
+    B, R, N, T, _ = rollouts_xy.shape
+    if alt_prob.shape != (B, R) or alt_valid.shape != (B, R):
+        raise ValueError(f"alt_prob and alt_valid must be (B, R) = {(B, R)}; got {tuple(alt_prob.shape)}, "
+                         f"{tuple(alt_valid.shape)}")
+    p = route_probabilities(alt_prob, alt_valid, rollouts_xy.dtype) / N
+    return (rollouts_xy.reshape(B, R * N, T, 2), p.repeat_interleave(N, dim=1),
+            alt_valid.repeat_interleave(N, dim=1))
+
+
+def rollout_coverage(pred: torch.Tensor, rollouts_xy: torch.Tensor, alt_prob: torch.Tensor, alt_valid: torch.Tensor,
+                     min_prob: float = ROUTE_MIN_PROB, fde_m: float = ROUTE_HIT_FDE_M
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Route recall against several rollouts per route (rollouts_xy (B, R, N, T, 2), e.g. the car's hidden behaviour
+    drawn again): (covered (B, R) float, the share of route r's N rollouts that some mode reaches within fde_m at
+    the last step, 0 where not eligible; eligible (B, R) bool, as in `route_coverage`). With N = 1 it is
+    `route_coverage` (as floats)."""
+    B, R, N, T, _ = rollouts_xy.shape
+    p = _check_alternatives(pred, rollouts_xy[:, :, 0], alt_prob, alt_valid)
+    eligible = alt_valid & (p >= min_prob - 1e-9)
+    flat_xy, _, flat_valid = flatten_rollouts(rollouts_xy, alt_prob, alt_valid)
+    fde_mr = _mode_route_distance(pred, flat_xy, flat_valid)[..., -1].min(1).values  # (B, R*N)
+    hit = (fde_mr <= fde_m).reshape(B, R, N).to(pred.dtype).mean(-1)
+    return torch.where(eligible, hit, torch.zeros_like(hit)), eligible

@@ -36,6 +36,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "--stride == 0) into the true alternative futures, one per possible route")
     m.add_argument("--test-files", type=int, default=1, help="recordings per scenario that get alternatives")
     m.add_argument("--stride", type=int, default=10, help="t0 grid of the alternatives (use it in `data build`)")
+    m.add_argument("--redraws", type=int, default=0,
+                   help="with --known-truth: also roll every route out this many times with the car's hidden "
+                        "behaviour (IDM target speed and exponent) drawn again (redrawn_xy in the sidecar)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -100,9 +103,11 @@ def _simulate(args) -> int:
         raise UsageError(f"--recording-s must be > 0, got {args.recording_s}")
     if args.test_files < 1 or args.stride < 1:
         raise UsageError(f"--test-files and --stride must be >= 1, got {args.test_files}, {args.stride}")
+    if args.redraws < 0 or (args.redraws and not args.known_truth):
+        raise UsageError(f"--redraws must be >= 0 and needs --known-truth, got {args.redraws}")
     t = time.perf_counter()
     summary = simulate(args.out, minutes=args.minutes, seed=args.seed, scenarios=tuple(args.scenarios),
                        recording_s=args.recording_s, known_truth=args.known_truth, test_files=args.test_files,
-                       stride=args.stride)
+                       stride=args.stride, redraws=args.redraws)
     emit_json({**summary, "seconds": round(time.perf_counter() - t, 2)})
     return 0

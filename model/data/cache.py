@@ -55,6 +55,9 @@ META_FIELDS = ("track_id", "frame_id", "case_id")
 # alt_prob (n, R) float32 (probability of the route given it is still open at t0), alt_valid / alt_observed (n, R)
 # bool (a real route / the one the recorded future took), alt_route (n, R) str label
 ALT_FIELDS = ("alt_xy", "alt_prob", "alt_valid", "alt_observed", "alt_route")
+# with `simulate --redraws N`: alt_redrawn_xy (n, R, N, F, 2) float32, each route rolled out N times with the car's
+# hidden behaviour drawn again (model.data.simulate.redraw_hidden); present only where every forked sample has it
+ALT_REDRAWN = "alt_redrawn_xy"
 # fields whose second axis is the neighbour or the map-segment axis (narrowed configs gather only its prefix)
 _PREFIX_FIELDS = frozenset({"neigh_xy", "neigh_yaw", "neigh_vel", "neigh_size", "neigh_type", "neigh_mask",
                             "map_xy", "map_type", "map_mask"})
@@ -120,6 +123,14 @@ def attach_alternatives(path: Path, meta: dict[str, np.ndarray], origin_xy: np.n
         out["alt_prob"][hit] = alt["prob"][src]
         out["alt_valid"][hit], out["alt_observed"][hit] = alt["valid"][src], alt["observed"][src]
         out["alt_route"][hit] = alt["route"][src]
+    if "redrawn_xy" in alt:
+        redrawn = alt["redrawn_xy"]  # (m, R, N, F, 2) world frame
+        N = redrawn.shape[2]
+        out[ALT_REDRAWN] = np.zeros((n, R, N, future_frames, 2), np.float32)
+        if hit.size:
+            xy = to_agent_frame(redrawn[rows[hit]].reshape(len(hit), -1, 2), origin_xy[hit], rotation(origin_yaw[hit]))
+            valid = alt["valid"][rows[hit]][..., None, None, None]
+            out[ALT_REDRAWN][hit] = np.where(valid, xy.reshape(len(hit), R, N, future_frames, 2), 0.0)
     return out
 
 
@@ -413,12 +424,16 @@ class TrajectoryDataset:
         return np.concatenate(out).astype(np.int64) if out else np.zeros(0, np.int64)
 
     def get_alternatives(self, indices: np.ndarray) -> dict[str, np.ndarray]:
-        """ALT_FIELDS for the samples (all-invalid rows where a sample has none); raises without any in the cache."""
+        """ALT_FIELDS (and ALT_REDRAWN where every shard with alternatives has it) for the samples (all-invalid rows
+        where a sample has none); raises without any in the cache."""
         idx = np.asarray(indices, dtype=np.int64)
         with_alt = [s for s in self.shards if s.entry.get("alternatives", 0)]
         if not with_alt:
             raise ValueError(f"{self.cache_dir}: no known-truth alternatives in this split (simulate --known-truth)")
-        first = {n: np.load(self._dir(with_alt[0]) / f"{n}.npy", mmap_mode="r") for n in ALT_FIELDS}
+        fields = ALT_FIELDS
+        if all((self._dir(s) / f"{ALT_REDRAWN}.npy").is_file() for s in with_alt):
+            fields = (*ALT_FIELDS, ALT_REDRAWN)
+        first = {n: np.load(self._dir(with_alt[0]) / f"{n}.npy", mmap_mode="r") for n in fields}
         out = {n: np.zeros((len(idx), *a.shape[1:]), a.dtype) for n, a in first.items()}
         shard = self.shard_of[idx]
         local = idx - self.starts[shard]
@@ -426,7 +441,7 @@ class TrajectoryDataset:
             if not self.shards[s].entry.get("alternatives", 0):
                 continue
             sel = np.flatnonzero(shard == s)
-            for n in ALT_FIELDS:
+            for n in fields:
                 out[n][sel] = np.load(self._dir(self.shards[s]) / f"{n}.npy", mmap_mode="r")[local[sel]]
         return out
 

@@ -518,6 +518,11 @@ def _write_alternatives(run: SimulationRun, folder: Path, recording_frames: int,
                "prob": np.zeros((n, R)), "observed": np.zeros((n, R), bool), "valid": np.zeros((n, R), bool),
                "forked": np.zeros((n, R), bool),
                "xy": np.zeros((n, R, F, 2)), "psi": np.zeros((n, R, F))}
+        redraws = {len(next(iter(a["redrawn"].values()))) for a in alts if "redrawn" in a}
+        if len(redraws) > 1 or (redraws and not all("redrawn" in a for a in alts)):
+            raise ValueError(f"recording {c}: every forked sample needs the same number of redraws, got {redraws}")
+        if redraws:
+            arr["redrawn_xy"] = np.zeros((n, R, redraws.pop(), F, 2))
         for i, a in enumerate(alts):
             arr["track_id"][i], arr["frame_id"][i] = a["track_id"], a["t"] - c * recording_frames + 1
             for j, r in enumerate(a["routes"]):
@@ -526,6 +531,8 @@ def _write_alternatives(run: SimulationRun, folder: Path, recording_frames: int,
                 arr["observed"][i, j], arr["valid"][i, j] = r == a["observed"], True
                 arr["forked"][i, j] = r in a["forked"]
                 arr["xy"][i, j], arr["psi"][i, j] = fut[:, :2], fut[:, 4]
+                if "redrawn_xy" in arr:  # a route that was not forked shares the observed route's future
+                    arr["redrawn_xy"][i, j] = a["redrawn"][r if r in a["forked"] else a["observed"]][..., :2]
         path = folder / f"vehicle_tracks_{c:03d}_alternatives.npz"
         np.savez_compressed(path, **arr)
         paths.append(path)
@@ -554,19 +561,25 @@ def first_test_frame(minutes: float, recording_frames: int, test_files: int) -> 
 
 def simulate(out_dir, minutes: float, seed: int, scenarios=("intersection", "roundabout", "merge"),
              recording_s: float = RECORDING_S, warmup_s: float = WARMUP_S, known_truth: bool = False,
-             test_files: int = 1, stride: int = 10, history_frames: int = 10, future_frames: int = 30) -> dict:
+             test_files: int = 1, stride: int = 10, history_frames: int = 10, future_frames: int = 30,
+             redraws: int = 0) -> dict:
     """Simulate `minutes` of traffic per scenario and write maps, recordings and route sidecars under out_dir.
 
     Each scenario runs `warmup_s` unrecorded seconds first (the roads start empty), then is cut into files of
     `recording_s`. With `known_truth`, the last `test_files` recordings of each scenario also get their true
-    alternatives at every t0 with frame_id % stride == 0 (the cache's grid at that stride). Returns a summary: per
-    scenario the files, tracks and rows written (and the forked samples and test files).
+    alternatives at every t0 with frame_id % stride == 0 (the cache's grid at that stride), and with `redraws` each
+    route's future also rolled out that many times with the car's hidden behaviour drawn again (`redrawn_xy`; the
+    recordings and the one rollout per route do not change). Returns a summary: per scenario the files, tracks and
+    rows written (and the forked samples and test files).
     """
     out_dir = Path(out_dir)
-    summary: dict = {"out": str(out_dir), "seed": seed, "minutes": minutes, "scenarios": {}}
+    summary: dict = {"out": str(out_dir), "seed": seed, "minutes": minutes, "scenarios": {},
+                     **({"redraws": redraws} if redraws else {})}
     rf = int(round(recording_s / DT_S))
     if known_truth and (test_files < 1 or stride < 1):
         raise ValueError(f"test_files and stride must be >= 1 (got {test_files}, {stride})")
+    if redraws < 0 or (redraws and not known_truth):
+        raise ValueError(f"redraws must be >= 0 and needs known_truth (got {redraws}, known_truth={known_truth})")
     for k, name in enumerate(scenarios):
         if name not in SCENARIOS:
             raise ValueError(f"unknown scenario {name!r} (choose from {list(SCENARIOS)})")
@@ -574,7 +587,7 @@ def simulate(out_dir, minutes: float, seed: int, scenarios=("intersection", "rou
         sub_seed = scenario_seed(seed, k)
         alt_from = first_test_frame(minutes, rf, test_files) if known_truth else None
         run = _simulate_rows(spec, 60.0 * minutes, sub_seed, warmup_s, name, alt_from, rf, stride, history_frames,
-                             future_frames)
+                             future_frames, redraws=redraws)
         env, road = _make_road(spec, sub_seed)
         write_map(road, out_dir / "maps" / f"{spec.name}.osm")
         env.close()

@@ -5,7 +5,10 @@ futures end within 2 m of each other are one outcome over the horizon and are me
 (model.metrics.merge_close_alternatives), so a car still far from its junction has one alternative, not three equal
 ones. Then, per predictor: route recall (share of alternatives with p_r >= 0.1 that a mode reaches within 2 m FDE),
 route-weight total variation, the true-distribution NLL at 1/2/3 s, and minADE/minFDE against the observed future;
-overall and over the "multimodal" samples (two or more distinct alternatives).
+overall and over the "multimodal" samples (two or more distinct alternatives). Where the cache also holds each
+route's redrawn rollouts (`simulate --redraws N`: the car's hidden IDM behaviour drawn again), the rollout recall
+(each eligible route counts the share of its N rollouts a mode reaches) and the rollout NLL (sum_r p_r / N x
+mixture NLL of each rollout at 3 s) score against that spread too: the one rollout per route is a single draw of it.
 
 `PerfectRoutePredictor` is the ceiling: the merged alternatives themselves as modes, weighted by their true
 probabilities, with the constant-velocity baseline's covariance (a stated choice; the truth has none).
@@ -21,11 +24,14 @@ import numpy as np
 import torch
 
 from model.data.batch import TrajectoryBatch
+from model.data.cache import ALT_REDRAWN
 from model.metrics import (
     NLL_STEPS,
+    flatten_rollouts,
     merge_close_alternatives,
     min_ade,
     min_fde,
+    rollout_coverage,
     route_coverage,
     route_probabilities,
     route_weight_tv,
@@ -33,7 +39,7 @@ from model.metrics import (
 )
 from model.types import ModePrediction
 
-Alternatives = dict[str, torch.Tensor]  # alt_xy (B, R, T, 2), alt_prob (B, R), alt_valid (B, R)
+Alternatives = dict[str, torch.Tensor]  # alt_xy (B, R, T, 2), alt_prob (B, R), alt_valid (B, R) [, ALT_REDRAWN]
 
 
 def alternatives_tensors(alt: dict[str, np.ndarray]) -> Alternatives:
@@ -42,7 +48,10 @@ def alternatives_tensors(alt: dict[str, np.ndarray]) -> Alternatives:
     prob = torch.from_numpy(np.asarray(alt["alt_prob"], dtype=np.float64))
     valid = torch.from_numpy(np.asarray(alt["alt_valid"], dtype=bool))
     prob, valid = merge_close_alternatives(xy, prob, valid)
-    return {"alt_xy": xy, "alt_prob": prob, "alt_valid": valid}
+    out = {"alt_xy": xy, "alt_prob": prob, "alt_valid": valid}
+    if ALT_REDRAWN in alt:  # a merged route's rollouts go with it: its kept route's stand for both
+        out[ALT_REDRAWN] = torch.from_numpy(np.asarray(alt[ALT_REDRAWN], dtype=np.float64))
+    return out
 
 
 class PerfectRoutePredictor:
@@ -85,7 +94,20 @@ def _per_sample(pred: ModePrediction, batch: TrajectoryBatch, alt: Alternatives)
            "alternatives": a_v.sum(-1)}
     for name, step in NLL_STEPS.items():
         out[f"true_nll_{name}"] = true_distribution_nll(xy, cov, prob, a_xy, a_p, a_v, step)
+    if ALT_REDRAWN in alt:
+        out.update(_rollout_terms(xy, cov, prob, alt))
     return {k: v.detach().cpu().double().numpy() for k, v in out.items()}
+
+
+def _rollout_terms(xy: torch.Tensor, cov: torch.Tensor, prob: torch.Tensor, alt: Alternatives
+                   ) -> dict[str, torch.Tensor]:
+    """Per sample against the redrawn rollouts (each route's N futures with the hidden behaviour drawn again):
+    covered route-equivalents (sum over routes of the share of rollouts reached) and the rollout NLL."""
+    rollouts, a_p, a_v = alt[ALT_REDRAWN], alt["alt_prob"], alt["alt_valid"]
+    covered, _ = rollout_coverage(xy, rollouts, a_p, a_v)
+    flat = flatten_rollouts(rollouts, a_p, a_v)
+    return {"covered_rollouts": covered.sum(-1),
+            "true_nll_rollouts_3s": true_distribution_nll(xy, cov, prob, *flat, NLL_STEPS["3s"])}
 
 
 def _summary(cols: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, float]:
@@ -97,6 +119,9 @@ def _summary(cols: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, float]:
            "true_nll": float(cols["true_nll_3s"][sel].mean())}
     for k in ("true_nll_1s", "true_nll_2s", "minADE", "minFDE"):
         res[k] = float(cols[k][sel].mean())
+    if "covered_rollouts" in cols:  # against the redrawn rollouts (ALT_REDRAWN)
+        res["rollout_recall"] = float(cols["covered_rollouts"][sel].sum() / max(cols["eligible"][sel].sum(), 1.0))
+        res["true_nll_rollouts"] = float(cols["true_nll_rollouts_3s"][sel].mean())
     res["recall_by_route_prob"] = {}
     for i, (low, high) in enumerate(ROUTE_PROB_BANDS):
         routes = float(cols[f"eligible_band{i}"][sel].sum())
@@ -121,10 +146,11 @@ def evaluate_known_truth(predict: Callable[[TrajectoryBatch, Alternatives], Mode
     data = {k: np.concatenate(v) for k, v in cols.items()}
     names = np.asarray(scenarios)
     everything = np.ones(len(names), bool)
-    per_sample = {k: np.round(data[k], 5).tolist() for k in PER_SAMPLE}
+    per_sample = {k: np.round(data[k], 5).tolist() for k in PER_SAMPLE if k in data}
     return {**_summary(data, everything), "multimodal": _summary(data, data["alternatives"] >= 2),
             "per_scenario": {s: _summary(data, names == s) for s in sorted(set(scenarios))},
             "per_sample": per_sample}
 
 
-PER_SAMPLE = ("covered", "eligible", "weight_tv", "true_nll_3s")  # kept per sample for paired comparisons of rows
+# kept per sample for paired comparisons of rows (the last two only against redrawn rollouts)
+PER_SAMPLE = ("covered", "eligible", "weight_tv", "true_nll_3s", "covered_rollouts", "true_nll_rollouts_3s")

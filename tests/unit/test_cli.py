@@ -26,3 +26,9 @@ def test_the_demo_note_on_the_faces_counts_a_partial_epoch():
     note = image_note({"epochs": 0, "images_seen": 1216, "train_seconds": 48.3}, 3000, 0.0625)
     assert "48 s" in note and "1,216 training images seen, 0.41 epochs of 3000 CelebA faces" in note
     assert "2.00 epochs" in image_note({"epochs": 2, "train_seconds": 30.0}, 3000, 0.0625)  # older bundles
+
+
+def test_simulate_redraws_need_the_known_truth(tmp_path, capsys):
+    assert main(["data", "simulate", "--out", str(tmp_path / "sim"), "--redraws", "4"]) == 2
+    assert "--redraws" in capsys.readouterr().err
+    assert not (tmp_path / "sim").exists()

@@ -8,8 +8,10 @@ import pytest
 import torch
 
 from model.metrics import (
+    flatten_rollouts,
     merge_close_alternatives,
     mode_route,
+    rollout_coverage,
     route_coverage,
     route_recall,
     route_weight_tv,
@@ -101,3 +103,40 @@ def test_bad_shapes_and_empty_alternatives_raise() -> None:
         route_recall(pred, alt_xy[:, :, :10], alt_prob, alt_valid)
     with pytest.raises(ValueError, match="no valid alternative"):
         route_recall(pred, alt_xy, alt_prob, torch.zeros(1, 3, dtype=torch.bool))
+
+
+def _rollouts(alt_xy: torch.Tensor, along_m: tuple[float, ...]) -> torch.Tensor:
+    """(1, R, N, T, 2): each route's future shifted along the road by each offset (faster or slower: its
+    hidden-behaviour spread)."""
+    shifts = torch.tensor([[d, 0.0] for d in along_m], dtype=torch.float64)  # (N, 2)
+    return alt_xy.unsqueeze(2) + shifts[None, None, :, None, :]
+
+
+def test_rollout_recall_counts_the_share_of_each_routes_rollouts_a_mode_reaches() -> None:
+    alt_xy, alt_prob, alt_valid = _alternatives()
+    rollouts = _rollouts(alt_xy, (0.0, 1.5, 3.0, -3.0))  # 0, 1.5, 3 and 3 m from y_r
+    pred = torch.stack([_line(0.0), _line(5.0)]).unsqueeze(0)  # one mode on each route's one rollout
+    covered, eligible = rollout_coverage(pred, rollouts, alt_prob, alt_valid)
+    assert eligible.tolist() == [[True, True, False]]
+    assert covered.tolist() == [pytest.approx([0.5, 0.5, 0.0])]  # 0 and 1.5 m reached, 3 m not (padding: 0)
+    # with one rollout per route it is the route recall
+    single, el1 = rollout_coverage(pred, alt_xy.unsqueeze(2), alt_prob, alt_valid)
+    plain, el2 = route_coverage(pred, alt_xy, alt_prob, alt_valid)
+    assert single.bool().tolist() == plain.tolist() and el1.tolist() == el2.tolist()
+    with pytest.raises(ValueError, match="alt_prob and alt_valid"):
+        rollout_coverage(pred, rollouts, alt_prob[:, :2], alt_valid)
+
+
+def test_flattened_rollouts_share_their_routes_probability() -> None:
+    alt_xy, alt_prob, alt_valid = _alternatives()
+    rollouts = _rollouts(alt_xy, (0.0, 1.0))
+    xy, p, valid = flatten_rollouts(rollouts, alt_prob, alt_valid)
+    assert xy.shape == (1, 6, T, 2) and valid.tolist() == [[True, True, True, True, False, False]]
+    assert p.tolist() == [pytest.approx([0.35, 0.35, 0.15, 0.15, 0.0, 0.0])]
+    torch.testing.assert_close(xy[0, 3], _line(5.0) + torch.tensor([1.0, 0.0], dtype=torch.float64))
+    # the rollout NLL of identical rollouts is the one-rollout true NLL
+    pred, cov = alt_xy[:, :2], torch.eye(2, dtype=torch.float64).expand(1, 2, T, 2, 2)
+    prob = torch.tensor([[0.7, 0.3]], dtype=torch.float64)
+    same = flatten_rollouts(_rollouts(alt_xy, (0.0, 0.0)), alt_prob, alt_valid)
+    torch.testing.assert_close(true_distribution_nll(pred, cov, prob, *same, T - 1),
+                               true_distribution_nll(pred, cov, prob, alt_xy, alt_prob, alt_valid, T - 1))

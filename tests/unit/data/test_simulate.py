@@ -190,3 +190,31 @@ def test_redraws_leave_the_alternatives_alone_and_cover_every_forked_route():
             np.testing.assert_array_equal(a["futures"][r], b["futures"][r])
         assert list(b["redrawn"]) == [b["observed"], *b["forked"]] and "redrawn" not in a
         assert all(x.shape == (2, 30, 5) and np.isfinite(x).all() for x in b["redrawn"].values())
+
+
+def test_redrawn_rollouts_go_through_the_sidecar_into_the_cache(tmp_path):
+    from model.data.cache import ALT_REDRAWN, attach_alternatives
+    from model.data.simulate import SimulationRun, _write_alternatives
+
+    F, N = 30, 3
+    rng = np.random.default_rng(0)
+    fut = {r: rng.normal(size=(F, 5)) for r in ("left", "right", "straight")}
+    redrawn = {r: rng.normal(size=(N, F, 5)) for r in ("straight", "left")}
+    alt = {"track_id": 7, "t": 19, "observed": "straight", "routes": ["left", "right", "straight"],
+           "forked": ["left"], "stated": [0.3, 0.2, 0.5], "prob": [0.3, 0.2, 0.5], "futures": fut,
+           "redrawn": redrawn}
+    run = SimulationRun(rows=[], cars={}, alternatives=[alt], stated=[])
+    (path,) = _write_alternatives(run, tmp_path, recording_frames=300, future_frames=F)
+    with np.load(path) as z:
+        assert z["redrawn_xy"].shape == (1, 3, N, F, 2)
+        np.testing.assert_array_equal(z["redrawn_xy"][0, 0], redrawn["left"][..., :2])
+        np.testing.assert_array_equal(z["redrawn_xy"][0, 1], redrawn["straight"][..., :2])  # not forked: observed's
+    meta = {"track_id": np.asarray(["7", "8"]), "frame_id": np.asarray([20, 20])}
+    out = attach_alternatives(path, meta, np.zeros((2, 2)), np.zeros(2), F)
+    assert out[ALT_REDRAWN].shape == (2, 3, N, F, 2) and out[ALT_REDRAWN].dtype == np.float32
+    np.testing.assert_allclose(out[ALT_REDRAWN][0, 2], redrawn["straight"][..., :2], atol=1e-5)  # yaw 0: same frame
+    assert not out[ALT_REDRAWN][1].any()  # a sample without alternatives gets none
+    with pytest.raises(ValueError, match="same number of redraws"):
+        _write_alternatives(SimulationRun([], {}, [alt, {**alt, "redrawn": {"straight": redrawn["straight"][:1],
+                                                                             "left": redrawn["left"][:1]}}], []),
+                            tmp_path, recording_frames=300, future_frames=F)

@@ -74,3 +74,18 @@ def test_close_routes_are_merged_before_scoring():
     alt = alternatives_tensors(ds.get_alternatives(np.arange(2)))
     assert alt["alt_valid"][0].tolist() == [True, False, False]
     assert alt["alt_prob"][0, 0].item() == pytest.approx(1.0)
+
+
+def test_redrawn_rollouts_are_scored_beside_the_one_rollout():
+    ds = _TwoRoutes()
+    res = evaluate_known_truth(PerfectRoutePredictor().predict_with, ds, np.arange(2))
+    assert "rollout_recall" not in res and "covered_rollouts" not in res["per_sample"]
+    # two rollouts per route: the recorded one, and one 3 m further along (a higher target speed)
+    redrawn = np.repeat(ds.alt["alt_xy"][:, :, None], 2, axis=2)
+    redrawn[:, :, 1, :, 0] += 3.0 * np.linspace(0.1, 1.0, F, dtype=np.float32)
+    ds.alt["alt_redrawn_xy"] = redrawn
+    res = evaluate_known_truth(PerfectRoutePredictor().predict_with, ds, np.arange(2))
+    assert res["route_recall"] == 1.0 and res["rollout_recall"] == pytest.approx(0.5)  # the 3-m rollouts missed
+    assert res["multimodal"]["rollout_recall"] == pytest.approx(0.5)
+    assert res["true_nll_rollouts"] > res["true_nll"]
+    assert res["per_sample"]["covered_rollouts"] == [1.0, 0.5]  # routes reached: 0.5 + 0.5, and 0.5
