@@ -286,3 +286,15 @@ def test_validation_table_shows_the_multimodal_recall_and_the_probability_bands(
     del row["multimodal"], row["recall_by_route_prob"]  # a run scored before they existed
     line = next(x for x in validation_lines(results) if x.startswith("| CUAE"))
     assert line.endswith("| - (-) | - |")
+
+
+def test_the_rollout_table_appears_only_for_a_run_scored_against_redrawn_rollouts():
+    from benchmarks.known_truth import rollout_lines
+
+    row = {"label": "CUAE K=M=65", "route_recall": 0.88, "true_nll": 4.5, "multimodal": {}}
+    results = {"rows": {"cuae_k65": row}, "references": {}, "data": {"simulate": {"redraws": 8}}}
+    assert rollout_lines(results) == []  # scored before --redraws existed
+    row.update(rollout_recall=0.71, true_nll_rollouts=5.2, multimodal={"rollout_recall": 0.5})
+    lines = rollout_lines(results)
+    assert "(8 redrawn rollouts per route)" in lines[1]
+    assert lines[-1] == "| CUAE K=M=65 | 0.880 | 0.710 | 4.500 | 5.200 | 0.500 |"
