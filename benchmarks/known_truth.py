@@ -454,7 +454,8 @@ def paired_differences(ra: dict[str, Any], rb: dict[str, Any], resamples: int = 
                        seed: int = 0) -> dict[str, dict[str, Any]] | None:
     """Row A minus row B on recall, weight TV and true NLL with paired-bootstrap 95 % intervals over the same test
     samples (one shared set of resamples; recall is a ratio of sums, the others means); `better` is True / False when
-    the interval excludes 0 in A's favour / against it, None when it contains 0. None without per-sample figures."""
+    the interval excludes 0 in A's favour / against it, None when it contains 0; also the rollout recall where both
+    were scored against redrawn rollouts. None without per-sample figures."""
     from benchmarks.table1_report import bootstrap_indices, interval
 
     pa, pb = ra.get("per_sample"), rb.get("per_sample")
@@ -465,17 +466,22 @@ def paired_differences(ra: dict[str, Any], rb: dict[str, Any], resamples: int = 
     n = len(a["covered"])
     draws = bootstrap_indices(n, resamples, seed)
 
-    def recall(c: dict[str, np.ndarray], idx: np.ndarray) -> np.ndarray:
-        return c["covered"][idx].sum(-1) / np.maximum(c["eligible"][idx].sum(-1), 1.0)
+    def recall(c: dict[str, np.ndarray], idx: np.ndarray, key: str = "covered") -> np.ndarray:
+        return c[key][idx].sum(-1) / np.maximum(c["eligible"][idx].sum(-1), 1.0)
 
-    boot = recall(a, draws) - recall(b, draws)
+    def recall_stats(key: str) -> tuple[float, list[float], float]:
+        boot = recall(a, draws, key) - recall(b, draws, key)
+        return (float(recall(a, np.arange(n), key) - recall(b, np.arange(n), key)),
+                [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))], 1.0)
+
     tv, nll = a["weight_tv"] - b["weight_tv"], a["true_nll_3s"] - b["true_nll_3s"]
     stats = {  # metric: (difference, 95 % interval, +1 where higher is better)
-        "route_recall": (recall(a, np.arange(n)) - recall(b, np.arange(n)),
-                         [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))], 1.0),
+        "route_recall": recall_stats("covered"),
         "weight_tv": (tv.mean(), interval(tv, draws), -1.0),
         "true_nll": (nll.mean(), interval(nll, draws), -1.0),
     }
+    if "covered_rollouts" in a and "covered_rollouts" in b:  # both scored against redrawn rollouts
+        stats["rollout_recall"] = recall_stats("covered_rollouts")
     out = {}
     for metric, (diff, (lo, hi), sign) in stats.items():
         better = True if sign * lo > 0 and sign * hi > 0 else False if sign * lo < 0 and sign * hi < 0 else None
@@ -535,15 +541,20 @@ def by_route_prob_lines(results: dict[str, Any]) -> list[str]:
 def comparison_lines(results: dict[str, Any]) -> list[str]:
     lines: list[str] = []
     for other, vs in results.get("vs", {}).items():
+        metrics = ["route_recall", "weight_tv", "true_nll"]
+        if any(d and "rollout_recall" in d for d in vs["rows"].values()):
+            metrics.append("rollout_recall")
+        heads = {"route_recall": "route recall", "weight_tv": "weight TV", "true_nll": "true NLL 3s",
+                 "rollout_recall": "rollout recall"}
         lines += ["", f"## Against the run `{other}` (same test samples; this run minus that one)", "",
-                  "| Model | route recall [95 % CI] | weight TV [95 % CI] | true NLL 3s [95 % CI] |",
-                  "|---|---|---|---|"]
+                  "| Model | " + " | ".join(f"{heads[m]} [95 % CI]" for m in metrics) + " |",
+                  "|---" * (len(metrics) + 1) + "|"]
         for variant, diffs in vs["rows"].items():
             if diffs is None or variant not in results["rows"]:
                 continue
-            cells = [f"{d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]"
-                     + ("" if d["better"] is None else " better" if d["better"] else " worse")
-                     for d in (diffs["route_recall"], diffs["weight_tv"], diffs["true_nll"])]
+            cells = ["-" if (d := diffs.get(m)) is None else f"{d['diff']:+.3f} [{d['ci95'][0]:+.3f}, "
+                     f"{d['ci95'][1]:+.3f}]" + ("" if d["better"] is None else " better" if d["better"] else " worse")
+                     for m in metrics]
             lines.append("| " + " | ".join([results["rows"][variant]["label"], *cells]) + " |")
     return lines
 
@@ -557,6 +568,7 @@ def claims(rows: dict[str, dict]) -> list[str]:
         ra, rb = rows[a], rows[b]
         paired = paired_differences(ra, rb)
         if paired is not None:
+            paired = {m: paired[m] for m in ("route_recall", "weight_tv", "true_nll")}
             better = sum(d["better"] is True for d in paired.values())
             worse = sum(d["better"] is False for d in paired.values())
             verdict = ("holds" if better == 3 else "does not hold (the opposite holds)" if worse == 3 else

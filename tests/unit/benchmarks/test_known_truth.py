@@ -124,6 +124,11 @@ def test_paired_differences_resolve_a_clear_gain_and_not_a_tie():
     assert out["true_nll"]["ci95"][0] < 0 < out["true_nll"]["ci95"][1]
     assert paired_differences(b, a)["route_recall"]["better"] is False
     assert paired_differences(a, {"label": "no samples"}) is None
+    assert "rollout_recall" not in out
+    a["per_sample"]["covered_rollouts"] = [0.75] * n  # both scored against redrawn rollouts
+    b["per_sample"]["covered_rollouts"] = [0.5] * n
+    out = paired_differences(a, b)
+    assert out["rollout_recall"]["diff"] == pytest.approx(0.25) and out["rollout_recall"]["better"] is True
 
 
 def test_claims_with_per_sample_figures_count_only_resolved_metrics():
@@ -136,6 +141,10 @@ def test_claims_with_per_sample_figures_count_only_resolved_metrics():
     assert line.startswith("- CUAE beats CVAE at K=M=6: holds (") and "[+1.000, +1.000]" in line
     (line,) = claims({"cuae_k6": bad, "cvae_k6": good})
     assert "does not hold (the opposite holds)" in line
+    for row, share in ((good, 0.2), (bad, 0.9)):  # a rollout recall does not enter the three-metric verdict
+        row["per_sample"]["covered_rollouts"] = [share] * n
+    (line,) = claims({"cuae_k6": good, "cvae_k6": bad})
+    assert line.startswith("- CUAE beats CVAE at K=M=6: holds (") and "rollout" not in line
 
 
 def test_a_cosine_run_states_its_schedule_and_cannot_be_extended():
@@ -298,3 +307,16 @@ def test_the_rollout_table_appears_only_for_a_run_scored_against_redrawn_rollout
     lines = rollout_lines(results)
     assert "(8 redrawn rollouts per route)" in lines[1]
     assert lines[-1] == "| CUAE K=M=65 | 0.880 | 0.710 | 4.500 | 5.200 | 0.500 |"
+
+
+def test_the_comparison_table_gains_a_rollout_column_when_both_runs_have_rollouts():
+    from benchmarks.known_truth import comparison_lines
+
+    d = {"diff": 0.01, "ci95": [-0.02, 0.04], "better": None}
+    results = {"rows": {"cuae_k65": {"label": "CUAE K=M=65"}},
+               "vs": {"old": {"rows": {"cuae_k65": {"route_recall": d, "weight_tv": d, "true_nll": d}}}}}
+    assert comparison_lines(results)[3].count("[95 % CI]") == 3
+    results["vs"]["old"]["rows"]["cuae_k65"]["rollout_recall"] = {**d, "better": True}
+    lines = comparison_lines(results)
+    assert lines[3].endswith("| rollout recall [95 % CI] |")
+    assert lines[-1].endswith("| +0.010 [-0.020, +0.040] better |")
