@@ -702,22 +702,26 @@ def validation_lines(results: dict[str, Any]) -> list[str]:
     """Markdown: the rows scored on other simulations' forked recordings (--validate-on), with their pairings."""
     lines: list[str] = []
     for key, val in results.get("validation", {}).items():
+        rollouts = any("rollout_recall" in r for r in val["rows"].values())
         lines += ["", f"## Validation on `{key}` (another simulation's forked recordings; never the test samples)", "",
                   "| Model | samples | route recall | weight TV | true NLL 3s | multimodal recall (samples) | "
-                  "recall by route probability |", "|---|---|---|---|---|---|---|"]
+                  "recall by route probability |" + (" rollout recall | rollout NLL 3s |" if rollouts else ""),
+                  "|---|---|---|---|---|---|---|" + ("---|---|" if rollouts else "")]
         for v, r in val["rows"].items():
             label = results["rows"].get(v, {}).get("label", v)
             mm = r.get("multimodal", {})
             bands = " / ".join(f"{b} {_fmt(x['route_recall'])}" for b, x in r.get("recall_by_route_prob", {}).items())
             lines.append(f"| {label} | {r['count']} | {_fmt(r['route_recall'])} | {_fmt(r['weight_tv'])} | "
                          f"{_fmt(r['true_nll'])} | {_fmt(mm.get('route_recall'))} ({mm.get('count', '-')}) | "
-                         f"{bands or '-'} |")
+                         f"{bands or '-'} |" + (f" {_fmt(r.get('rollout_recall'))} | "
+                                                 f"{_fmt(r.get('true_nll_rollouts'))} |" if rollouts else ""))
         for other, diffs in val.get("vs", {}).items():
             for v, d in diffs.items():
                 if d:
-                    rr = d["route_recall"]
-                    lines.append(f"\nAgainst `{other}` on the same validation samples, {v}: route recall "
-                                 f"{rr['diff']:+.3f} [{rr['ci95'][0]:+.3f}, {rr['ci95'][1]:+.3f}].")
+                    parts = [f"{name} {x['diff']:+.3f} [{x['ci95'][0]:+.3f}, {x['ci95'][1]:+.3f}]"
+                             for name, x in (("route recall", d["route_recall"]),
+                                             ("rollout recall", d.get("rollout_recall"))) if x]
+                    lines.append(f"\nAgainst `{other}` on the same validation samples, {v}: {', '.join(parts)}.")
     return lines
 
 

@@ -320,3 +320,17 @@ def test_the_comparison_table_gains_a_rollout_column_when_both_runs_have_rollout
     lines = comparison_lines(results)
     assert lines[3].endswith("| rollout recall [95 % CI] |")
     assert lines[-1].endswith("| +0.010 [-0.020, +0.040] better |")
+
+
+def test_the_validation_table_shows_rollout_figures_where_the_root_has_them():
+    from benchmarks.known_truth import validation_lines
+
+    row = {"count": 404, "route_recall": 0.89, "weight_tv": 0.03, "true_nll": 3.7, "rollout_recall": 0.85,
+           "true_nll_rollouts": 4.4}
+    d = {"diff": -0.08, "ci95": [-0.11, -0.05], "better": False}
+    results = {"rows": {"cuae_k65": {"label": "CUAE K=M=65"}},
+               "validation": {"val13": {"rows": {"cuae_k65": row},
+                                        "vs": {"old": {"cuae_k65": {"route_recall": d, "rollout_recall": d}}}}}}
+    lines = validation_lines(results)
+    assert next(x for x in lines if x.startswith("| CUAE")).endswith("| 0.850 | 4.400 |")
+    assert lines[-1].endswith("route recall -0.080 [-0.110, -0.050], rollout recall -0.080 [-0.110, -0.050].")
