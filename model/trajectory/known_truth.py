@@ -49,7 +49,7 @@ def alternatives_tensors(alt: dict[str, np.ndarray]) -> Alternatives:
     valid = torch.from_numpy(np.asarray(alt["alt_valid"], dtype=bool))
     prob, valid = merge_close_alternatives(xy, prob, valid)
     out = {"alt_xy": xy, "alt_prob": prob, "alt_valid": valid}
-    if ALT_REDRAWN in alt:  # a merged route's rollouts go with it: its kept route's stand for both
+    if ALT_REDRAWN in alt:  # a merged route's rollouts drop out with it: the kept route's stand for both
         out[ALT_REDRAWN] = torch.from_numpy(np.asarray(alt[ALT_REDRAWN], dtype=np.float64))
     return out
 
