@@ -12,9 +12,12 @@ the hidden behaviour drawn again (`redraw_hidden`; same scene, same later arriva
   known truth's endpoint within the radius this often. The route recall of `benchmarks.known_truth` counts the same
   cover (2 m FDE), so a row with about k modes per route cannot expect more.
 
-Routes with conditional probability >= 0.1 count, as in route recall.
+Routes with conditional probability >= 0.1 count, as in route recall. The redraws come from the spawn priors, not
+from what the car's history shows: `revealed` is the share of forked cars already driving within 3 % of their own
+target speed at t0 (a car cruising at it shows it), and `--redraw target_speed` / `--redraw delta` draws only one of
+the two again, to see which of them the spread comes from.
 
-    python -m benchmarks.known_truth_noise [--quick] [--minutes M --seed S --redraws N]
+    python -m benchmarks.known_truth_noise [--quick] [--minutes M --seed S --redraws N --redraw WHICH]
 """
 
 from __future__ import annotations
@@ -26,9 +29,11 @@ import time
 import numpy as np
 
 from benchmarks.common import environment, write_result
-from model.data.simulate import SCENARIOS, forked_test_recording
+from model.data.simulate import HIDDEN, SCENARIOS, forked_test_recording
 
 ELIGIBLE_P = 0.1
+REVEALED_GAP = 0.03  # a car within this share of its own target speed at t0 shows it in its history
+MOVING_MPS = 0.5  # cars whose target speed is below this (told to stop) say nothing about the prior
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -39,6 +44,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--stride", type=int, default=20, help="t0 grid of the forked samples (frames)")
     p.add_argument("--redraws", type=int, default=8, help="rollouts per forked route with the hidden behaviour redrawn")
     p.add_argument("--radius-m", type=float, default=2.0, help="cover radius at 3 s (route recall's 2 m)")
+    p.add_argument("--redraw", choices=["both", *HIDDEN], default="both",
+                   help="which hidden parameters to draw again (default both, as `simulate --redraws` does)")
     p.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     p.add_argument("--quick", action="store_true", help="15 s of intersection traffic, 3 redraws (~20 s)")
     p.add_argument("--name", default=None, help="results name (default known_truth_noise[_quick])")
@@ -93,24 +100,39 @@ def summarise(entries: list[tuple[np.ndarray, np.ndarray, bool]], radius_m: floa
     return out
 
 
+def revealed(alternatives: list[dict]) -> dict:
+    """Share of the forked cars (target speed >= MOVING_MPS) driving within REVEALED_GAP of their own target speed
+    at t0, and the median relative gap."""
+    gaps = [abs(h["speed_mps"] - h["target_speed_mps"]) / h["target_speed_mps"]
+            for h in (a["hidden"] for a in alternatives) if h["target_speed_mps"] >= MOVING_MPS]
+    if not gaps:
+        return {"cars": 0}
+    return {"cars": len(gaps), "share_at_target_speed": float(np.mean(np.asarray(gaps) < REVEALED_GAP)),
+            "speed_gap_median": float(np.median(gaps))}
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     start = time.perf_counter()
-    by_scenario, everything = {}, []
+    which = HIDDEN if args.redraw == "both" else (args.redraw,)
+    by_scenario, everything, all_alts = {}, [], []
     for k, name in enumerate(args.scenarios):
         t0 = time.perf_counter()
-        alts = forked_test_recording(name, k, args.minutes, args.seed, args.recording_s, args.stride, args.redraws)
+        alts = forked_test_recording(name, k, args.minutes, args.seed, args.recording_s, args.stride, args.redraws,
+                                     which=which)
         entries = route_entries(alts)
         everything += entries
-        by_scenario[name] = {**summarise(entries, args.radius_m), "forked_samples": len(alts),
-                             "seconds": round(time.perf_counter() - t0, 1)}
+        all_alts += alts
+        by_scenario[name] = {**summarise(entries, args.radius_m), "revealed": revealed(alts),
+                             "forked_samples": len(alts), "seconds": round(time.perf_counter() - t0, 1)}
         print(f"[known_truth_noise] {name}: {by_scenario[name]}", flush=True)
     result = {"quick": args.quick, "simulation": {"minutes": args.minutes, "seed": args.seed,
                                                   "recording_s": args.recording_s, "stride": args.stride,
                                                   "scenarios": args.scenarios},
-              "redraws": args.redraws, "radius_m": args.radius_m, "eligible_p": ELIGIBLE_P,
+              "redraws": args.redraws, "redrawn": list(which), "radius_m": args.radius_m, "eligible_p": ELIGIBLE_P,
               "hidden_behaviour": "IDM target speed = spawn speed x U(0.9, 1.2), IDM exponent DELTA ~ U(3.5, 4.5)",
               "scenarios": by_scenario, "all": summarise(everything, args.radius_m),
+              "revealed": {**revealed(all_alts), "gap": REVEALED_GAP},
               "wall_s": round(time.perf_counter() - start, 1), "environment": environment()}
     write_result(args.name or ("known_truth_noise_quick" if args.quick else "known_truth_noise"), result)
     return result

@@ -302,24 +302,32 @@ def _state(v) -> tuple[float, float, float, float, float]:
     return float(x), float(y), float(vx), float(vy), _wrap(-v.heading)
 
 
-def redraw_hidden(vehicle, rng: np.random.Generator) -> None:
-    """Draw `vehicle`'s hidden behaviour again from its priors: the IDM target speed (spawn speed x
-    TARGET_SPEED_FACTOR) and the IDM exponent DELTA; everything a recording shows (state, size, route) is kept."""
-    vehicle.target_speed = vehicle.spawn_speed_mps * float(rng.uniform(*TARGET_SPEED_FACTOR))
-    vehicle.DELTA = float(rng.uniform(*vehicle.DELTA_RANGE))
+HIDDEN = ("target_speed", "delta")  # a car's hidden behaviour: IDM target speed and exponent, drawn at spawn
+
+
+def redraw_hidden(vehicle, rng: np.random.Generator, which: tuple[str, ...] = HIDDEN) -> None:
+    """Draw `vehicle`'s hidden behaviour (`which` of HIDDEN) again from its priors: the IDM target speed (spawn speed
+    x TARGET_SPEED_FACTOR) and the IDM exponent DELTA; everything a recording shows (state, size, route) is kept."""
+    unknown = set(which) - set(HIDDEN)
+    if unknown or not which:
+        raise ValueError(f"which: choose among {HIDDEN}, got {which}")
+    if "target_speed" in which:
+        vehicle.target_speed = vehicle.spawn_speed_mps * float(rng.uniform(*TARGET_SPEED_FACTOR))
+    if "delta" in which:
+        vehicle.DELTA = float(rng.uniform(*vehicle.DELTA_RANGE))
 
 
 def fork_rollout(traffic: _Traffic, vehicle, label: str | None, frames: int,
-                 hidden_rng: np.random.Generator | None = None) -> np.ndarray:
+                 hidden_rng: np.random.Generator | None = None, which: tuple[str, ...] = HIDDEN) -> np.ndarray:
     """Copy the scene (road, every car, the arrival generator), give `vehicle` route `label` (None: keep its plan),
-    with `hidden_rng` also its hidden behaviour drawn again (redraw_hidden), and roll out `frames` frames; returns
-    its recorded states (frames, 5): x, y, vx, vy, psi (recorded frame)."""
+    with `hidden_rng` also its hidden behaviour (`which`) drawn again (redraw_hidden), and roll out `frames` frames;
+    returns its recorded states (frames, 5): x, y, vx, vy, psi (recorded frame)."""
     memo = {id(traffic.road.network): traffic.road.network}  # the road network never changes: share it
     twin, car = copy.deepcopy((traffic, vehicle), memo)
     if label is not None:
         twin.replan(car, label)
     if hidden_rng is not None:
-        redraw_hidden(car, hidden_rng)
+        redraw_hidden(car, hidden_rng, which)
     out = np.empty((frames, 5))
     for f in range(frames):
         twin.frame(keep=car)
@@ -338,12 +346,14 @@ class SimulationRun:
 def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int, warmup_s: float = WARMUP_S,
                    scenario: str | None = None, alternatives_from_t: int | None = None,
                    recording_frames: int = int(round(RECORDING_S / DT_S)), stride: int = 10,
-                   history_frames: int = 10, future_frames: int = 30, redraws: int = 0) -> SimulationRun:
+                   history_frames: int = 10, future_frames: int = 30, redraws: int = 0,
+                   which: tuple[str, ...] = HIDDEN) -> SimulationRun:
     """Run the traffic; with `alternatives_from_t` fork every car at the t0 grid of the recordings from that frame on
     (t0 with frame_id % stride == 0 and a full history and future inside its recording file). With `redraws`, every
     forked route (the observed one included) is also rolled out that many times with the car's hidden behaviour
-    drawn again (`redrawn`: route -> (redraws, F, 5); generator seeded by (seed, track, t0)); the recordings and
-    the alternatives themselves do not change."""
+    drawn again (`which` of HIDDEN; `redrawn`: route -> (redraws, F, 5); generator seeded by (seed, track, t0)),
+    and `hidden` keeps the car's speed and own target speed at t0; the recordings and the alternatives themselves do
+    not change."""
     scenario = scenario or SCENARIO_OF_MAP[spec.name]
     env, road = _make_road(spec, seed)
     traffic = _Traffic(road, spec, scenario, np.random.default_rng(seed))
@@ -392,8 +402,10 @@ def _simulate_rows(spec: ScenarioSpec, seconds: float, seed: int, warmup_s: floa
             if redraws:
                 hidden_rng = np.random.default_rng([seed, tid, t])
                 alts[-1]["redrawn"] = {r: np.stack([fork_rollout(traffic, v, None if r == observed else r,
-                                                                 future_frames, hidden_rng) for _ in range(redraws)])
+                                                                 future_frames, hidden_rng, which)
+                                                    for _ in range(redraws)])
                                        for r in [observed, *forked]}
+                alts[-1]["hidden"] = {"speed_mps": float(v.speed), "target_speed_mps": float(v.target_speed)}
     env.close()
     stated_list = [{"entry": "->".join(map(str, e)), "probabilities": {r: i["p"] for r, i in sorted(tb.items())}}
                    for e, tb in zip(spec.entries, traffic.table, strict=True)]
@@ -545,12 +557,14 @@ def scenario_seed(seed: int, k: int) -> int:
 
 
 def forked_test_recording(scenario: str, k: int, minutes: float, seed: int, recording_s: float = RECORDING_S,
-                          stride: int = 10, redraws: int = 0, warmup_s: float = WARMUP_S) -> list[dict]:
+                          stride: int = 10, redraws: int = 0, warmup_s: float = WARMUP_S,
+                          which: tuple[str, ...] = HIDDEN) -> list[dict]:
     """The alternatives of scenario `scenario` (the k-th of a `simulate(..., seed, known_truth=True)` call, one test
-    file) as that call forks them, without writing files; with `redraws`, each also carries `redrawn`."""
+    file) as that call forks them, without writing files; with `redraws`, each also carries `redrawn` (`which` of
+    HIDDEN drawn again) and `hidden`."""
     rf = int(round(recording_s / DT_S))
     return _simulate_rows(SCENARIOS[scenario], 60.0 * minutes, scenario_seed(seed, k), warmup_s, scenario,
-                          first_test_frame(minutes, rf, 1), rf, stride, redraws=redraws).alternatives
+                          first_test_frame(minutes, rf, 1), rf, stride, redraws=redraws, which=which).alternatives
 
 
 def first_test_frame(minutes: float, recording_frames: int, test_files: int) -> int:

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks.known_truth_noise import oracle_cover, parse_args, route_entries, summarise
+from benchmarks.known_truth_noise import oracle_cover, parse_args, revealed, route_entries, summarise
 
 
 def test_oracle_cover_places_its_modes_where_most_redraws_lie():
@@ -45,3 +45,14 @@ def test_quick_and_bad_flags():
         with pytest.raises(SystemExit) as e:
             parse_args(bad)
         assert e.value.code == 2
+
+
+def test_revealed_counts_the_cars_driving_at_their_own_target_speed():
+    def alt(v, v0):
+        return {"hidden": {"speed_mps": v, "target_speed_mps": v0}}
+
+    out = revealed([alt(10.0, 10.2), alt(8.0, 10.0), alt(0.0, 0.0), alt(5.0, 5.1)])  # the stopped car drops out
+    assert out["cars"] == 3 and out["share_at_target_speed"] == pytest.approx(2 / 3)
+    assert out["speed_gap_median"] == pytest.approx(0.2 / 10.2)
+    assert revealed([alt(0.0, 0.0)]) == {"cars": 0}
+    assert parse_args(["--redraw", "delta"]).redraw == "delta"

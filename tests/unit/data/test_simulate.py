@@ -174,6 +174,14 @@ def test_redrawn_hidden_behaviour_is_seeded_within_its_priors_and_keeps_what_a_r
     env.close()
     np.testing.assert_array_equal(first, again)
     assert max(np.abs(o - kept).max() for o in [first, *others]) > 1e-3  # the hidden behaviour moves the future
+    only_delta = copy.deepcopy(car)
+    redraw_hidden(only_delta, np.random.default_rng(1), which=("delta",))
+    assert only_delta.target_speed == car.target_speed and only_delta.DELTA != car.DELTA
+    only_speed = copy.deepcopy(car)
+    redraw_hidden(only_speed, np.random.default_rng(1), which=("target_speed",))
+    assert only_speed.DELTA == car.DELTA and only_speed.target_speed != car.target_speed
+    with pytest.raises(ValueError, match="which"):
+        redraw_hidden(only_speed, rng, which=("colour",))
 
 
 @pytest.mark.slow
@@ -190,6 +198,7 @@ def test_redraws_leave_the_alternatives_alone_and_cover_every_forked_route():
             np.testing.assert_array_equal(a["futures"][r], b["futures"][r])
         assert list(b["redrawn"]) == [b["observed"], *b["forked"]] and "redrawn" not in a
         assert all(x.shape == (2, 30, 5) and np.isfinite(x).all() for x in b["redrawn"].values())
+        assert b["hidden"]["speed_mps"] >= 0.0 and b["hidden"]["target_speed_mps"] >= 0.0 and "hidden" not in a
 
 
 def test_redrawn_rollouts_go_through_the_sidecar_into_the_cache(tmp_path):
