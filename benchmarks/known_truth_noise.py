@@ -10,7 +10,8 @@ the hidden behaviour drawn again (`redraw_hidden`; same scene, same later arriva
 - the route-oracle ceiling: a predictor that knows the route and every state but the hidden behaviour, with k modes
   on the route placed where the most redrawn endpoints lie within the radius (chosen on the N redraws), covers the
   known truth's endpoint within the radius this often. The route recall of `benchmarks.known_truth` counts the same
-  cover (2 m FDE), so a row with about k modes per route cannot expect more.
+  cover (2 m FDE), so a row with about k modes per route that is blind to the hidden behaviour cannot expect more
+  (one that reads it from the history, see `revealed`, can).
 
 Routes with conditional probability >= 0.1 count, as in route recall. The redraws come from the spawn priors, not
 from what the car's history shows: `revealed` is the share of forked cars already driving within 3 % of their own
