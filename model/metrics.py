@@ -451,7 +451,7 @@ def rollout_coverage(pred: torch.Tensor, rollouts_xy: torch.Tensor, alt_prob: to
     B, R, N, T, _ = rollouts_xy.shape
     p = _check_alternatives(pred, rollouts_xy[:, :, 0], alt_prob, alt_valid)
     eligible = alt_valid & (p >= min_prob - 1e-9)
-    flat_xy, _, flat_valid = flatten_rollouts(rollouts_xy, alt_prob, alt_valid)
+    flat_xy, flat_valid = rollouts_xy.reshape(B, R * N, T, 2), alt_valid.repeat_interleave(N, dim=1)
     fde_mr = _mode_route_distance(pred, flat_xy, flat_valid)[..., -1].min(1).values  # (B, R*N)
     hit = (fde_mr <= fde_m).reshape(B, R, N).to(pred.dtype).mean(-1)
     return torch.where(eligible, hit, torch.zeros_like(hit)), eligible

@@ -115,23 +115,26 @@ def attach_alternatives(path: Path, meta: dict[str, np.ndarray], origin_xy: np.n
     rows = np.asarray([where.get((str(t), int(f)), -1) for t, f in zip(meta["track_id"], meta["frame_id"],
                                                                           strict=True)], dtype=np.int64)
     hit = np.flatnonzero(rows >= 0)
+    if "redrawn_xy" in alt:  # (m, R, N, F, 2) world frame
+        out[ALT_REDRAWN] = np.zeros((n, R, *alt["redrawn_xy"].shape[2:]), np.float32)
     if hit.size:
         src = rows[hit]
         rot = rotation(origin_yaw[hit])
-        xy = to_agent_frame(alt["xy"][src].reshape(len(hit), -1, 2), origin_xy[hit], rot)
-        out["alt_xy"][hit] = np.where(alt["valid"][src][..., None, None], xy.reshape(len(hit), R, -1, 2), 0.0)
+        out["alt_xy"][hit] = _alternatives_in_agent_frame(alt["xy"][src], origin_xy[hit], rot, alt["valid"][src])
         out["alt_prob"][hit] = alt["prob"][src]
         out["alt_valid"][hit], out["alt_observed"][hit] = alt["valid"][src], alt["observed"][src]
         out["alt_route"][hit] = alt["route"][src]
-    if "redrawn_xy" in alt:
-        redrawn = alt["redrawn_xy"]  # (m, R, N, F, 2) world frame
-        N = redrawn.shape[2]
-        out[ALT_REDRAWN] = np.zeros((n, R, N, future_frames, 2), np.float32)
-        if hit.size:
-            xy = to_agent_frame(redrawn[rows[hit]].reshape(len(hit), -1, 2), origin_xy[hit], rotation(origin_yaw[hit]))
-            valid = alt["valid"][rows[hit]][..., None, None, None]
-            out[ALT_REDRAWN][hit] = np.where(valid, xy.reshape(len(hit), R, N, future_frames, 2), 0.0)
+        if ALT_REDRAWN in out:
+            out[ALT_REDRAWN][hit] = _alternatives_in_agent_frame(alt["redrawn_xy"][src], origin_xy[hit], rot,
+                                                                 alt["valid"][src])
     return out
+
+
+def _alternatives_in_agent_frame(world_xy: np.ndarray, origin_xy: np.ndarray, rot: np.ndarray,
+                                 valid: np.ndarray) -> np.ndarray:
+    """(m, R, ..., 2) world-frame futures -> each sample's agent frame, 0 on padded routes (valid (m, R) False)."""
+    xy = to_agent_frame(world_xy.reshape(len(world_xy), -1, 2), origin_xy, rot).reshape(world_xy.shape)
+    return np.where(valid.reshape(*valid.shape, *[1] * (world_xy.ndim - 2)), xy, 0.0)
 
 
 def map_path(data_root: Path, scenario: str) -> Path | None:

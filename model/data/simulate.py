@@ -530,11 +530,11 @@ def _write_alternatives(run: SimulationRun, folder: Path, recording_frames: int,
                "prob": np.zeros((n, R)), "observed": np.zeros((n, R), bool), "valid": np.zeros((n, R), bool),
                "forked": np.zeros((n, R), bool),
                "xy": np.zeros((n, R, F, 2)), "psi": np.zeros((n, R, F))}
-        redraws = {len(next(iter(a["redrawn"].values()))) for a in alts if "redrawn" in a}
-        if len(redraws) > 1 or (redraws and not all("redrawn" in a for a in alts)):
+        redraws = {len(a["redrawn"][a["observed"]]) if "redrawn" in a else 0 for a in alts}
+        if len(redraws) > 1:
             raise ValueError(f"recording {c}: every forked sample needs the same number of redraws, got {redraws}")
-        if redraws:
-            arr["redrawn_xy"] = np.zeros((n, R, redraws.pop(), F, 2))
+        if (N := redraws.pop()) > 0:
+            arr["redrawn_xy"] = np.zeros((n, R, N, F, 2))
         for i, a in enumerate(alts):
             arr["track_id"][i], arr["frame_id"][i] = a["track_id"], a["t"] - c * recording_frames + 1
             for j, r in enumerate(a["routes"]):
