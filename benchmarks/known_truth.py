@@ -198,7 +198,10 @@ def rescore_results(stored: dict[str, Any], budget: dict[str, Any]) -> dict[str,
         raise SystemExit("--rescore: the stored run was made under another budget; pass the same arguments")
     # the references are scored again too; comparisons with other runs are made again from the new rows
     rest = {k: v for k, v in stored.items() if k not in ("references", "vs")}
-    return {**rest, "rows": {}, "wall_s": 0.0}
+    # each row keeps the wall time of the run that trained it (a rescore's own time goes to rescore_wall_s)
+    trained = {**stored.get("trained_row_wall_s", {}),
+               **{n: r["row_wall_s"] for n, r in stored.get("rows", {}).items() if "row_wall_s" in r}}
+    return {**rest, "rows": {}, "trained_row_wall_s": trained}
 
 
 def checkpoint_history(run_dir: Path) -> list[dict[str, Any]]:
@@ -624,10 +627,13 @@ def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> s
         + f", batch {b['batch_size']}, Adam lr {b['lr']} " + lr_words(b)
         + f"; CXP EM <= {b['cxp_em_iter']} iterations on "
         f"{b['cxp_fit_samples']} training samples. Backbone: "
-        f"{sorted({r.get('backbone', '?') for r in results['rows'].values()})}. Summed row wall time "
-        f"{results.get('wall_s', 0.0) / 60:.1f} min"
+        f"{sorted({r.get('backbone', '?') for r in results['rows'].values()})}. "
+        + (f"Summed row wall time {results['wall_s'] / 60:.1f} min" if "wall_s" in results
+           else "Summed row wall time not recorded (the run was rescored before rows kept their training time)")
         + (f"; the run (simulation, cache, references and every row) took {results['run_wall_s'] / 60:.1f} min of "
            "wall time" if results.get("run_wall_s") else "")
+        + (f"; rescored afterwards in {results['rescore_wall_s'] / 60:.1f} min (not part of the budget)"
+           if results.get("rescore_wall_s") else "")
         + "".join(f"; extended from a run of {e['budget_min']} min (`--extend`: every model trained on from its "
                   "checkpoint to this budget, cumulative; the run wall time sums both)"
                   for e in results.get("extended_from", [])) + ".",
@@ -952,9 +958,13 @@ def do_row(variant: str, names: list[str], args, cache: Path, idx, fig_index, pa
     t0 = time.perf_counter()
     row = run_row(variant, labels[variant], args, cache, idx, fig_index, per_model_s(args, names),
                   source_row=source_row)
-    row["row_wall_s"] = round(time.perf_counter() - t0, 1)
+    elapsed = round(time.perf_counter() - t0, 1)
     with locked(Path(args.root) / "results.lock"):
         results = json.loads(path.read_text())
+        kept = results.get("trained_row_wall_s", {}).get(variant)  # a rescored row: its training run's time
+        row["row_wall_s"] = elapsed if kept is None else kept
+        if kept is not None:
+            row["rescore_s"] = elapsed
         results["rows"][variant] = row
         results["wall_s"] = sum(r.get("row_wall_s", 0.0) for r in results["rows"].values())
         store(path, results)

@@ -224,6 +224,19 @@ def test_a_rescore_empties_the_rows_and_drops_references_and_comparisons():
         "|---|---|---|---|"  # a row not scored (yet) is left out
 
 
+def test_a_rescored_row_keeps_the_wall_time_of_the_run_that_trained_it():
+    from benchmarks.known_truth import rescore_results
+
+    stored = _stored(60)
+    stored["rows"]["cvae_k6"]["row_wall_s"] = 640.0
+    stored["wall_s"] = 640.0
+    out = rescore_results(stored, stored["budget"])
+    assert out["trained_row_wall_s"] == {"cvae_k6": 640.0} and out["wall_s"] == 640.0
+    out["rows"]["cvae_k6"] = {**stored["rows"]["cvae_k6"], "row_wall_s": 640.0, "rescore_s": 9.0}
+    again = rescore_results(out, stored["budget"])  # a second rescore still knows the training time
+    assert again["trained_row_wall_s"] == {"cvae_k6": 640.0}
+
+
 def test_validation_without_a_known_truth_cache_says_so(tmp_path, monkeypatch):
     import benchmarks.known_truth as kt
 
