@@ -541,6 +541,30 @@ def by_route_prob_lines(results: dict[str, Any]) -> list[str]:
     return lines
 
 
+def miss_cause_lines(results: dict[str, Any]) -> list[str]:
+    """The missed routes by cause (model.metrics.route_miss_causes): no mode on the route, or its own modes end too
+    slow, too fast or beside it (rows scored before the split have none)."""
+    from benchmarks.paper_figures import PAPER_TABLE1
+    from model.metrics import MISS_CAUSES
+
+    trained = [results["rows"][v] for v, _, _ in PAPER_TABLE1 if v in results["rows"]]
+    rows = [r for r in [*trained, *results.get("references", {}).values()] if "misses" in r]
+    if not rows:
+        return []
+    words = {"off_route": "no mode on the route", "behind": "on it, behind (too slow)",
+             "ahead": "on it, ahead (too fast)", "lateral": "on it, beside"}
+    lines = ["", "Missed routes by cause (share of the eligible routes; a mode belongs to the route nearest by ADE; "
+             "an own mode's end error is split along and across the route's final direction):", "",
+             "| Model | missed | " + " | ".join(words[c] for c in MISS_CAUSES) + " | mean along-track error of the "
+             "too slow / too fast (m) |", "|---" * (len(MISS_CAUSES) + 3) + "|"]
+    for r in rows:
+        m = r["misses"]
+        lines.append("| " + " | ".join([r["label"], _fmt(sum(m["share"].values())),
+                                        *(f"{_fmt(m['share'][c])} ({m['count'][c]})" for c in MISS_CAUSES),
+                                        _fmt(m["lengthwise_mean_along_m"])]) + " |")
+    return lines
+
+
 def comparison_lines(results: dict[str, Any]) -> list[str]:
     lines: list[str] = []
     for other, vs in results.get("vs", {}).items():
@@ -671,7 +695,7 @@ def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> s
                   " The overall TV averages over "
                   "every test sample, most of which have a single distinct future over the horizon (TV 0 whenever "
                   "all weight sits on it); the multimodal columns are the informative ones."]
-    lines += by_route_prob_lines(results)
+    lines += by_route_prob_lines(results) + miss_cause_lines(results)
     lines += rollout_lines(results)
     lines += ["", "## The paper's claims on the known truth", "", *claims(rows), *comparison_lines(results),
               *validation_lines(results), "", f"![true alternatives and predicted modes]({figure_file})"]

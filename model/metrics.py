@@ -455,3 +455,47 @@ def rollout_coverage(pred: torch.Tensor, rollouts_xy: torch.Tensor, alt_prob: to
     fde_mr = _mode_route_distance(pred, flat_xy, flat_valid)[..., -1].min(1).values  # (B, R*N)
     hit = (fde_mr <= fde_m).reshape(B, R, N).to(pred.dtype).mean(-1)
     return torch.where(eligible, hit, torch.zeros_like(hit)), eligible
+
+
+# why an eligible route is missed: no mode belongs to it (mode_route), or its own modes end too far from y_r; the
+# nearest of them splits into an along-track error (signed, negative = behind y_r's end: too slow) and a cross-track
+# one, in the frame of y_r's direction over its last step
+MISS_CAUSES = ("off_route", "behind", "ahead", "lateral")
+
+
+def _end_direction(alt_xy: torch.Tensor) -> torch.Tensor:
+    """(B, R, 2) unit direction of each alternative at its end: its last step, else (a car at rest) its whole
+    displacement, else the x axis."""
+    last = alt_xy[..., -1, :] - alt_xy[..., -2, :]
+    whole = alt_xy[..., -1, :] - alt_xy[..., 0, :]
+    d = torch.where((torch.linalg.vector_norm(last, dim=-1) > 1e-6)[..., None], last, whole)
+    norm = torch.linalg.vector_norm(d, dim=-1, keepdim=True)
+    x_axis = torch.zeros_like(d)
+    x_axis[..., 0] = 1.0
+    return torch.where(norm > 1e-6, d / norm.clamp_min(1e-12), x_axis)
+
+
+def route_miss_causes(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.Tensor, alt_valid: torch.Tensor,
+                      min_prob: float = ROUTE_MIN_PROB, fde_m: float = ROUTE_HIT_FDE_M) -> dict[str, torch.Tensor]:
+    """Per eligible route that no mode covers (route_coverage), one cause, each a (B, R) bool (they partition the
+    misses): "off_route" (no mode belongs to r by ADE), else the end error of r's nearest own mode is mostly
+    along-track, "behind" (too slow) or "ahead" (too fast), or mostly cross-track, "lateral". Also "along_m" and
+    "cross_m" (B, R): that mode's signed along-track and absolute cross-track end errors (NaN where not such a miss)."""
+    covered, eligible = route_coverage(pred, alt_xy, alt_prob, alt_valid, min_prob, fde_m)
+    missed = eligible & ~covered
+    R = alt_xy.shape[1]
+    own = (mode_route(pred, alt_xy, alt_valid)[..., None] == torch.arange(R, device=pred.device)) \
+        & _valid_modes(pred)[..., None]  # (B, M, R): mode m belongs to route r
+    fde = _mode_route_distance(pred, alt_xy, alt_valid)[..., -1]  # (B, M, R)
+    nearest = torch.where(own, fde, torch.full_like(fde, math.inf)).argmin(1)  # (B, R)
+    end = torch.gather(pred[:, :, -1], 1, nearest[..., None].expand(*nearest.shape, 2))  # (B, R, 2)
+    err = end - alt_xy[:, :, -1].to(pred.dtype)
+    u = _end_direction(alt_xy.to(pred.dtype))
+    along = (err * u).sum(-1)
+    cross = (err[..., 0] * u[..., 1] - err[..., 1] * u[..., 0]).abs()
+    on_route = missed & own.any(1)
+    nan = torch.full_like(along, math.nan)
+    lengthwise = along.abs() >= cross
+    return {"off_route": missed & ~own.any(1), "behind": on_route & lengthwise & (along < 0),
+            "ahead": on_route & lengthwise & (along >= 0), "lateral": on_route & ~lengthwise,
+            "along_m": torch.where(on_route, along, nan), "cross_m": torch.where(on_route, cross, nan)}

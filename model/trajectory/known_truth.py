@@ -26,6 +26,7 @@ import torch
 from model.data.batch import TrajectoryBatch
 from model.data.cache import ALT_REDRAWN
 from model.metrics import (
+    MISS_CAUSES,
     NLL_STEPS,
     flatten_rollouts,
     merge_close_alternatives,
@@ -33,6 +34,7 @@ from model.metrics import (
     min_fde,
     rollout_coverage,
     route_coverage,
+    route_miss_causes,
     route_probabilities,
     route_weight_tv,
     true_distribution_nll,
@@ -91,12 +93,21 @@ def _per_sample(pred: ModePrediction, batch: TrajectoryBatch, alt: Alternatives)
     out = {"covered": covered.sum(-1), "eligible": eligible.sum(-1), **bands,
            "weight_tv": route_weight_tv(xy, prob, a_xy, a_p, a_v),
            "minADE": min_ade(xy, gt, batch.fut_mask), "minFDE": min_fde(xy, gt, batch.fut_mask),
-           "alternatives": a_v.sum(-1)}
+           "alternatives": a_v.sum(-1), **_miss_terms(xy, alt)}
     for name, step in NLL_STEPS.items():
         out[f"true_nll_{name}"] = true_distribution_nll(xy, cov, prob, a_xy, a_p, a_v, step)
     if ALT_REDRAWN in alt:
         out.update(_rollout_terms(xy, cov, prob, alt))
     return {k: v.detach().cpu().double().numpy() for k, v in out.items()}
+
+
+def _miss_terms(xy: torch.Tensor, alt: Alternatives) -> dict[str, torch.Tensor]:
+    """Per sample, the missed routes by cause (model.metrics.route_miss_causes) and the summed |along-track| end
+    error of the behind/ahead ones."""
+    causes = route_miss_causes(xy, alt["alt_xy"], alt["alt_prob"], alt["alt_valid"])
+    lengthwise = causes["behind"] | causes["ahead"]
+    along = torch.where(lengthwise, causes["along_m"].abs(), torch.zeros_like(causes["along_m"]))
+    return {**{f"miss_{c}": causes[c].sum(-1) for c in MISS_CAUSES}, "miss_along_abs_m": along.sum(-1)}
 
 
 def _rollout_terms(xy: torch.Tensor, cov: torch.Tensor, prob: torch.Tensor, alt: Alternatives
@@ -122,12 +133,24 @@ def _summary(cols: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, float]:
     if "covered_rollouts" in cols:  # against the redrawn rollouts (ALT_REDRAWN)
         res["rollout_recall"] = float(cols["covered_rollouts"][sel].sum() / max(cols["eligible"][sel].sum(), 1.0))
         res["true_nll_rollouts"] = float(cols["true_nll_rollouts_3s"][sel].mean())
+    res["misses"] = _miss_summary(cols, sel)
     res["recall_by_route_prob"] = {}
     for i, (low, high) in enumerate(ROUTE_PROB_BANDS):
         routes = float(cols[f"eligible_band{i}"][sel].sum())
         recall = float(cols[f"covered_band{i}"][sel].sum() / routes) if routes else None
         res["recall_by_route_prob"][band_label(low, high)] = {"routes": int(routes), "route_recall": recall}
     return res
+
+
+def _miss_summary(cols: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, Any]:
+    """The missed eligible routes by cause: counts, shares of the eligible routes, and the mean |along-track| end
+    error of the lengthwise (behind/ahead) misses in metres."""
+    eligible = max(float(cols["eligible"][sel].sum()), 1.0)
+    counts = {c: int(cols[f"miss_{c}"][sel].sum()) for c in MISS_CAUSES}
+    lengthwise = counts["behind"] + counts["ahead"]
+    return {"eligible": int(eligible), "count": counts, "share": {c: n / eligible for c, n in counts.items()},
+            "lengthwise_mean_along_m": float(cols["miss_along_abs_m"][sel].sum() / lengthwise) if lengthwise
+            else None}
 
 
 def evaluate_known_truth(predict: Callable[[TrajectoryBatch, Alternatives], ModePrediction], ds,

@@ -13,6 +13,7 @@ from model.metrics import (
     mode_route,
     rollout_coverage,
     route_coverage,
+    route_miss_causes,
     route_recall,
     route_weight_tv,
     route_weights,
@@ -44,6 +45,25 @@ def test_recall_and_weights_hand_case() -> None:
     assert mode_route(pred, alt_xy, alt_valid).tolist() == [[0, 1]]
     assert route_weights(pred, prob, alt_xy, alt_valid).tolist() == [[0.5, 0.5, 0.0]]
     assert route_weight_tv(pred, prob, alt_xy, alt_prob, alt_valid).item() == pytest.approx(0.2)  # 0.5(0.2+0.2)
+
+
+def test_a_missed_route_gets_one_cause_off_route_behind_ahead_or_lateral() -> None:
+    alt_xy, alt_prob, alt_valid = _alternatives()
+    alt_xy, alt_prob, alt_valid = alt_xy.repeat(2, 1, 1, 1), alt_prob.repeat(2, 1), alt_valid.repeat(2, 1)
+    slow, fast = _line(0.0) * torch.tensor([0.9, 1.0]), _line(0.0) * torch.tensor([1.1, 1.0])  # ends 3 m short / long
+    pred = torch.stack([torch.stack([slow, _line(2.6)]),  # route 0 too slow; route 1's own mode 2.4 m beside it
+                        torch.stack([fast, fast])])  # route 0 too fast; no mode on route 1
+    causes = route_miss_causes(pred, alt_xy, alt_prob, alt_valid)
+    assert causes["behind"].tolist() == [[True, False, False], [False, False, False]]
+    assert causes["ahead"].tolist() == [[False, False, False], [True, False, False]]
+    assert causes["lateral"].tolist() == [[False, True, False], [False, False, False]]
+    assert causes["off_route"].tolist() == [[False, False, False], [False, True, False]]
+    assert causes["along_m"][:, 0].tolist() == pytest.approx([-3.0, 3.0])
+    assert causes["cross_m"][0, 1].item() == pytest.approx(2.4) and causes["cross_m"][0, 0].item() == pytest.approx(0.0)
+    assert math.isnan(causes["along_m"][1, 1].item())  # off route: no own mode to measure
+    covered, eligible = route_coverage(pred, alt_xy, alt_prob, alt_valid)
+    misses = sum(causes[c].to(torch.int64) for c in ("off_route", "behind", "ahead", "lateral"))
+    assert torch.equal(misses.bool(), eligible & ~covered) and int(misses.max()) == 1  # a partition of the misses
 
 
 def test_unlikely_routes_are_not_required_and_perfect_prediction_scores_perfectly() -> None:

@@ -322,6 +322,19 @@ def test_the_rollout_table_appears_only_for_a_run_scored_against_redrawn_rollout
     assert lines[-1] == "| CUAE K=M=65 | 0.880 | 0.710 | 4.500 | 5.200 | 0.500 |"
 
 
+def test_the_miss_table_appears_only_for_rows_scored_with_miss_causes():
+    from benchmarks.known_truth import miss_cause_lines
+
+    row = {"label": "CUAE K=M=65", "route_recall": 0.88}
+    results = {"rows": {"cuae_k65": row}, "references": {}}
+    assert miss_cause_lines(results) == []  # scored before the causes existed
+    row["misses"] = {"eligible": 100, "count": {"off_route": 4, "behind": 6, "ahead": 1, "lateral": 1},
+                     "share": {"off_route": 0.04, "behind": 0.06, "ahead": 0.01, "lateral": 0.01},
+                     "lengthwise_mean_along_m": 2.75}
+    expected = "| CUAE K=M=65 | 0.120 | 0.040 (4) | 0.060 (6) | 0.010 (1) | 0.010 (1) | 2.750 |"
+    assert miss_cause_lines(results)[-1] == expected
+
+
 def test_the_comparison_table_gains_a_rollout_column_when_both_runs_have_rollouts():
     from benchmarks.known_truth import comparison_lines
 

@@ -66,6 +66,25 @@ def test_a_single_straight_mode_misses_the_left_route():
     assert by_p["p in [0.3, 0.6)"] == {"routes": 1, "route_recall": 0.0}
     assert by_p["p in [0.6, 1]"] == {"routes": 2, "route_recall": 1.0}
     assert by_p["p in [0.1, 0.3)"] == {"routes": 0, "route_recall": None}
+    misses = res["misses"]  # the left route has no mode of its own
+    assert misses["count"] == {"off_route": 1, "behind": 0, "ahead": 0, "lateral": 0}
+    assert misses["share"]["off_route"] == pytest.approx(1 / 3) and misses["lengthwise_mean_along_m"] is None
+
+
+def test_a_mode_on_the_route_but_too_slow_is_a_miss_behind():
+    ds = _TwoRoutes()
+
+    def slow_straight(batch, _alt):
+        B = batch.fut_xy.shape[0]
+        cov = torch.eye(2, dtype=torch.float64).expand(B, 1, F, 2, 2)
+        return ModePrediction(0.9 * batch.fut_xy.double()[:, None], torch.zeros(B, 1, F, dtype=torch.float64), cov,
+                              torch.ones(B, 1, dtype=torch.float64))
+
+    res = evaluate_known_truth(slow_straight, ds, np.arange(2))  # 27 m instead of 30 m at 3 s: 3 m behind
+    assert res["route_recall"] == 0.0
+    assert res["misses"]["count"] == {"off_route": 1, "behind": 2, "ahead": 0, "lateral": 0}
+    assert res["misses"]["lengthwise_mean_along_m"] == pytest.approx(3.0, abs=1e-5)
+    assert res["multimodal"]["misses"]["count"]["behind"] == 1
 
 
 def test_close_routes_are_merged_before_scoring():
