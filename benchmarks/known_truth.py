@@ -422,15 +422,22 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
 
 
 def reference_rows(val_ds, idx, fig_index) -> dict[str, dict[str, Any]]:
+    from model.data.cache import ALT_REDRAWN
     from model.trajectory.baselines import ConstantVelocityPredictor
-    from model.trajectory.known_truth import PerfectRoutePredictor
+    from model.trajectory.known_truth import PerfectRoutePredictor, RedrawOraclePredictor
 
     cv, perfect = ConstantVelocityPredictor(), PerfectRoutePredictor()
+    oracle = {}
+    if ALT_REDRAWN in val_ds.get_alternatives(np.asarray(idx[:1])):
+        n = val_ds.get_alternatives(np.asarray(idx[:1]))[ALT_REDRAWN].shape[2]
+        oracle = {"redraw_oracle": {"label": f"Route + behaviour prior oracle ({n} redraws per route)", "M": f"{n}R",
+                                    **score(RedrawOraclePredictor().predict_with, val_ds, idx, fig_index)}}
     return {
         "constant_velocity": {"label": "Constant velocity (floor)", "M": 1,
                               **score(lambda b, _a: cv.predict(b), val_ds, idx, fig_index)},
         "perfect_route_classifier": {"label": "Perfect route classifier (ceiling)", "M": "R",
                                      **score(perfect.predict_with, val_ds, idx, fig_index)},
+        **oracle,
     }
 
 
@@ -718,7 +725,12 @@ def rollout_lines(results: dict[str, Any]) -> list[str]:
              "(model.data.simulate.redraw_hidden): rollout recall = each eligible route counts the share of its "
              "rollouts that a mode reaches within 2 m FDE; rollout NLL = sum_r p_r / N x mixture NLL of each "
              "rollout at 3 s. The perfect route classifier (one rollout per route as its modes) shows what knowing "
-             "the route without the hidden behaviour is worth.", "",
+             "the route without the hidden behaviour is worth."
+             + (f" The route + behaviour prior oracle takes the {n} redrawn rollouts of every route as its modes "
+                "(weights p_r / N): its route recall against the recorded rollout is what knowing the route and the "
+                "spawn distribution of the hidden behaviour, but not its value, reaches with that many modes per "
+                "route (its rollout recall is 1 by construction)." if "redraw_oracle" in results.get("references", {})
+                else ""), "",
              "| Model | route recall (one rollout) | rollout recall | true NLL 3s (one rollout) | rollout NLL 3s | "
              "multimodal rollout recall |", "|---|---|---|---|---|---|"]
     for r in rows:

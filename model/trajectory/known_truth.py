@@ -16,6 +16,7 @@ probabilities, with the constant-velocity baseline's covariance (a stated choice
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any
@@ -70,6 +71,21 @@ class PerfectRoutePredictor:
         cov = (torch.eye(2, dtype=torch.float64) * var[:, None, None]).expand(B, R, T, 2, 2).contiguous()
         return ModePrediction(xy, torch.zeros(B, R, T, dtype=torch.float64), cov, alt["alt_prob"].clone(),
                               method="perfect_route_classifier")
+
+
+class RedrawOraclePredictor(PerfectRoutePredictor):
+    """Knows the route and the prior of the hidden behaviour, not its value: every route's N redrawn rollouts
+    (ALT_REDRAWN, the car's IDM target speed and exponent drawn again from the spawn distribution) as modes,
+    weighted p_r / N, with the perfect classifier's covariance. Scored against the one recorded rollout per route,
+    its route recall bounds what N modes per route can reach without reading the hidden behaviour from the history
+    (a predictor that does read it can do better)."""
+
+    def predict_with(self, batch: TrajectoryBatch, alt: Alternatives) -> ModePrediction:
+        if ALT_REDRAWN not in alt:
+            raise ValueError("RedrawOraclePredictor needs redrawn rollouts (simulate --redraws N)")
+        flat_xy, flat_p, flat_valid = flatten_rollouts(alt[ALT_REDRAWN], alt["alt_prob"], alt["alt_valid"])
+        as_routes = {"alt_xy": flat_xy.double(), "alt_prob": flat_p, "alt_valid": flat_valid}
+        return dataclasses.replace(super().predict_with(batch, as_routes), method="redraw_oracle")
 
 
 # route recall split by the true route probability (renormalised over a sample's routes): [low, high) bands

@@ -7,7 +7,12 @@ import pytest
 import torch
 
 from model.data.batch import SampleConfig, TrajectoryBatch, empty_arrays
-from model.trajectory.known_truth import PerfectRoutePredictor, alternatives_tensors, evaluate_known_truth
+from model.trajectory.known_truth import (
+    PerfectRoutePredictor,
+    RedrawOraclePredictor,
+    alternatives_tensors,
+    evaluate_known_truth,
+)
 from model.types import ModePrediction
 
 F = 30
@@ -108,3 +113,24 @@ def test_redrawn_rollouts_are_scored_beside_the_one_rollout():
     assert res["multimodal"]["rollout_recall"] == pytest.approx(0.5)
     assert res["true_nll_rollouts"] > res["true_nll"]
     assert res["per_sample"]["covered_rollouts"] == [1.0, 0.5]  # routes reached: 0.5 + 0.5, and 0.5
+
+
+def test_the_redraw_oracle_takes_each_routes_redrawn_rollouts_as_its_modes():
+    ds = _TwoRoutes()
+    with pytest.raises(ValueError, match="redrawn rollouts"):
+        evaluate_known_truth(RedrawOraclePredictor().predict_with, ds, np.arange(2))
+    # two redraws per route, 3 m and 1.5 m further along than the recorded rollout
+    redrawn = np.repeat(ds.alt["alt_xy"][:, :, None], 2, axis=2)
+    redrawn[:, :, 0, :, 0] += 3.0 * np.linspace(0.1, 1.0, F, dtype=np.float32)
+    redrawn[:, :, 1, :, 0] += 1.5 * np.linspace(0.1, 1.0, F, dtype=np.float32)
+    ds.alt["alt_redrawn_xy"] = redrawn
+    alt = alternatives_tensors(ds.get_alternatives(np.arange(2)))
+    pred = RedrawOraclePredictor().predict_with(ds.get_batch(np.arange(2)), alt)
+    assert pred.xy.shape == (2, 6, F, 2) and pred.method == "redraw_oracle"
+    assert pred.prob[0].tolist() == pytest.approx([0.3, 0.3, 0.2, 0.2, 0.0, 0.0])  # p_r / N; the padded route none
+    assert not torch.isfinite(pred.xy[1, 2:]).any()  # sample 1 has one route
+    res = evaluate_known_truth(RedrawOraclePredictor().predict_with, ds, np.arange(2))
+    assert res["route_recall"] == 1.0 and res["rollout_recall"] == 1.0  # the 1.5-m redraws reach every route
+    redrawn[:, :, 1, :, 0] += 1.5 * np.linspace(0.1, 1.0, F, dtype=np.float32)  # now both 3 m along
+    res = evaluate_known_truth(RedrawOraclePredictor().predict_with, ds, np.arange(2))
+    assert res["route_recall"] == 0.0 and res["misses"]["count"]["ahead"] == 3
