@@ -71,6 +71,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--redraws", type=int, default=0,
                    help="rollouts per route of each forked test sample with the car's hidden behaviour drawn again "
                         "(scored as the rollout recall and rollout NLL beside the one-rollout figures)")
+    p.add_argument("--extra-train", nargs="*", default=[], metavar="ROOT",
+                   help="other known-truth roots (simulated with other --seed, e.g. by --data-only) whose training "
+                        "recordings join this root's training split; their forked test recordings do not")
     p.add_argument("--scenarios", nargs="*", default=["intersection", "roundabout", "merge"],
                    help="simulated scenarios (the figure shows an intersection sample)")
     p.add_argument("--budget-min", type=float, default=None,
@@ -251,6 +254,11 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
         summary["arguments"] = wanted
         summary_path.write_text(json.dumps(summary, indent=1) + "\n")
     summary = json.loads(summary_path.read_text())
+    if args.extra_train and "extra_train" not in summary.get("arguments", {}):  # added once, to a root without any
+        if summary.get("arguments", wanted) == wanted:
+            summary = add_extra_training(data, [Path(r) for r in args.extra_train], summary, args.seed)
+            summary_path.write_text(json.dumps(summary, indent=1) + "\n")
+    wanted.update(extra_train_arguments(args))
     if summary.get("arguments", wanted) != wanted:
         raise SystemExit(f"{summary_path}: simulated with {summary['arguments']}, this run asks for {wanted}; "
                          "use another --root")
@@ -263,6 +271,50 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
                            workers=1, progress=False)
     return cache, {"root": str(data), "simulate": summary, "test_files": list(test_files),
                    "cache_counts": manifest["counts"], "cache_build_s": round(time.perf_counter() - t, 1)}
+
+
+def extra_train_arguments(args: argparse.Namespace) -> dict[str, Any]:
+    """The part of a root's stated arguments that names its extra training roots (by name and seed)."""
+    if not args.extra_train:
+        return {}
+    seeds = [json.loads((Path(r) / "data" / "simulate.json").read_text())["seed"] for r in args.extra_train]
+    return {"extra_train": [{"root": Path(r).name, "seed": s} for r, s in zip(args.extra_train, seeds, strict=True)]}
+
+
+def add_extra_training(data: Path, extra_roots: list[Path], summary: dict[str, Any], seed: int) -> dict[str, Any]:
+    """Copy the training recordings (and their route sidecars) of other simulations into `data`'s training split:
+    extra root i's vehicle_tracks_NNN becomes vehicle_tracks_<1000 (i + 1) + NNN>; its forked test recordings (those
+    with alternatives) stay out. Each root must be a known-truth simulation of the same scenarios with its own seed.
+    Returns `summary` with the copies stated (extra_train) and added to its arguments."""
+    import re
+    import shutil
+
+    stated, seeds = [], {seed}
+    for i, extra in enumerate(extra_roots):
+        info_path = extra / "data" / "simulate.json"
+        if not info_path.is_file():
+            raise SystemExit(f"--extra-train {extra}: no data/simulate.json (simulate it with --data-only first)")
+        info = json.loads(info_path.read_text())
+        if info["seed"] in seeds:
+            raise SystemExit(f"--extra-train {extra}: seed {info['seed']} is already in the data (use another seed)")
+        seeds.add(info["seed"])
+        if sorted(info["scenarios"]) != sorted(summary["scenarios"]):
+            raise SystemExit(f"--extra-train {extra}: scenarios {sorted(info['scenarios'])} differ from "
+                             f"{sorted(summary['scenarios'])}")
+        copied = 0
+        for csv in sorted((extra / "data" / "train").glob("*/vehicle_tracks_*.csv")):
+            number = re.fullmatch(r"vehicle_tracks_(\d+)\.csv", csv.name)
+            if number is None or csv.with_name(csv.stem + "_alternatives.npz").exists():
+                continue
+            target = data / "train" / csv.parent.name / f"vehicle_tracks_{1000 * (i + 1) + int(number[1])}.csv"
+            shutil.copyfile(csv, target)
+            routes = csv.with_name(csv.stem + "_routes.json")
+            if routes.is_file():
+                shutil.copyfile(routes, target.with_name(target.stem + "_routes.json"))
+            copied += 1
+        stated.append({"root": extra.name, "seed": info["seed"], "minutes": info["minutes"], "recordings": copied})
+    arguments = {**summary["arguments"], "extra_train": [{"root": s["root"], "seed": s["seed"]} for s in stated]}
+    return {**summary, "extra_train": stated, "arguments": arguments}
 
 
 # ------------------------------------------------------------------------------------------------ rows
@@ -645,7 +697,10 @@ def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> s
         f"route at every t0 with frame_id % {b['alternatives_stride']} == 0). Cache stride {b['cache_stride']}: "
         f"{counts.get('train', '?')} training samples, {results.get('test_count', '?')} scored test samples "
         f"({results.get('multimodal_count', '?')} multimodal: two or more alternatives more than 2 m apart at 3 s)."
-        + (f" Data root made by: {d['simulate']['command']}." if "command" in d.get("simulate", {}) else ""),
+        + (f" Data root made by: {d['simulate']['command']}." if "command" in d.get("simulate", {}) else "")
+        + "".join(f" Training split also holds the {e['recordings']} training recordings of root {e['root']} (seed "
+                  f"{e['seed']}, {e['minutes']} simulated minutes per scenario; --extra-train)."
+                  for e in d.get("simulate", {}).get("extra_train", [])),
         "",
         f"Budget ({b['mode']}): {b['training_wall_min_all_rows']} min of training wall time for all rows together "
         f"({b['training_wall_s_per_row']} s per trained model: a model stops after the epoch that crosses "

@@ -273,6 +273,56 @@ def test_data_only_simulates_and_caches_a_root_and_trains_nothing(tmp_path, monk
     assert out["cache_counts"]["by_split"]["val"] > 0
 
 
+def _simulated_root(root, seed, files=2):
+    """A stand-in known-truth root: `files` recordings of one scenario, the last one forked (alternatives)."""
+    import json
+
+    folder = root / "data" / "train" / "Sim_Merge"
+    folder.mkdir(parents=True)
+    for n in range(files):
+        (folder / f"vehicle_tracks_{n:03d}.csv").write_text(f"seed {seed} file {n}\n")
+        (folder / f"vehicle_tracks_{n:03d}_routes.json").write_text("{}")
+    (folder / f"vehicle_tracks_{files - 1:03d}_alternatives.npz").write_bytes(b"")
+    info = {"seed": seed, "minutes": 2.0, "scenarios": {"merge": {}},
+            "arguments": {"minutes": 2.0, "seed": seed, "scenarios": ["merge"]}}
+    (root / "data" / "simulate.json").write_text(json.dumps(info))
+    return info
+
+
+def test_extra_training_recordings_join_the_training_split_but_not_their_forked_ones(tmp_path):
+    from benchmarks.known_truth import add_extra_training
+
+    summary = _simulated_root(tmp_path / "main", 12)
+    _simulated_root(tmp_path / "more", 14, files=3)
+    out = add_extra_training(tmp_path / "main" / "data", [tmp_path / "more"], summary, seed=12)
+    folder = tmp_path / "main" / "data" / "train" / "Sim_Merge"
+    assert sorted(p.name for p in folder.glob("*.csv")) == [
+        "vehicle_tracks_000.csv", "vehicle_tracks_001.csv", "vehicle_tracks_1000.csv", "vehicle_tracks_1001.csv"]
+    assert (folder / "vehicle_tracks_1001.csv").read_text() == "seed 14 file 1\n"
+    assert (folder / "vehicle_tracks_1001_routes.json").is_file()  # the route sidecar travels with its recording
+    assert not (folder / "vehicle_tracks_1002.csv").exists()  # the other root's forked test recording stays out
+    assert out["extra_train"] == [{"root": "more", "seed": 14, "minutes": 2.0, "recordings": 2}]
+    assert out["arguments"]["extra_train"] == [{"root": "more", "seed": 14}] and out["arguments"]["seed"] == 12
+
+
+def test_extra_training_refuses_a_repeated_seed_or_other_scenarios(tmp_path):
+    import json
+
+    from benchmarks.known_truth import add_extra_training
+
+    summary = _simulated_root(tmp_path / "main", 12)
+    _simulated_root(tmp_path / "same", 12)
+    with pytest.raises(SystemExit, match="seed 12 is already"):
+        add_extra_training(tmp_path / "main" / "data", [tmp_path / "same"], summary, seed=12)
+    other = tmp_path / "other"
+    info = _simulated_root(other, 15)
+    (other / "data" / "simulate.json").write_text(json.dumps({**info, "scenarios": {"intersection": {}}}))
+    with pytest.raises(SystemExit, match="scenarios"):
+        add_extra_training(tmp_path / "main" / "data", [other], summary, seed=12)
+    with pytest.raises(SystemExit, match="no data/simulate.json"):
+        add_extra_training(tmp_path / "main" / "data", [tmp_path / "missing"], summary, seed=12)
+
+
 def test_validation_refuses_a_root_simulated_with_the_runs_own_seed(tmp_path, monkeypatch):
     import json
 
