@@ -9,9 +9,13 @@ overall and over the "multimodal" samples (two or more distinct alternatives). W
 route's redrawn rollouts (`simulate --redraws N`: the car's hidden IDM behaviour drawn again), the rollout recall
 (each eligible route counts the share of its N rollouts a mode reaches) and the rollout NLL (sum_r p_r / N x
 mixture NLL of each rollout at 3 s) score against that spread too: the one rollout per route is a single draw of it.
+Every missed route gets one cause (model.metrics.route_miss_causes: no mode on it, or its nearest own mode ends
+behind, ahead or beside it), counted per split under `misses`.
 
 `PerfectRoutePredictor` is the ceiling: the merged alternatives themselves as modes, weighted by their true
 probabilities, with the constant-velocity baseline's covariance (a stated choice; the truth has none).
+`RedrawOraclePredictor` knows the route and the spawn distribution of the hidden behaviour: each route's redrawn
+rollouts as its modes.
 """
 
 from __future__ import annotations
@@ -161,10 +165,10 @@ def _summary(cols: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, float]:
 def _miss_summary(cols: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, Any]:
     """The missed eligible routes by cause: counts, shares of the eligible routes, and the mean |along-track| end
     error of the lengthwise (behind/ahead) misses in metres."""
-    eligible = max(float(cols["eligible"][sel].sum()), 1.0)
+    eligible = int(cols["eligible"][sel].sum())
     counts = {c: int(cols[f"miss_{c}"][sel].sum()) for c in MISS_CAUSES}
     lengthwise = counts["behind"] + counts["ahead"]
-    return {"eligible": int(eligible), "count": counts, "share": {c: n / eligible for c, n in counts.items()},
+    return {"eligible": eligible, "count": counts, "share": {c: n / max(eligible, 1) for c, n in counts.items()},
             "lengthwise_mean_along_m": float(cols["miss_along_abs_m"][sel].sum() / lengthwise) if lengthwise
             else None}
 
