@@ -66,6 +66,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--root", default=DEFAULT_ROOT, help="data, cache and runs (outside the repository)")
     p.add_argument("--minutes", type=float, default=3.0, help="simulated minutes per scenario (last one: test)")
     p.add_argument("--seed", type=int, default=12)
+    p.add_argument("--train-seed", type=int, default=None,
+                   help="seed of the models' initialisation, batch order and CXP fit (default: --seed); another "
+                        "value trains a replicate on the same data, to measure the spread between training runs")
     p.add_argument("--recording-s", type=float, default=60.0, help="seconds per recording (the last one: test)")
     p.add_argument("--alt-stride", type=int, default=ALT_STRIDE, help="t0 grid of the forked test samples")
     p.add_argument("--redraws", type=int, default=0,
@@ -155,6 +158,7 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "lr_schedule": args.lr_schedule, **({"lr_min": args.lr_min} if args.lr_schedule == "cosine" else {}),
             "eval_samples": args.eval_samples or "all forked test samples",
             "cxp_em_iter": args.cxp_iter, "cxp_fit_samples": args.cxp_samples, "seed": args.seed,
+            **({"train_seed": args.train_seed} if train_seed(args) != args.seed else {}),
             "minutes_per_scenario": args.minutes, "scenarios": list(args.scenarios),
             "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
             "epochs": "rounds of train_samples_per_epoch drawn without repeats from the whole training split",
@@ -162,6 +166,11 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             **({"compiled": True} if args.compile else {}),
             **({"train_precision": args.precision} if args.precision != "float32" else {}),
             **({"sample_view": sample_view(args)} if sample_view(args) else {})}
+
+
+def train_seed(args: argparse.Namespace) -> int:
+    """The training seed: --train-seed, else --seed (the data's)."""
+    return args.seed if args.train_seed is None else args.train_seed
 
 
 def sample_view(args: argparse.Namespace) -> dict[str, Any]:
@@ -339,8 +348,9 @@ def cosine_epochs(cfg, train_ds, out: Path, args: argparse.Namespace, budget_s: 
     probe = cfg.replace(train=dataclasses.replace(cfg.train, epochs=2, round_samples=PROBE_SAMPLES))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        history = train(probe, train_ds, None, Path(tmp), TrainOptions(seed=args.seed, val_samples=0, progress=False,
-                                                                       device="cpu", compile=args.compile)).history
+        options = TrainOptions(seed=train_seed(args), val_samples=0, progress=False, device="cpu",
+                               compile=args.compile)
+        history = train(probe, train_ds, None, Path(tmp), options).history
     epoch_s = history[-1]["epoch_s"] * args.train_samples / PROBE_SAMPLES
     schedule = {"epochs": max(1, int(budget_s / epoch_s)), "probe_epoch_s": round(history[-1]["epoch_s"], 2),
                 "probe_samples_per_s": round(PROBE_SAMPLES / history[-1]["epoch_s"], 1),
@@ -447,7 +457,7 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
             bundle, history, new_s, sps = out / "bundle", done, 0.0, None
         else:
             t0 = time.perf_counter()
-            result = train(cfg, train_ds, None, out, TrainOptions(seed=args.seed, resume=True, val_samples=0,
+            result = train(cfg, train_ds, None, out, TrainOptions(seed=train_seed(args), resume=True, val_samples=0,
                                                                   progress=False, device="cpu",
                                                                   time_budget_s=max(remaining_s, 0.0),
                                                                   compile=args.compile))
@@ -464,7 +474,7 @@ def run_row(name: str, label: str, args, cache: Path, idx, fig_index, per_row_s:
     fit: dict[str, Any] = {}
     if cfg.inference.method == "cxp":
         t1 = time.perf_counter()
-        fit = fit_bundle_mixture(bundle, train_ds, seed=args.seed, max_samples=args.cxp_samples,
+        fit = fit_bundle_mixture(bundle, train_ds, seed=train_seed(args), max_samples=args.cxp_samples,
                                  max_iter=args.cxp_iter)
         fit = {"seconds": round(time.perf_counter() - t1, 1), "iterations": len(fit.get("loglik_history", []))}
     predictor = load_bundle(bundle, device="cpu")
@@ -712,7 +722,9 @@ def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> s
         + (" drawn without repeats from the whole training split" if "epochs" in b else "")
         + f", batch {b['batch_size']}, Adam lr {b['lr']} " + lr_words(b)
         + f"; CXP EM <= {b['cxp_em_iter']} iterations on "
-        f"{b['cxp_fit_samples']} training samples. Backbone: "
+        f"{b['cxp_fit_samples']} training samples"
+        + (f"; training seed {b['train_seed']} (a replicate: the data's seed is {b['seed']})" if "train_seed" in b
+           else "") + ". Backbone: "
         f"{sorted({r.get('backbone', '?') for r in results['rows'].values()})}. "
         + (f"Summed row wall time {results['wall_s'] / 60:.1f} min" if "wall_s" in results
            else "Summed row wall time not recorded (the run was rescored before rows kept their training time)")

@@ -53,6 +53,18 @@ def test_the_training_precision_reaches_every_row_and_the_budget():
     assert "train_precision" not in budget_of(plain, ["cuae_k65"])  # earlier runs' budgets stay as they are
 
 
+def test_a_training_seed_replicate_keeps_the_data_seed_and_states_its_own():
+    from benchmarks.known_truth import budget_of, train_seed
+
+    plain = parse_args(["--seed", "12"])
+    assert train_seed(plain) == 12 and "train_seed" not in budget_of(plain, ["cuae_k65"])  # earlier budgets unchanged
+    same = parse_args(["--seed", "12", "--train-seed", "12"])
+    assert "train_seed" not in budget_of(same, ["cuae_k65"])
+    replicate = parse_args(["--seed", "12", "--train-seed", "2"])
+    budget = budget_of(replicate, ["cuae_k65"])
+    assert train_seed(replicate) == 2 and budget["train_seed"] == 2 and budget["seed"] == 12
+
+
 def _stored(budget_min: float) -> dict:
     from benchmarks.known_truth import budget_of
 
