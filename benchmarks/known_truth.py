@@ -95,6 +95,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="constant: --lr throughout; cosine: from --lr down to --lr-min over the epochs that fit the "
                         "row's share of its slot at the speed a short probe run measures (fixed per row once "
                         "measured, kept beside its checkpoint)")
+    p.add_argument("--cosine-epochs", type=int, default=None,
+                   help="with --lr-schedule cosine: this many epochs instead of what the probe fits into the slot "
+                        "(the slot stays the time guard), e.g. a replicate of another run's schedule")
     p.add_argument("--lr-min", type=float, default=1e-5, help="the cosine schedule's last learning rate")
     p.add_argument("--name", default=None,
                    help="results file name (benchmarks/results/NAME.json; default known_truth, --quick "
@@ -138,7 +141,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="with --report-only: pair every row with the same row of the stored run NAME on the same "
                         "test samples (paired-bootstrap 95 %% intervals), stored under vs.NAME and tabled; with "
                         "--validate-on: the same on NAME's validation of that root")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.cosine_epochs is not None and (args.lr_schedule != "cosine" or args.cosine_epochs < 1):
+        p.error("--cosine-epochs needs --lr-schedule cosine and a positive count")
+    return args
 
 
 def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
@@ -159,6 +165,7 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "eval_samples": args.eval_samples or "all forked test samples",
             "cxp_em_iter": args.cxp_iter, "cxp_fit_samples": args.cxp_samples, "seed": args.seed,
             **({"train_seed": args.train_seed} if train_seed(args) != args.seed else {}),
+            **({"cosine_epochs": args.cosine_epochs} if args.cosine_epochs else {}),
             "minutes_per_scenario": args.minutes, "scenarios": list(args.scenarios),
             "recording_s": args.recording_s, "cache_stride": CACHE_STRIDE, "alternatives_stride": args.alt_stride,
             "epochs": "rounds of train_samples_per_epoch drawn without repeats from the whole training split",
@@ -345,6 +352,11 @@ def cosine_epochs(cfg, train_ds, out: Path, args: argparse.Namespace, budget_s: 
     path = out / "cosine_schedule.json"
     if path.is_file():
         return json.loads(path.read_text())
+    if args.cosine_epochs:
+        schedule = {"epochs": args.cosine_epochs, "fixed": True, "budget_s": round(budget_s, 1)}
+        out.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, json.dumps(schedule, indent=2))
+        return schedule
     probe = cfg.replace(train=dataclasses.replace(cfg.train, epochs=2, round_samples=PROBE_SAMPLES))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -509,6 +521,8 @@ def reference_rows(val_ds, idx, fig_index) -> dict[str, dict[str, Any]]:
 def lr_words(b: dict[str, Any]) -> str:
     if b.get("lr_schedule", "constant") == "constant":
         return "constant"
+    if b.get("cosine_epochs"):
+        return f"cosine to {b['lr_min']} over {b['cosine_epochs']} epochs per row (fixed; the slot is its time guard)"
     return (f"cosine to {b['lr_min']} over each row's epochs (as many as fit its share of the slot at the speed of a "
             f"probe run's second {PROBE_SAMPLES}-sample epoch; the whole slot is its time guard)")
 

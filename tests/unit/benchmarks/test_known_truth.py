@@ -65,6 +65,20 @@ def test_a_training_seed_replicate_keeps_the_data_seed_and_states_its_own():
     assert train_seed(replicate) == 2 and budget["train_seed"] == 2 and budget["seed"] == 12
 
 
+def test_a_fixed_cosine_schedule_skips_the_probe_and_is_stated(tmp_path):
+    from benchmarks.known_truth import budget_of, cosine_epochs, lr_words
+
+    args = parse_args(["--lr-schedule", "cosine", "--cosine-epochs", "6"])
+    schedule = cosine_epochs(None, None, tmp_path / "row", args, 240.0)  # no config, no data: no probe runs
+    assert schedule == {"epochs": 6, "fixed": True, "budget_s": 240.0}
+    assert (tmp_path / "row" / "cosine_schedule.json").is_file()  # kept for a resumed row, like a probed one
+    budget = budget_of(args, ["cuae_k65"])
+    assert budget["cosine_epochs"] == 6 and "over 6 epochs per row (fixed" in lr_words(budget)
+    assert "cosine_epochs" not in budget_of(parse_args(["--lr-schedule", "cosine"]), ["cuae_k65"])
+    with pytest.raises(SystemExit):
+        parse_args(["--cosine-epochs", "6"])  # a constant learning rate has no schedule to fix
+
+
 def _stored(budget_min: float) -> dict:
     from benchmarks.known_truth import budget_of
 
