@@ -501,9 +501,9 @@ def reference_rows(val_ds, idx, fig_index) -> dict[str, dict[str, Any]]:
     from model.trajectory.known_truth import PerfectRoutePredictor, RedrawOraclePredictor
 
     cv, perfect = ConstantVelocityPredictor(), PerfectRoutePredictor()
-    oracle = {}
-    if ALT_REDRAWN in val_ds.get_alternatives(np.asarray(idx[:1])):
-        n = val_ds.get_alternatives(np.asarray(idx[:1]))[ALT_REDRAWN].shape[2]
+    oracle, first = {}, val_ds.get_alternatives(np.asarray(idx[:1]))
+    if ALT_REDRAWN in first:
+        n = first[ALT_REDRAWN].shape[2]  # redraws per route
         oracle = {"redraw_oracle": {"label": f"Route + behaviour prior oracle ({n} redraws per route)", "M": f"{n}R",
                                     **score(RedrawOraclePredictor().predict_with, val_ds, idx, fig_index)}}
     return {
