@@ -45,6 +45,8 @@ import argparse
 import dataclasses
 import json
 import math
+import re
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -270,10 +272,9 @@ def ensure_data(root: Path, args: argparse.Namespace) -> tuple[Path, dict[str, A
         summary["arguments"] = wanted
         summary_path.write_text(json.dumps(summary, indent=1) + "\n")
     summary = json.loads(summary_path.read_text())
-    if args.extra_train and "extra_train" not in summary.get("arguments", {}):  # added once, to a root without any
-        if summary.get("arguments", wanted) == wanted:
-            summary = add_extra_training(data, [Path(r) for r in args.extra_train], summary, args.seed)
-            summary_path.write_text(json.dumps(summary, indent=1) + "\n")
+    if args.extra_train and summary.get("arguments", wanted) == wanted:  # added once, to a root without any
+        summary = add_extra_training(data, [Path(r) for r in args.extra_train], summary, args.seed)
+        summary_path.write_text(json.dumps(summary, indent=1) + "\n")
     wanted.update(extra_train_arguments(args))
     if summary.get("arguments", wanted) != wanted:
         raise SystemExit(f"{summary_path}: simulated with {summary['arguments']}, this run asks for {wanted}; "
@@ -302,9 +303,6 @@ def add_extra_training(data: Path, extra_roots: list[Path], summary: dict[str, A
     extra root i's vehicle_tracks_NNN becomes vehicle_tracks_<1000 (i + 1) + NNN>; its forked test recordings (those
     with alternatives) stay out. Each root must be a known-truth simulation of the same scenarios with its own seed.
     Returns `summary` with the copies stated (extra_train) and added to its arguments."""
-    import re
-    import shutil
-
     stated, seeds = [], {seed}
     for i, extra in enumerate(extra_roots):
         info_path = extra / "data" / "simulate.json"
@@ -344,19 +342,26 @@ def cosine_epochs(cfg, train_ds, out: Path, args: argparse.Namespace, budget_s: 
     of a probe run (the same config, two epochs of PROBE_SAMPLES, discarded; its second epoch is timed, since the
     first carries the one-time costs of a fresh process and model: in the first version, which timed one epoch of
     480 samples, the K=6 rows planned 15 epochs where the constant-lr run had reached 22 in the same time). Measured
-    once and stored beside the row's runs (cosine_schedule.json), so a resumed row keeps its schedule."""
-    import tempfile
-
-    from model.trajectory.train import TrainOptions, train
-
+    once and stored beside the row's runs (cosine_schedule.json), so a resumed row keeps its schedule. With
+    --cosine-epochs the count is given instead and no probe runs."""
     path = out / "cosine_schedule.json"
     if path.is_file():
         return json.loads(path.read_text())
     if args.cosine_epochs:
         schedule = {"epochs": args.cosine_epochs, "fixed": True, "budget_s": round(budget_s, 1)}
-        out.mkdir(parents=True, exist_ok=True)
-        write_atomic(path, json.dumps(schedule, indent=2))
-        return schedule
+    else:
+        schedule = probed_schedule(cfg, train_ds, args, budget_s)
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, json.dumps(schedule, indent=2))
+    return schedule
+
+
+def probed_schedule(cfg, train_ds, args: argparse.Namespace, budget_s: float) -> dict[str, Any]:
+    """As many epochs of --train-samples as fit `budget_s` at the speed of the probe run's second epoch."""
+    import tempfile
+
+    from model.trajectory.train import TrainOptions, train
+
     probe = cfg.replace(train=dataclasses.replace(cfg.train, epochs=2, round_samples=PROBE_SAMPLES))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -367,8 +372,6 @@ def cosine_epochs(cfg, train_ds, out: Path, args: argparse.Namespace, budget_s: 
     schedule = {"epochs": max(1, int(budget_s / epoch_s)), "probe_epoch_s": round(history[-1]["epoch_s"], 2),
                 "probe_samples_per_s": round(PROBE_SAMPLES / history[-1]["epoch_s"], 1),
                 "probe_s": round(time.perf_counter() - t0, 1), "budget_s": round(budget_s, 1)}
-    out.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, json.dumps(schedule, indent=2))
     return schedule
 
 
@@ -605,13 +608,19 @@ def compare_validation(validation: dict[str, Any], other: dict[str, Any], key: s
     return paired_rows(validation["rows"], theirs["rows"])
 
 
-def by_route_prob_lines(results: dict[str, Any]) -> list[str]:
-    """Route recall per band of the true route probability (model.trajectory.known_truth.ROUTE_PROB_BANDS): which
-    routes the modes miss, the likely or the unlikely ones."""
+def rows_with(results: dict[str, Any], key: str) -> list[dict[str, Any]]:
+    """The trained rows in Table I order, then the references, that carry `key` (rows scored before it existed
+    lack it)."""
     from benchmarks.paper_figures import PAPER_TABLE1
 
     trained = [results["rows"][v] for v, _, _ in PAPER_TABLE1 if v in results["rows"]]
-    rows = [r for r in [*trained, *results.get("references", {}).values()] if "recall_by_route_prob" in r]
+    return [r for r in [*trained, *results.get("references", {}).values()] if key in r]
+
+
+def by_route_prob_lines(results: dict[str, Any]) -> list[str]:
+    """Route recall per band of the true route probability (model.trajectory.known_truth.ROUTE_PROB_BANDS): which
+    routes the modes miss, the likely or the unlikely ones."""
+    rows = rows_with(results, "recall_by_route_prob")
     if not rows:
         return []
     bands = list(rows[0]["recall_by_route_prob"])
@@ -627,11 +636,9 @@ def by_route_prob_lines(results: dict[str, Any]) -> list[str]:
 def miss_cause_lines(results: dict[str, Any]) -> list[str]:
     """The missed routes by cause (model.metrics.route_miss_causes): no mode on the route, or its own modes end too
     slow, too fast or beside it (rows scored before the split have none)."""
-    from benchmarks.paper_figures import PAPER_TABLE1
     from model.metrics import MISS_CAUSES
 
-    trained = [results["rows"][v] for v, _, _ in PAPER_TABLE1 if v in results["rows"]]
-    rows = [r for r in [*trained, *results.get("references", {}).values()] if "misses" in r]
+    rows = rows_with(results, "misses")
     if not rows:
         return []
     words = {"off_route": "no mode on the route", "behind": "on it, behind (too slow)",
@@ -793,10 +800,7 @@ def markdown(results: dict[str, Any], figure_file: str = "known_truth.png") -> s
 def rollout_lines(results: dict[str, Any]) -> list[str]:
     """Markdown: the rows against the redrawn rollouts (--redraws: each route rolled out N times with the car's
     hidden behaviour drawn again), where the run has them."""
-    from benchmarks.paper_figures import PAPER_TABLE1
-
-    trained = [results["rows"][v] for v, _, _ in PAPER_TABLE1 if v in results["rows"]]
-    rows = [r for r in [*trained, *results.get("references", {}).values()] if "rollout_recall" in r]
+    rows = rows_with(results, "rollout_recall")
     if not rows:
         return []
     n = results.get("data", {}).get("simulate", {}).get("redraws", "N")

@@ -383,10 +383,14 @@ def route_coverage(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.Ten
     """(covered, eligible), both (B, R) bool: eligible routes have p_r >= min_prob; covered ones also have a mode
     whose FDE to y_r is <= fde_m."""
     p = _check_alternatives(pred, alt_xy, alt_prob, alt_valid)
+    return _covered(_mode_route_distance(pred, alt_xy, alt_valid)[..., -1], p, alt_valid, min_prob, fde_m)
+
+
+def _covered(fde_mr: torch.Tensor, p: torch.Tensor, alt_valid: torch.Tensor, min_prob: float, fde_m: float
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(covered, eligible) (B, R) from the modes' FDE to every route fde_mr (B, M, R) and the route probabilities."""
     eligible = alt_valid & (p >= min_prob - 1e-9)
-    fde_mr = _mode_route_distance(pred, alt_xy, alt_valid)[..., -1]  # (B, M, R)
-    covered = eligible & (fde_mr.min(1).values <= fde_m)
-    return covered, eligible
+    return eligible & (fde_mr.min(1).values <= fde_m), eligible
 
 
 def route_recall(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.Tensor, alt_valid: torch.Tensor,
@@ -481,12 +485,14 @@ def route_miss_causes(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.
     misses): "off_route" (no mode belongs to r by ADE), else the end error of r's nearest own mode is mostly
     along-track, "behind" (too slow) or "ahead" (too fast), or mostly cross-track, "lateral". Also "along_m" and
     "cross_m" (B, R): that mode's signed along-track and absolute cross-track end errors (NaN where not such a miss)."""
-    covered, eligible = route_coverage(pred, alt_xy, alt_prob, alt_valid, min_prob, fde_m)
+    p = _check_alternatives(pred, alt_xy, alt_prob, alt_valid)
+    dist = _mode_route_distance(pred, alt_xy, alt_valid)  # (B, M, R, T), once for the coverage and the ownership
+    fde = dist[..., -1]  # (B, M, R)
+    covered, eligible = _covered(fde, p, alt_valid, min_prob, fde_m)
     missed = eligible & ~covered
     R = alt_xy.shape[1]
-    own = (mode_route(pred, alt_xy, alt_valid)[..., None] == torch.arange(R, device=pred.device)) \
-        & _valid_modes(pred)[..., None]  # (B, M, R): mode m belongs to route r
-    fde = _mode_route_distance(pred, alt_xy, alt_valid)[..., -1]  # (B, M, R)
+    own = (dist.mean(-1).argmin(-1)[..., None] == torch.arange(R, device=pred.device)) \
+        & _valid_modes(pred)[..., None]  # (B, M, R): mode m belongs to route r (mode_route)
     nearest = torch.where(own, fde, torch.full_like(fde, math.inf)).argmin(1)  # (B, R)
     end = torch.gather(pred[:, :, -1], 1, nearest[..., None].expand(*nearest.shape, 2))  # (B, R, 2)
     err = end - alt_xy[:, :, -1].to(pred.dtype)
