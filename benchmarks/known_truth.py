@@ -298,6 +298,14 @@ def extra_train_arguments(args: argparse.Namespace) -> dict[str, Any]:
     return {"extra_train": [{"root": Path(r).name, "seed": s} for r, s in zip(args.extra_train, seeds, strict=True)]}
 
 
+def extra_training_seeds(summary_path: Path) -> dict[int, str]:
+    """Seed -> root name of the simulations whose training recordings --extra-train copied into a known-truth root
+    (its data/simulate.json's extra_train; {} without any)."""
+    if not summary_path.is_file():
+        return {}
+    return {e["seed"]: e["root"] for e in json.loads(summary_path.read_text()).get("extra_train", [])}
+
+
 def add_extra_training(data: Path, extra_roots: list[Path], summary: dict[str, Any], seed: int) -> dict[str, Any]:
     """Copy the training recordings (and their route sidecars) of other simulations into `data`'s training split:
     extra root i's vehicle_tracks_NNN becomes vehicle_tracks_<1000 (i + 1) + NNN>; its forked test recordings (those
@@ -1015,6 +1023,11 @@ def validate(names: list[str], args: argparse.Namespace) -> dict[str, Any]:
     if simulated.is_file() and json.loads(simulated.read_text()).get("seed") == args.seed:
         raise SystemExit(f"--validate-on: {args.validate_on} was simulated with the run's own --seed {args.seed}: "
                          "its recordings would be the test data, not a validation set")
+    extra = extra_training_seeds(Path(args.root) / "data" / "simulate.json")
+    if simulated.is_file() and json.loads(simulated.read_text()).get("seed") in extra:
+        seed = json.loads(simulated.read_text())["seed"]
+        raise SystemExit(f"--validate-on: {args.validate_on} was simulated with seed {seed}, whose recordings were "
+                         f"added to this run's training split (--extra-train {extra[seed]}): not a validation set")
     out: dict[str, Any] = {"root": str(args.validate_on), "rows": {}}
     for name in names:
         bundle = runs_dir(args) / name / "bundle"

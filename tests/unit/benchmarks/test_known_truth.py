@@ -436,3 +436,22 @@ def test_the_validation_table_shows_rollout_figures_where_the_root_has_them():
     lines = validation_lines(results)
     assert next(x for x in lines if x.startswith("| CUAE")).endswith("| 0.850 | 4.400 |")
     assert lines[-1].endswith("route recall -0.080 [-0.110, -0.050], rollout recall -0.080 [-0.110, -0.050].")
+
+
+def test_validation_refuses_a_root_whose_recordings_were_added_to_training(tmp_path, monkeypatch):
+    import json
+
+    import benchmarks.known_truth as kt
+
+    monkeypatch.setattr(kt, "RESULTS_DIR", tmp_path)
+    root = tmp_path / "root_quick"  # --quick appends _quick to --root
+    (root / "data").mkdir(parents=True)
+    (root / "data" / "simulate.json").write_text(json.dumps({"seed": 12, "extra_train": [{"root": "r14", "seed": 14}]}))
+    val = tmp_path / "r14"
+    (val / "cache").mkdir(parents=True)
+    (val / "cache" / "manifest.json").write_text("{}")
+    (val / "data").mkdir()
+    (val / "data" / "simulate.json").write_text(json.dumps({"seed": 14}))
+    assert kt.extra_training_seeds(root / "data" / "simulate.json") == {14: "r14"}
+    with pytest.raises(SystemExit, match="seed 14, whose recordings were added .*--extra-train r14"):
+        kt.main(["--quick", "--seed", "12", "--validate-on", str(val), "--root", str(tmp_path / "root")])
