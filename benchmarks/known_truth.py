@@ -78,7 +78,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "(scored as the rollout recall and rollout NLL beside the one-rollout figures)")
     p.add_argument("--extra-train", nargs="*", default=[], metavar="ROOT",
                    help="other known-truth roots (simulated with other --seed, e.g. by --data-only) whose training "
-                        "recordings join this root's training split; their forked test recordings do not")
+                        "recordings join this root's training split; their forked test recordings do not "
+                        "(--validate-on refuses a root named here)")
     p.add_argument("--scenarios", nargs="*", default=["intersection", "roundabout", "merge"],
                    help="simulated scenarios (the figure shows an intersection sample)")
     p.add_argument("--budget-min", type=float, default=None,
