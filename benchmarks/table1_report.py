@@ -445,13 +445,19 @@ def _f(v: Any, digits: int = 3) -> str:
     return f"{v:.{digits}f}"
 
 
+def subset_note(results: dict[str, Any]) -> str:
+    """Which rows were scored on a seeded subset of the held-out samples (--subset-rows), for the table's header."""
+    fewer = [f"{r['label']} {r['count']:,}" for r in results["rows"].values()
+             if r.get("count") and r["count"] < results["eval_samples"]]
+    return f" (these on a seeded subset, --subset-rows: {', '.join(fewer)})" if fewer else ""
+
+
 def markdown(results: dict[str, Any]) -> str:
     lines = [
         f"# Table I on INTERACTION, compact backbone (ours; the paper's in parentheses){results.get('title', '')}",
         "",
-        f"Rows scored on all {results['eval_samples']} samples of the held-out validation recordings (the GMM rows, "
-        "which decode 390 latents per sample, on a seeded subset: see `count`); "
-        f"95 % intervals from a paired bootstrap over those samples ({results['bootstrap_resamples']} resamples).",
+        f"Rows scored on all {results['eval_samples']} samples of the held-out validation recordings"
+        f"{subset_note(results)}; 95 % intervals from a paired bootstrap over those samples ({results['bootstrap_resamples']} resamples).",
         "",
         f"Budget: {results['budget']['schedule']}; rounds of {results['budget']['round_samples']:,} training samples "
         f"(training split minus the {results['budget']['selection']} used for model selection); the best round "
