@@ -27,6 +27,13 @@ the fastest step (compiled unless `--no-compile`) with two torch threads in one 
 (gloo, one thread each, as `torchrun --nproc-per-node 2 ... cuae train` runs them) that each step on half of the
 training batch, so the global batch and the optimizer steps are one process's (model.trajectory.ddp.rank_batch);
 samples/s = global batch / median step.
+
+Roofline (`roofline` per variant, `gemm_gflops_one_thread` at the top): the fast setup's warm-up step runs under
+torch's FlopCounterMode (matmul and convolution FLOPs, forward and backward; element-wise work is not counted, so the
+bound below is generous), and float32 GEMMs of the models' shapes are timed on one thread in the same run. At the
+best measured GEMM rate a step of that many FLOPs could train at most `samples_per_s_at_gemm_rate` samples/s on one
+core, which bounds the speedup at the same maths: `max_speedup_vs_reference_one_core`, and twice that on two cores
+(`max_speedup_vs_reference_two_cores`, perfect scaling assumed).
 """
 
 from __future__ import annotations
@@ -101,6 +108,14 @@ class Setup:
         if record:
             self.wall.append(time.perf_counter() - w0)
             self.cpu.append(time.process_time() - c0)
+
+    def counted_step(self, i: int) -> None:
+        """Step i (not timed) under FlopCounterMode: `gflop_per_sample` of one optimizer step."""
+        from torch.utils.flop_counter import FlopCounterMode
+
+        with FlopCounterMode(display=False) as counter:
+            self.step(i, record=False)
+        self.gflop_per_sample = counter.get_total_flops() / self.batch_size / 1e9
 
     def figures(self) -> dict[str, float]:
         return {"batch_size": self.batch_size, "samples_per_s_cpu": self.batch_size / float(np.median(self.cpu)),
@@ -178,6 +193,33 @@ def two_core_figures(name: str, args: argparse.Namespace) -> dict[str, Any]:
             "compiled": args.compile}
 
 
+GEMM_SHAPES = ((2048, 2048, 2048), (4096, 128, 128), (4096, 256, 768), (15872, 128, 128), (15872, 64, 128))
+
+
+def gemm_gflops(m: int, k: int, n: int, reps: int = 10) -> float:
+    """Float32 GEMM rate (m x k @ k x n) on this process's threads, from the median CPU time of `reps` products."""
+    a, b = torch.randn(m, k), torch.randn(k, n)
+    for _ in range(2):
+        a @ b
+    times = []
+    for _ in range(reps):
+        c0 = time.process_time()
+        a @ b
+        times.append(time.process_time() - c0)
+    return 2 * m * k * n / max(float(np.median(times)), 1e-9) / 1e9
+
+
+def roofline(gflop_per_sample: float, gemm_gflops_best: float, reference_samples_per_s: float,
+             achieved: dict[str, float]) -> dict[str, float]:
+    """The most a step of `gflop_per_sample` could train at the best measured GEMM rate, against the reference."""
+    bound = gemm_gflops_best / gflop_per_sample
+    return {"gflop_per_sample": gflop_per_sample,
+            **{f"achieved_gflops_{k}": gflop_per_sample * v for k, v in achieved.items()},
+            "samples_per_s_at_gemm_rate": bound,
+            "max_speedup_vs_reference_one_core": bound / reference_samples_per_s,
+            "max_speedup_vs_reference_two_cores": 2 * bound / reference_samples_per_s}
+
+
 def variant_setups(name: str, args: argparse.Namespace) -> dict[str, Setup]:
     """The setups of one variant, in stepping order: reference, fast, then compiled and bfloat16 where asked."""
     batch = fast_batch(name, args)
@@ -227,12 +269,17 @@ def main(argv: list[str] | None = None) -> int:
     load0 = os.getloadavg()[0]
     for i in range(args.steps + 1):
         for variant in setups.values():
-            for s in variant.values():
-                s.step(i, record=i > 0)
+            for key, s in variant.items():
+                if i == 0 and key == "fast":  # the warm-up of the eager fast path counts the step's FLOPs
+                    s.counted_step(i)
+                else:
+                    s.step(i, record=i > 0)
+    shapes = GEMM_SHAPES[:2] if args.quick else GEMM_SHAPES
+    gemm = {"x".join(map(str, shape)): gemm_gflops(*shape) for shape in shapes}
     result: dict[str, Any] = {
         "source": next(iter(setups.values()))["reference"].source, "steps": args.steps, "quick": args.quick,
         "threads": 1, "reference_batch": REFERENCE_BATCH, "compiled": args.compile, "bfloat16": args.bfloat16,
-        "load_average": [load0, os.getloadavg()[0]],
+        "load_average": [load0, os.getloadavg()[0]], "gemm_gflops_one_thread": gemm,
         "environment": environment(), "timing": "median per step; speedup from CPU time (see the docstring)",
         "variants": {},
     }
@@ -251,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
             "speedup_vs_reference_wall": best["samples_per_s_wall"] / r["samples_per_s_wall"],
             "speedup_fast_vs_reference": f["samples_per_s_cpu"] / r["samples_per_s_cpu"],
             "params": sum(q.numel() for q in variant["fast"].model.parameters()),
+            "roofline": roofline(variant["fast"].gflop_per_sample, max(gemm.values()), r["samples_per_s_cpu"],
+                                 {"reference": r["samples_per_s_cpu"], "fastest": best["samples_per_s_cpu"]}),
         }
     for name in [n for n in names if n.endswith("_k6_compact")]:
         result["variants"][name]["two_cores"] = two_core_figures(name, args)
