@@ -1021,12 +1021,12 @@ def validate(names: list[str], args: argparse.Namespace) -> dict[str, Any]:
         raise SystemExit(f"--validate-on: no known-truth cache at {cache} (make one with --data-only --root "
                          f"{args.validate_on} --seed S, S other than the run's --seed)")
     simulated = Path(args.validate_on) / "data" / "simulate.json"
-    if simulated.is_file() and json.loads(simulated.read_text()).get("seed") == args.seed:
+    seed = json.loads(simulated.read_text()).get("seed") if simulated.is_file() else None
+    if seed == args.seed:
         raise SystemExit(f"--validate-on: {args.validate_on} was simulated with the run's own --seed {args.seed}: "
                          "its recordings would be the test data, not a validation set")
     extra = extra_training_seeds(Path(args.root) / "data" / "simulate.json")
-    if simulated.is_file() and json.loads(simulated.read_text()).get("seed") in extra:
-        seed = json.loads(simulated.read_text())["seed"]
+    if seed in extra:
         raise SystemExit(f"--validate-on: {args.validate_on} was simulated with seed {seed}, whose recordings were "
                          f"added to this run's training split (--extra-train {extra[seed]}): not a validation set")
     out: dict[str, Any] = {"root": str(args.validate_on), "rows": {}}

@@ -457,7 +457,8 @@ def markdown(results: dict[str, Any]) -> str:
         f"# Table I on INTERACTION, compact backbone (ours; the paper's in parentheses){results.get('title', '')}",
         "",
         f"Rows scored on all {results['eval_samples']} samples of the held-out validation recordings"
-        f"{subset_note(results)}; 95 % intervals from a paired bootstrap over those samples ({results['bootstrap_resamples']} resamples).",
+        f"{subset_note(results)}; 95 % intervals from a paired bootstrap over those samples "
+        f"({results['bootstrap_resamples']} resamples).",
         "",
         f"Budget: {results['budget']['schedule']}; rounds of {results['budget']['round_samples']:,} training samples "
         f"(training split minus the {results['budget']['selection']} used for model selection); the best round "
