@@ -101,6 +101,7 @@ class Setup:
         self.batch_size, self.fast = batch_size, fast
         self.wall: list[float] = []
         self.cpu: list[float] = []
+        self.gflop_per_sample = float("nan")  # set by counted_step
 
     def step(self, i: int, record: bool) -> None:
         w0, c0 = time.perf_counter(), time.process_time()

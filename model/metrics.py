@@ -402,7 +402,12 @@ def route_recall(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.Tenso
 
 def mode_route(pred: torch.Tensor, alt_xy: torch.Tensor, alt_valid: torch.Tensor) -> torch.Tensor:
     """(B, M) index of the route each mode belongs to: the alternative nearest by ADE."""
-    return _mode_route_distance(pred, alt_xy, alt_valid).mean(-1).argmin(-1)
+    return _nearest_by_ade(_mode_route_distance(pred, alt_xy, alt_valid))
+
+
+def _nearest_by_ade(dist: torch.Tensor) -> torch.Tensor:
+    """(B, M) nearest route by ADE from the mode-route distances dist (B, M, R, T)."""
+    return dist.mean(-1).argmin(-1)
 
 
 def route_weights(pred: torch.Tensor, prob: torch.Tensor, alt_xy: torch.Tensor, alt_valid: torch.Tensor
@@ -491,7 +496,7 @@ def route_miss_causes(pred: torch.Tensor, alt_xy: torch.Tensor, alt_prob: torch.
     covered, eligible = _covered(fde, p, alt_valid, min_prob, fde_m)
     missed = eligible & ~covered
     R = alt_xy.shape[1]
-    own = (dist.mean(-1).argmin(-1)[..., None] == torch.arange(R, device=pred.device)) \
+    own = (_nearest_by_ade(dist)[..., None] == torch.arange(R, device=pred.device)) \
         & _valid_modes(pred)[..., None]  # (B, M, R): mode m belongs to route r (mode_route)
     nearest = torch.where(own, fde, torch.full_like(fde, math.inf)).argmin(1)  # (B, R)
     end = torch.gather(pred[:, :, -1], 1, nearest[..., None].expand(*nearest.shape, 2))  # (B, R, 2)
