@@ -296,11 +296,15 @@ def stage_eval(args: argparse.Namespace) -> int:
                                "eval_samples": n, "bootstrap_resamples": args.bootstrap, "runs": str(runs)}
     if args.name != "table1":
         results["title"] = f": {args.name}, the jobs under {runs.name}"
+    s0 = table_seed(runs)
+    results["table_seed"] = s0
+    if s0:
+        results["title"] = results.get("title", "") + f" (training seed {s0})"
     for row in [v for v, _, _ in PAPER_TABLE1]:
-        if f"{row}_s0" not in stored:
+        if f"{row}_s{s0}" not in stored:
             continue
-        res = stored[f"{row}_s0"]
-        cols = per_sample[f"{row}_s0"]
+        res = stored[f"{row}_s{s0}"]
+        cols = per_sample[f"{row}_s{s0}"]
         job = res["job"]
         schedule = job.get("schedule", "plateau")
         entry = {"label": labels[row], "metrics": res["eval"]["overall"], "per_scenario": res["eval"]["per_scenario"],
@@ -312,7 +316,7 @@ def stage_eval(args: argparse.Namespace) -> int:
                  "plateau_patience": job.get("plateau_patience") if schedule == "plateau" else None,
                  "warm_start": job.get("warm_start"),
                  "selection_minADE": job.get("selection_minADE"),
-                 "curve": save_curves(row, 0, Path(res["log"]), curves_dir)}
+                 "curve": save_curves(row, s0, Path(res["log"]), curves_dir)}
         extra = [s for s in seeds if f"{row}_s{s}" in stored]
         if len(extra) > 1:
             vals = {s: stored[f"{row}_s{s}"]["eval"]["overall"] for s in extra}
@@ -320,7 +324,7 @@ def stage_eval(args: argparse.Namespace) -> int:
             for k in ("minADE", "minFDE"):
                 arr = np.asarray([vals[s][k] for s in extra])
                 entry["seeds"][f"{k}_mean"], entry["seeds"][f"{k}_std"] = float(arr.mean()), float(arr.std(ddof=1))
-            for s in extra[1:]:
+            for s in [s for s in extra if s != s0]:
                 save_curves(row, s, Path(stored[f"{row}_s{s}"]["log"]), curves_dir)
         tempered = res["eval"].get("tempered")
         if tempered:
@@ -344,11 +348,11 @@ def stage_eval(args: argparse.Namespace) -> int:
                            "ci95": {k: interval(base_cols[k], draws_for(len(base_cols[k])))
                                     for k in ("minADE", "minFDE")}}
     for label, a, b in FINDINGS:
-        if f"{a}_s0" not in per_sample or f"{b}_s0" not in per_sample:
+        if f"{a}_s{s0}" not in per_sample or f"{b}_s{s0}" not in per_sample:
             continue
         finding: dict[str, Any] = {"claim": label, "a": a, "b": b}
         for k in ("minADE", "minFDE"):
-            d = paired_diff(per_sample[f"{a}_s0"], per_sample[f"{b}_s0"], k, draws_for)
+            d = paired_diff(per_sample[f"{a}_s{s0}"], per_sample[f"{b}_s{s0}"], k, draws_for)
             finding[k] = {"diff": d["diff"], "ci95": d["ci95"], "verdict": verdict(d["ci95"]), "samples": d["samples"]}
         common = [s for s in seeds if f"{a}_s{s}" in stored and f"{b}_s{s}" in stored]
         if len(common) > 1:
@@ -359,9 +363,9 @@ def stage_eval(args: argparse.Namespace) -> int:
         results["findings"].append(finding)
     results["sigma_selection"] = {}
     for key, (row, changes) in INFER_VARIANTS.items():
-        if key not in per_sample or f"{row}_s0" not in per_sample:
+        if key not in per_sample or f"{row}_s{s0}" not in per_sample:
             continue
-        d = paired_diff(per_sample[key], per_sample[f"{row}_s0"], "minADE", draws_for)
+        d = paired_diff(per_sample[key], per_sample[f"{row}_s{s0}"], "minADE", draws_for)
         results["sigma_selection"][key] = {
             "row": row, "inference": changes, "metrics": {k: stored[key]["eval"]["overall"][k]
                                                           for k in ("minADE", "minFDE", "miss")},
@@ -433,6 +437,13 @@ def schedule_text(runs: Path) -> str:
     return text
 
 
+def table_seed(runs: Path) -> int:
+    """The seed whose jobs make the table's rows, intervals and paired findings: 0, or the lowest seed trained
+    under `runs` when it has no seed-0 job (a later seed of a table trained in its own runs directory)."""
+    seeds = [s for _, s in trained_jobs(runs)]
+    return 0 if not seeds or 0 in seeds else min(seeds)
+
+
 def trained_jobs(runs: Path) -> list[tuple[str, int]]:
     """The (row, seed) jobs that have a run directory under `runs` (JOBS order, then any others, e.g. --jobs)."""
     found = {(row, seed) for row in ROUNDS for seed in range(10) if (job_dir(runs, row, seed) / "log.csv").exists()}
@@ -491,7 +502,8 @@ def markdown(results: dict[str, Any]) -> str:
     for f in results["findings"]:
         a, d = f["minADE"], f["minFDE"]
         per_seed = f.get("seeds")
-        seeds = ("seed 0 only" if not per_seed else ", ".join(f"{x:+.3f}" for x in per_seed["minADE_diff_per_seed"])
+        only = f"seed {results.get('table_seed', 0)} only"
+        seeds = (only if not per_seed else ", ".join(f"{x:+.3f}" for x in per_seed["minADE_diff_per_seed"])
                  + (" (all agree)" if per_seed["all_seeds_agree"] else " (signs differ)"))
         lines.append(f"| {f['claim']} | {a['diff']:+.3f} [{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {a['verdict']} "
                      f"| {d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] | {d['verdict']} | {seeds} |")

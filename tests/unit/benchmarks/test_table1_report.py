@@ -68,6 +68,20 @@ def test_the_budget_lists_the_jobs_that_have_run_directories(tmp_path):
     assert trained_jobs(tmp_path) == [("cuae_clusters", 0), ("cvae_clusters", 0), ("cuae_k6", 4)]
 
 
+def test_a_runs_directory_without_seed_0_jobs_makes_its_table_of_its_lowest_seed(tmp_path):
+    from benchmarks.table1_compact import job_dir
+    from benchmarks.table1_report import table_seed
+
+    assert table_seed(tmp_path) == 0  # nothing trained yet
+    for row, seed in (("gmm_cuae", 2), ("gmm_cvae", 1), ("gmm_cuae", 1)):
+        job_dir(tmp_path, row, seed).mkdir()
+        (job_dir(tmp_path, row, seed) / "log.csv").write_text("epoch\n")
+    assert table_seed(tmp_path) == 1
+    job_dir(tmp_path, "cuae_k6", 0).mkdir()
+    (job_dir(tmp_path, "cuae_k6", 0) / "log.csv").write_text("epoch\n")
+    assert table_seed(tmp_path) == 0
+
+
 def _scored_runs(tmp_path, names: tuple[str, str], n: int, stored: dict[str, tuple[float, float]]):
     """Two runs directories; the first holds per-sample scores (constant minADE, minFDE) of the `stored` jobs."""
     import numpy as np
