@@ -126,7 +126,8 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
                "train_samples_seen": len(hist) * cfg.train.round_samples, "samples_per_s": result.samples_per_s,
                "stopped_by": stopped_by, "plateau_patience": cfg.train.plateau_patience,
                "selection_minADE": [h["val_minADE"] for h in hist],
-               "best_bundle": str(result.best_bundle), "schedule": cfg.train.schedule}
+               "best_bundle": str(result.best_bundle), "schedule": cfg.train.schedule,
+               "torch_threads": args.threads, "compiled": bool(args.compile)}
     if source:
         summary["warm_start"] = warm_start_info(source)
     (out / "spent.json").write_text(json.dumps({"train_s": spent}))

@@ -313,6 +313,7 @@ def stage_eval(args: argparse.Namespace) -> int:
                  "epochs": job.get("rounds"), "round_samples": args.round_samples,
                  "train_samples_seen": job.get("train_samples_seen"), "train_s": job.get("train_s"),
                  "stopped_by": job.get("stopped_by"), "schedule": schedule,
+                 "torch_threads": job.get("torch_threads"), "compiled": job.get("compiled"),
                  "plateau_patience": job.get("plateau_patience") if schedule == "plateau" else None,
                  "warm_start": job.get("warm_start"),
                  "selection_minADE": job.get("selection_minADE"),
@@ -450,6 +451,15 @@ def trained_jobs(runs: Path) -> list[tuple[str, int]]:
     return [j for j in JOBS if j in found] + sorted(found - set(JOBS))
 
 
+def how_trained(row: dict[str, Any]) -> str:
+    """', 2 torch threads, compiled' for the budget line: what the training time was bought with (jobs trained
+    before table1_compact recorded it say nothing)."""
+    if row.get("torch_threads") is None:
+        return ""
+    threads = row["torch_threads"]
+    return f", {threads} torch thread{'s' if threads != 1 else ''}{', compiled' if row.get('compiled') else ''}"
+
+
 def _f(v: Any, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "n/a"
@@ -475,7 +485,7 @@ def markdown(results: dict[str, Any]) -> str:
         f"(training split minus the {results['budget']['selection']} used for model selection); the best round "
         "on the selection recordings is scored. Per row: "
         + "; ".join(f"{r['label']} {r['epochs']} rounds in {(r['train_s'] or 0) / 60:.0f} min ({r['stopped_by']}"
-                    f"{', P = ' + str(r['plateau_patience']) if r.get('plateau_patience') else ''})"
+                    f"{', P = ' + str(r['plateau_patience']) if r.get('plateau_patience') else ''}{how_trained(r)})"
                     for r in results["rows"].values() if r.get("train_s")) + ".",
         "",
         "| Model | rounds | minADE [95 % CI] | minFDE [95 % CI] | MR | mixNLL 3s | winNLL 3s | top-mode ECE | Brier |",

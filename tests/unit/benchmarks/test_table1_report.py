@@ -138,3 +138,11 @@ def test_compared_runs_are_paired_and_tabled_and_the_precision_is_stated(tmp_pat
     assert schedule_overrides(args) == {"precision": "bfloat16"}  # reaches TrainConfig.precision of every job
     (this / "schedule.json").write_text(json.dumps(schedule_record(args)))
     assert "bfloat16 (autocast)" in schedule_text(this) and "autocast" not in schedule_text(other)
+
+
+def test_the_budget_line_says_what_the_training_time_was_bought_with():
+    from benchmarks.table1_report import how_trained
+
+    assert how_trained({"torch_threads": 2, "compiled": True}) == ", 2 torch threads, compiled"
+    assert how_trained({"torch_threads": 1, "compiled": False}) == ", 1 torch thread"
+    assert how_trained({"train_s": 10.0}) == ""  # a job trained before the settings were recorded
