@@ -21,6 +21,7 @@ import argparse
 import dataclasses
 import json
 import math
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -113,11 +114,14 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         return json.loads(done.read_text())
     spent = json.loads((out / "spent.json").read_text())["train_s"] if (out / "spent.json").exists() else 0.0
     t0 = time.perf_counter()
-    result = train(cfg, train_ds, sel_ds, out, TrainOptions(
-        device="cpu", seed=seed, resume=True, val_samples=args.selection_samples, progress=False,
-        time_budget_s=max(args.job_cap_s - spent, 1.0) if args.job_cap_s else None,
-        init_from=str(source) if source else None, compile=args.compile))
-    spent += time.perf_counter() - t0
+    try:
+        result = train(cfg, train_ds, sel_ds, out, TrainOptions(
+            device="cpu", seed=seed, resume=True, val_samples=args.selection_samples, progress=False,
+            time_budget_s=max(args.job_cap_s - spent, 1.0) if args.job_cap_s else None,
+            init_from=str(source) if source else None, compile=args.compile))
+    finally:  # an interrupted job (Ctrl-C, SIGTERM) resumes from its last round with its time so far counted
+        spent += time.perf_counter() - t0
+        (out / "spent.json").write_text(json.dumps({"train_s": spent}))
     hist = result.history
     stopped_by = "plateau rule" if hist and hist[-1].get("stop") else (
         "round budget" if len(hist) >= cfg.train.epochs else "time cap")
@@ -130,7 +134,6 @@ def train_job(row: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
                "torch_threads": args.threads, "compiled": bool(args.compile)}
     if source:
         summary["warm_start"] = warm_start_info(source)
-    (out / "spent.json").write_text(json.dumps({"train_s": spent}))
     if stopped_by != "time cap" or (args.job_cap_s and spent >= args.job_cap_s):
         done.write_text(json.dumps(summary, indent=2))
     return summary
@@ -255,9 +258,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def _exit_on_sigterm(signum: int, frame: Any) -> None:
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)  # so that train_job counts the interrupted job's time
     if args.quick:
         args.runs, args.rounds_scale, args.round_samples, args.max_jobs = DEFAULT_RUNS + "_quick", 0.2, 512, 2
         args.selection_samples = 128
