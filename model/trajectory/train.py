@@ -113,6 +113,13 @@ def training_indices(n_total: int, max_samples: int, seed: int) -> np.ndarray:
     return np.sort(rng.choice(n_total, size=max_samples, replace=False))
 
 
+def epoch_generator(seed: int, rank: int, epoch: int, device: torch.device) -> torch.Generator:
+    """The training draws (latent samples, random sigma pairs) of one epoch on one rank, seeded from all three: a
+    run resumed at any epoch draws what the uninterrupted run drew, with no generator state in the checkpoint."""
+    state = np.random.SeedSequence([seed, rank, epoch]).generate_state(2, dtype=np.uint32)
+    return torch.Generator(device=device).manual_seed(int(state[0]) << 32 | int(state[1]))
+
+
 def epoch_order(indices: np.ndarray, epoch: int, round_samples: int, seed: int) -> np.ndarray:
     """The training order of one epoch: a fresh seeded permutation of `indices`, or with round_samples > 0 the
     epoch-th slice of round_samples from a chain of seeded permutations (every sample once before any repeats)."""
@@ -391,7 +398,6 @@ def train(
         info = load_train_state(last_dir, opt, sched)
         start_epoch, best, history = info["epoch"], info.get("best", math.inf), info.get("history", [])
     indices = training_indices(len(train_ds), cfg.train.max_samples, opts.seed)
-    gen = torch.Generator(device=device).manual_seed(opts.seed * 1000 + dist.rank)
     set_fast_path(core, True)  # same maths as the plain modules (tests/unit/trajectory/test_fast_path.py)
     set_train_precision(core, cfg.train.precision)  # tests/unit/trajectory/test_train_precision.py
     if opts.compile:
@@ -404,6 +410,7 @@ def train(
             break
         order = ddp.shard(epoch_order(indices, epoch, cfg.train.round_samples, opts.seed), dist)
         t0 = time.perf_counter()
+        gen = epoch_generator(opts.seed, dist.rank, epoch, device)
         logs = train_epoch(model, core, train_ds, order, opt, cfg, gen, device,
                            f"{cfg.name} epoch {epoch + 1}/{cfg.train.epochs}", opts.progress and is_main,
                            batch_size=ddp.rank_batch(cfg.train.batch_size, dist))

@@ -51,8 +51,9 @@ def test_training_reduces_the_loss_and_writes_checkpoints_logs_and_bundle(tmp_pa
     assert pred.info["variant"] == "tiny" and res.samples_per_s > 0 and math.isfinite(float(rows[-1]["val_minADE"]))
 
 
-def test_resume_continues_exactly_where_it_stopped(tmp_path):
-    cfg = get_variant("tiny")  # sigma points "all": no random draws in training, so resuming is exact
+@pytest.mark.parametrize("variant", ["tiny", "tiny_cvae"])  # sigma points "all" / random latent draws
+def test_resume_continues_exactly_where_it_stopped(tmp_path, variant):
+    cfg = get_variant(variant)  # each epoch's draws are seeded by (seed, rank, epoch): a resumed run draws the same
     ds = SyntheticSplit(48, 2)
     full = train(cfg, ds, None, tmp_path / "a", _opts(epochs=2))
     train(cfg, ds, None, tmp_path / "b", _opts(epochs=1))
