@@ -371,9 +371,9 @@ def stage_eval(args: argparse.Namespace) -> int:
             "row": row, "inference": changes, "metrics": {k: stored[key]["eval"]["overall"][k]
                                                           for k in ("minADE", "minFDE", "miss")},
             "minADE_diff_vs_row": d["diff"], "ci95": d["ci95"]}
-    results["vs_warm_start"] = gain_over_warm_start(runs, per_sample, draws_for)
+    results["vs_warm_start"] = gain_over_warm_start(runs, per_sample, draws_for, s0)
     if args.compare:  # e.g. the same jobs trained another way, side by side, scored on the same samples
-        results["vs_compare"] = paired_with_runs(Path(args.compare), per_sample, draws_for)
+        results["vs_compare"] = paired_with_runs(Path(args.compare), per_sample, draws_for, s0)
     best = min(results["rows"].values(), key=lambda r: r["metrics"]["minADE"]) if results["rows"] else None
     if best is not None:
         results["best_row"] = {"label": best["label"], "minADE": best["metrics"]["minADE"],
@@ -383,26 +383,31 @@ def stage_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def gain_over_warm_start(runs: Path, per_sample: dict[str, dict[str, np.ndarray]], draws_for) -> dict[str, Any]:
-    """Per seed-0 row, this table minus the table its jobs were warm-started from (RUNS/schedule.json), paired on
-    the same held-out samples: what the extra training bought. Empty without a warm start or its scored rows."""
+def gain_over_warm_start(runs: Path, per_sample: dict[str, dict[str, np.ndarray]], draws_for,
+                         seed: int = 0) -> dict[str, Any]:
+    """Per row of the table's seed, this table minus the table its jobs were warm-started from (RUNS/schedule.json),
+    paired on the same held-out samples: what the extra training bought. Empty without a warm start or its scored
+    rows."""
     rec = stored_schedule(runs)
-    return paired_with_runs(Path(rec["warm_start"]), per_sample, draws_for) if rec.get("warm_start") else {}
+    return paired_with_runs(Path(rec["warm_start"]), per_sample, draws_for, seed) if rec.get("warm_start") else {}
 
 
-def paired_with_runs(src: Path, per_sample: dict[str, dict[str, np.ndarray]], draws_for) -> dict[str, Any]:
-    """Per seed-0 row scored here and under the runs directory `src` (its RUNS/<row>_s0_eval.npz): this table minus
-    that one on the same held-out samples, minADE and minFDE with paired-bootstrap 95 % intervals."""
+def paired_with_runs(src: Path, per_sample: dict[str, dict[str, np.ndarray]], draws_for,
+                     seed: int = 0) -> dict[str, Any]:
+    """Per row of seed `seed` (the table's) scored here and under the runs directory `src` (its
+    RUNS/<row>_s<seed>_eval.npz): this table minus that one on the same held-out samples, minADE and minFDE with
+    paired-bootstrap 95 % intervals."""
     out: dict[str, Any] = {}
+    suffix = f"_s{seed}"
     for key, cols in per_sample.items():
         npz = src / f"{key}_eval.npz"
-        if not key.endswith("_s0") or not npz.exists():
+        if not key.endswith(suffix) or not npz.exists():
             continue
         before = dict(np.load(npz))
-        out[key.removesuffix("_s0")] = {"from": str(src)}
+        row = out.setdefault(key.removesuffix(suffix), {"from": str(src)})
         for k in ("minADE", "minFDE"):
             d = paired_diff(cols, before, k, draws_for)
-            out[key.removesuffix("_s0")][k] = {"before": d["b"], "after": d["a"], "diff": d["diff"], "ci95": d["ci95"]}
+            row[k] = {"before": d["b"], "after": d["a"], "diff": d["diff"], "ci95": d["ci95"]}
     return out
 
 

@@ -130,6 +130,9 @@ def test_compared_runs_are_paired_and_tabled_and_the_precision_is_stated(tmp_pat
     pairs = paired_with_runs(other, {"cuae_clusters_s0": cols, "cuae_clusters_s1": cols},
                              lambda n: bootstrap_indices(n, 20))
     assert list(pairs) == ["cuae_clusters"]  # seed-0 rows only, as the table
+    seed1 = paired_with_runs(other, {"cuae_clusters_s0": cols, "cuae_clusters_s1": cols},
+                             lambda n: bootstrap_indices(n, 20), seed=1)  # a table of seed 1 pairs its own rows
+    assert seed1["cuae_clusters"]["minADE"]["before"] == pytest.approx(9.0)
     assert pairs["cuae_clusters"]["minADE"]["diff"] == pytest.approx(-0.02)
     assert pairs["cuae_clusters"]["minFDE"]["before"] == pytest.approx(1.0)
     table = "\n".join(paired_lines(pairs, "Against float32"))
