@@ -139,7 +139,16 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
 
     app = FastAPI(title="cuae-serve", version="1", lifespan=lifespan,
                   description="REST mirror of the cuae_proto.v1 gRPC contract, plus a demo page.")
-    scenes = list(demo_scenes or [])
+    _add_error_handlers(app)
+    _add_request_metrics(app)
+    _add_probe_routes(app, predictor)
+    _add_model_routes(app, predictor)
+    _add_demo_routes(app, predictor, list(demo_scenes or []))
+    return app
+
+
+def _add_error_handlers(app: FastAPI) -> None:
+    """ServiceError -> its HTTP status with the field; a schema violation -> 422 without the offending input."""
 
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, exc: ServiceError):
@@ -159,6 +168,10 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
             body["errors_not_shown"] = len(errors) - MAX_ERRORS_SHOWN
         return JSONResponse(body, status_code=422)
 
+
+def _add_request_metrics(app: FastAPI) -> None:
+    """Every HTTP request counted and timed per route and status code, in flight gauged (Prometheus)."""
+
     @app.middleware("http")
     async def _observe(request: Request, call_next):
         started = time.monotonic()
@@ -175,25 +188,9 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
             metrics.REQUESTS_TOTAL.labels("rest", name, code).inc()
             metrics.REQUEST_LATENCY_SECONDS.labels("rest", name, code).observe(time.monotonic() - started)
 
-    def deadline(header: str | None) -> float | None:
-        ms = timeout_ms(header)
-        return None if ms is None else time.monotonic() + ms / 1000.0
 
-    async def handle(domain: str, request: Request, header: str | None, schema: type[BaseModel], message_type,
-                     to_request, run, to_proto) -> dict:
-        """Admission, limits, parse + convert off the loop, predict, convert back off the loop."""
-        received = time.monotonic()
-        predictor.admission.enter(domain)
-        try:
-            deadline_s = deadline(header)
-            predictor.check_deadline(domain, deadline_s)
-            data = await read_body(request, predictor.settings.max_body_bytes)
-            req = await predictor.prepare_request(
-                domain, deadline_s, lambda: to_request(parse_body(data, schema, message_type, predictor.settings)))
-            resp = await run(req, received, deadline_s)
-            return await predictor.offload_answer(lambda: convert.proto_to_json(to_proto(resp)))
-        finally:
-            predictor.admission.leave()
+def _add_probe_routes(app: FastAPI, predictor: Predictor) -> None:
+    """The demo page, liveness, readiness and the Prometheus scrape."""
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     async def page() -> str:
@@ -213,25 +210,47 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
     async def prometheus() -> Response:
         return Response(generate_latest(), media_type=CONTENT_TYPE_LATEST)
 
+
+def _body_schema(schema: type[BaseModel]) -> dict:
+    """OpenAPI: the body is read by the route itself (limits first), so its schema is declared here."""
+    return {"requestBody": {"required": True, "content": {"application/json": {
+        "schema": schema.model_json_schema()}}}}
+
+
+def _add_model_routes(app: FastAPI, predictor: Predictor) -> None:
+    """The REST mirror of the four model RPCs and the two Info RPCs."""
+
+    async def handle(domain: str, request: Request, header: str | None, schema: type[BaseModel], message_type,
+                     to_request, run, to_proto) -> dict:
+        """Admission, limits, parse + convert off the loop, predict, convert back off the loop."""
+        received = time.monotonic()
+        predictor.admission.enter(domain)
+        try:
+            ms = timeout_ms(header)
+            deadline_s = None if ms is None else time.monotonic() + ms / 1000.0
+            predictor.check_deadline(domain, deadline_s)
+            data = await read_body(request, predictor.settings.max_body_bytes)
+            req = await predictor.prepare_request(
+                domain, deadline_s, lambda: to_request(parse_body(data, schema, message_type, predictor.settings)))
+            resp = await run(req, received, deadline_s)
+            return await predictor.offload_answer(lambda: convert.proto_to_json(to_proto(resp)))
+        finally:
+            predictor.admission.leave()
+
     @app.get("/v1/trajectory/info")
     async def trajectory_info() -> dict:
         return convert.proto_to_json(convert.model_info_to_proto(predictor.trajectory_info()))
-
-    def body_schema(schema: type[BaseModel]) -> dict:
-        """OpenAPI: the body is read by the route itself (limits first), so its schema is declared here."""
-        return {"requestBody": {"required": True, "content": {"application/json": {
-            "schema": schema.model_json_schema()}}}}
 
     def traj_request(msg):
         return convert.trajectory_request_from_proto(msg, predictor.trajectory_sample_config(), predictor.maps,
                                                      predictor.settings)
 
-    @app.post("/v1/trajectory/predict", openapi_extra=body_schema(PredictTrajectoriesIn))
+    @app.post("/v1/trajectory/predict", openapi_extra=_body_schema(PredictTrajectoriesIn))
     async def trajectory_predict(request: Request, x_timeout_ms: str | None = Header(default=None)) -> dict:
         return await handle("trajectory", request, x_timeout_ms, PredictTrajectoriesIn, pb.PredictTrajectoriesRequest,
                             traj_request, predictor.predict_trajectories, convert.trajectory_response_to_proto)
 
-    @app.post("/v1/trajectory/reconstruct", openapi_extra=body_schema(ReconstructTrajectoriesIn))
+    @app.post("/v1/trajectory/reconstruct", openapi_extra=_body_schema(ReconstructTrajectoriesIn))
     async def trajectory_reconstruct(request: Request, x_timeout_ms: str | None = Header(default=None)) -> dict:
         def to_request(msg):
             return convert.reconstruct_request_from_proto(msg, predictor.trajectory_sample_config(), predictor.maps,
@@ -245,7 +264,7 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
     async def image_info() -> dict:
         return convert.proto_to_json(convert.model_info_to_proto(predictor.image_info()))
 
-    @app.post("/v1/image/predict", openapi_extra=body_schema(PredictImagesIn))
+    @app.post("/v1/image/predict", openapi_extra=_body_schema(PredictImagesIn))
     async def image_predict(request: Request, x_timeout_ms: str | None = Header(default=None)) -> dict:
         def to_request(msg):
             return convert.image_sample_request_from_proto(msg, predictor.image_attribute_names(),
@@ -254,7 +273,7 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
         return await handle("image", request, x_timeout_ms, PredictImagesIn, pb.PredictImagesRequest, to_request,
                             predictor.sample_images, convert.image_response_to_proto)
 
-    @app.post("/v1/image/reconstruct", openapi_extra=body_schema(ReconstructImagesIn))
+    @app.post("/v1/image/reconstruct", openapi_extra=_body_schema(ReconstructImagesIn))
     async def image_reconstruct(request: Request, x_timeout_ms: str | None = Header(default=None)) -> dict:
         def to_request(msg):
             return convert.image_reconstruct_request_from_proto(msg, predictor.image_attribute_names(),
@@ -262,6 +281,10 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
 
         return await handle("image", request, x_timeout_ms, ReconstructImagesIn, pb.ReconstructImagesRequest,
                             to_request, predictor.reconstruct_image, convert.image_reconstruct_response_to_proto)
+
+
+def _add_demo_routes(app: FastAPI, predictor: Predictor, scenes: list[dict]) -> None:
+    """The demo page's scene list and scenes (each with the map polylines to draw)."""
 
     @app.get("/v1/demo/scenes")
     async def demo_scenes_list() -> list[dict]:
@@ -274,5 +297,3 @@ def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes
         request = scenes[index]["request"]
         return {"title": scenes[index].get("title", ""), "request": request,
                 "polylines": _polylines_to_draw(predictor, request)}
-
-    return app
