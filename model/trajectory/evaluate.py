@@ -140,6 +140,40 @@ def evaluate_predictor(
     `result["indices"]` (for paired bootstrap intervals between predictors scored on the same samples).
     """
     idx = eval_indices(len(ds), max_samples, seed)
+    t0 = time.perf_counter()
+    columns, names = _score_batches(predictor, ds, idx, batch_size, dt_s, progress, scenarios, cxp_nll,
+                                    weight_temperature)
+    wall = time.perf_counter() - t0
+    data = {k: np.concatenate(v) for k, v in columns.items()}
+    tempered_data = {k[len(TEMPERED):]: data.pop(k) for k in list(data) if k.startswith(TEMPERED)}
+    p, hit = data.pop("_p", np.zeros(0)), data.pop("_hit", np.zeros(0))
+    top_p, uniform = data.pop("_top_prob", np.zeros(0)), data.pop("_uniform", np.zeros(0))
+    top_hit = data["top1_is_winner"] if "top1_is_winner" in data else np.zeros(0)
+    weighted = not bool(np.all(uniform > 0.5))  # the row's weights carry information on some sample
+    overall, per_scenario = _summaries(data, np.asarray(names), (p, hit), (top_p, top_hit), weighted)
+    calibration = {"weighted": weighted, "hit": "the top mode is the min-ADE mode",
+                   "top_mode_bins": calibration_bins(top_p, top_hit),
+                   "uniform_share": float(np.mean(uniform)) if uniform.size else None}
+    result = {
+        "count": int(len(idx)),
+        "overall": overall,
+        "per_scenario": per_scenario,
+        "calibration": calibration,
+        "predict_s": wall,
+        "samples_per_s": len(idx) / wall if wall > 0 else math.nan,
+    }
+    if weight_temperature is not None:
+        result["tempered"] = _tempered_summary(tempered_data, weight_temperature)
+    if keep_per_sample:
+        result["per_sample"] = {**data, "top_prob": top_p}
+        result["indices"] = idx
+    return result
+
+
+def _score_batches(predictor: Predictor, ds: Dataset, idx: np.ndarray, batch_size: int, dt_s: float, progress: bool,
+                   scenarios: np.ndarray | None, cxp_nll: bool, weight_temperature: float | None
+                   ) -> tuple[dict[str, list[np.ndarray]], list[str]]:
+    """Predict the samples `idx` in batches: every per-sample column (float64, per batch) and each sample's scenario."""
     columns: dict[str, list[np.ndarray]] = {}
     names: list[str] = []
     bar = None
@@ -147,7 +181,6 @@ def evaluate_predictor(
         from tqdm import tqdm
 
         bar = tqdm(total=len(idx), desc="evaluate", unit="sample", leave=False)
-    t0 = time.perf_counter()
     for start in range(0, len(idx), batch_size):
         rows = idx[start : start + batch_size]
         batch = ds.get_batch(rows)
@@ -169,43 +202,27 @@ def evaluate_predictor(
             bar.update(len(rows))
     if bar is not None:
         bar.close()
-    wall = time.perf_counter() - t0
-    data = {k: np.concatenate(v) for k, v in columns.items()}
-    tempered_data = {k[len(TEMPERED):]: data.pop(k) for k in list(data) if k.startswith(TEMPERED)}
-    p, hit = data.pop("_p", np.zeros(0)), data.pop("_hit", np.zeros(0))
-    top_p, uniform = data.pop("_top_prob", np.zeros(0)), data.pop("_uniform", np.zeros(0))
-    top_hit = data["top1_is_winner"] if "top1_is_winner" in data else np.zeros(0)
-    weighted = not bool(np.all(uniform > 0.5))  # the row's weights carry information on some sample
-    names_arr = np.asarray(names)
+    return columns, names
+
+
+def _summaries(data: dict[str, np.ndarray], names: np.ndarray, all_modes: tuple[np.ndarray, np.ndarray],
+               top_mode: tuple[np.ndarray, np.ndarray], weighted: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Means overall and per scenario, with the ECEs of every mode's and of the top mode's (probability, hit); the
+    weight-dependent ones None for a uniform-weight row."""
+    (p, hit), (top_p, top_hit) = all_modes, top_mode
     overall: dict[str, Any] = {k: float(np.mean(v)) for k, v in data.items()}
     overall["ece"] = expected_calibration_error(p, hit)
     overall["ece_top"] = top_mode_ece(top_p, top_hit)
     per_scenario = {}
-    for sc in sorted(set(names)):
-        sel = names_arr == sc
+    for sc in sorted(set(names.tolist())):
+        sel = names == sc
         vals: dict[str, Any] = {k: float(np.mean(v[sel])) for k, v in data.items()}
         vals["ece_top"] = top_mode_ece(top_p[sel], top_hit[sel])
         per_scenario[sc] = {"count": int(sel.sum()), **vals}
     if not weighted:
         for scope in (overall, *per_scenario.values()):
             scope.update({k: None for k in CALIBRATION_KEYS if k in scope})
-    bins = calibration_bins(top_p, top_hit)
-    calibration = {"weighted": weighted, "hit": "the top mode is the min-ADE mode", "top_mode_bins": bins,
-                   "uniform_share": float(np.mean(uniform)) if uniform.size else None}
-    result = {
-        "count": int(len(idx)),
-        "overall": overall,
-        "per_scenario": per_scenario,
-        "calibration": calibration,
-        "predict_s": wall,
-        "samples_per_s": len(idx) / wall if wall > 0 else math.nan,
-    }
-    if weight_temperature is not None:
-        result["tempered"] = _tempered_summary(tempered_data, weight_temperature)
-    if keep_per_sample:
-        result["per_sample"] = {**data, "top_prob": top_p}
-        result["indices"] = idx
-    return result
+    return overall, per_scenario
 
 
 def _tempered_summary(data: dict[str, np.ndarray], temperature: float) -> dict[str, Any]:
