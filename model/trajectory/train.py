@@ -369,6 +369,37 @@ def _append_csv(path: Path, row: dict[str, float]) -> None:
         writer.writerow(row)
 
 
+def _initial_model(cfg: ModelConfig, opts: TrainOptions, resume_from: Path | None) -> TrajectoryCVAE:
+    """The model a run starts from: its last checkpoint (resume; it must share the run's config), the warm-start
+    bundle (--init-from), or a seeded initialisation."""
+    if resume_from is not None:
+        core, _, _, _ = load_model(resume_from, require_mixture=False)
+        if _resume_identity(core.cfg) != _resume_identity(cfg):
+            raise ValueError(f"--resume: {resume_from} was trained with a different config; use a new --out")
+        return core
+    if opts.init_from:
+        return warm_start(cfg, opts.init_from)
+    return init_model(cfg, opts.seed)
+
+
+def _apply_plateau_rule(history: list[dict[str, float]], cfg: ModelConfig, opt: torch.optim.Optimizer) -> None:
+    """After the round history[-1]: halve the lr when the plateau schedule says so; mark the round where it stops."""
+    halve, _ = plateau_step(history, cfg)
+    if halve:
+        for group in opt.param_groups:
+            group["lr"] *= 0.5
+    history[-1]["stop"] = float(_stopped(history, cfg))
+
+
+def _export_bundle(last_dir: Path, bundle_dir: Path) -> None:
+    """The final bundle: the last checkpoint without its optimizer state."""
+    if not last_dir.exists():  # resumed after the last epoch: nothing new was trained
+        raise ValueError(f"{last_dir}: no checkpoint to export")
+    if bundle_dir.exists():
+        shutil.rmtree(bundle_dir)
+    shutil.copytree(last_dir, bundle_dir, ignore=shutil.ignore_patterns(f"{TRAIN_STATE}.*"))
+
+
 def train(
     cfg: ModelConfig, train_ds: Dataset, val_ds: Dataset | None, out_dir: str | Path, opts: TrainOptions | None = None
 ) -> TrainResult:
@@ -383,18 +414,11 @@ def train(
         out.mkdir(parents=True, exist_ok=True)
     last_dir, best_dir = out / "checkpoints" / "last", out / "checkpoints" / "best"
     start_epoch, best, history = 0, math.inf, []
-    if opts.resume and (last_dir / f"{TRAIN_STATE}.json").is_file():
-        core, _, _, _ = load_model(last_dir, require_mixture=False)
-        if _resume_identity(core.cfg) != _resume_identity(cfg):
-            raise ValueError(f"--resume: {last_dir} was trained with a different config; use a new --out")
-    elif opts.init_from:
-        core = warm_start(cfg, opts.init_from)
-    else:
-        core = init_model(cfg, opts.seed)
-    core.to(device)
+    resuming = opts.resume and (last_dir / f"{TRAIN_STATE}.json").is_file()
+    core = _initial_model(cfg, opts, last_dir if resuming else None).to(device)
     model = ddp.wrap(core, dist, device)
     opt, sched = make_optimizer(core, cfg)
-    if opts.resume and (last_dir / f"{TRAIN_STATE}.json").is_file():
+    if resuming:
         info = load_train_state(last_dir, opt, sched)
         start_epoch, best, history = info["epoch"], info.get("best", math.inf), info.get("history", [])
     indices = training_indices(len(train_ds), cfg.train.max_samples, opts.seed)
@@ -422,11 +446,7 @@ def train(
             row = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], "val_minADE": val,
                    "epoch_s": time.perf_counter() - t0, **logs}
             history.append(row)
-            halve, _ = plateau_step(history, cfg)
-            if halve:
-                for group in opt.param_groups:
-                    group["lr"] *= 0.5
-            row["stop"] = float(_stopped(history, cfg))
+            _apply_plateau_rule(history, cfg, opt)
             _append_csv(out / "log.csv", row)
             curves.add(row, int(epoch + 1) * len(order) * dist.world_size)
             improved = not math.isnan(val) and val < best
@@ -446,11 +466,7 @@ def train(
     set_train_precision(set_fast_path(uncompile(core), False), "float32")
     bundle_dir = out / "bundle"
     if is_main:
-        if not last_dir.exists():  # resumed after the last epoch: nothing new was trained
-            raise ValueError(f"{last_dir}: no checkpoint to export")
-        if bundle_dir.exists():
-            shutil.rmtree(bundle_dir)
-        shutil.copytree(last_dir, bundle_dir, ignore=shutil.ignore_patterns(f"{TRAIN_STATE}.*"))
+        _export_bundle(last_dir, bundle_dir)
     ddp.cleanup(dist)
     sps = n_seen * dist.world_size / t_train if t_train > 0 else math.nan
     return TrainResult(bundle_dir, best_dir, history, sps, int(len(indices)), core)
