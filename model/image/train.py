@@ -184,12 +184,8 @@ def train(
     N = len(train_set)
     if N < cfg.batch_size:
         raise ValueError(f"training set has {N} images, fewer than the batch size {cfg.batch_size}")
-    images = resident_images(train_set.images, cfg.step).to(device)
-    attrs_all = train_set.attrs.to(device)
-    val = None
-    if valid_set is not None and cfg.eval_every_batches > 0:
-        n_val = min(cfg.valid_images, len(valid_set))
-        val = (resident_images(valid_set.images[:n_val], cfg.step).to(device), valid_set.attrs[:n_val].to(device))
+    images, attrs_all = resident_images(train_set.images, cfg.step).to(device), train_set.attrs.to(device)
+    val = _resident_validation(cfg, valid_set, device)
     start = time.perf_counter() - state.seconds
     out_of_time = False
     n_batches_epoch = N // cfg.batch_size  # drop the last partial batch (BatchNorm)
@@ -225,27 +221,42 @@ def train(
             if out is not None:
                 save_checkpoint(out, state, cfg)  # mid-epoch: a resumed run finishes this epoch
             break
-        means = {k: state.sums.get(k, 0.0) / max(done, 1) for k in ("loss", "rec", "reg")}
-        if cfg.lr_schedule == "plateau":
-            state.scheduler.step(means["loss"])
-        state.epoch += 1
-        state.seconds = time.perf_counter() - start
-        entry = {
-            "epoch": state.epoch,
-            "batches": done,
-            "seconds": round(state.seconds, 1),
-            "lr": state.optimizer.param_groups[0]["lr"],
-            **means,
-        }
-        state.history.append(entry)
-        state.perm, state.batch_in_epoch, state.sums = None, 0, {}
-        if log:
-            log(json.dumps(entry))
+        _end_epoch(state, cfg, done, time.perf_counter() - start, log)
         if out is not None:
             save_checkpoint(out, state, cfg)
     set_conv_precision(model, None)  # the returned model (mixture fits, bundles) runs in float32
     model.eval()
     return state
+
+
+def _resident_validation(cfg: TrainConfig, valid_set: ImageSet | None,
+                         device: str) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The first cfg.valid_images of `valid_set` on `device` (images, attributes), when a curve is asked for."""
+    if valid_set is None or cfg.eval_every_batches <= 0:
+        return None
+    n_val = min(cfg.valid_images, len(valid_set))
+    return resident_images(valid_set.images[:n_val], cfg.step).to(device), valid_set.attrs[:n_val].to(device)
+
+
+def _end_epoch(state: TrainState, cfg: TrainConfig, done: int, seconds: float,
+               log: Callable[[str], None] | None) -> None:
+    """A finished epoch of `done` batches: the plateau scheduler's step, the history entry, a fresh order next."""
+    means = {k: state.sums.get(k, 0.0) / max(done, 1) for k in ("loss", "rec", "reg")}
+    if cfg.lr_schedule == "plateau":
+        state.scheduler.step(means["loss"])
+    state.epoch += 1
+    state.seconds = seconds
+    entry = {
+        "epoch": state.epoch,
+        "batches": done,
+        "seconds": round(state.seconds, 1),
+        "lr": state.optimizer.param_groups[0]["lr"],
+        **means,
+    }
+    state.history.append(entry)
+    state.perm, state.batch_in_epoch, state.sums = None, 0, {}
+    if log:
+        log(json.dumps(entry))
 
 
 def _fold(state: TrainState, sums: dict[str, torch.Tensor]) -> None:
