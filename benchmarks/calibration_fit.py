@@ -1,0 +1,197 @@
+"""How much selection data the mode-weight temperature needs, and how far one temperature can calibrate a row.
+
+    python -m benchmarks.calibration_fit [--quick] --bundles LABEL=BUNDLE ... [--cache C] [--work W]
+        [--fit-samples 1500 5000 0] [--threads 2]
+
+benchmarks.table1_report fits the temperature T of the weighted rows (model/trajectory/calibration.py) on the first
+1,500 of the seeded shuffle of the selection recordings (6 training recordings held out of training, 13,595 samples)
+and reports the top-mode ECE of the tempered weights on the held-out recordings. This benchmark asks whether that
+fit is the limit: per bundle it collects the untempered weights and the winner of every selection sample and of every
+held-out sample once (cached in W, the expensive part: one prediction pass each), then, on the held-out samples,
+scores the paper's weights (T = 1) and the weights tempered by the T fitted on the first n selection samples for each
+n of --fit-samples (0: all), each with a bootstrap 95 % interval of the ECE over held-out samples; the spread of T
+over bootstrap resamples of n selection samples (how noisy one fit is); and, as a diagnostic that is never a choice,
+the T that minimises the winner NLL on the held-out samples themselves (the best one temperature can do there).
+
+Writes benchmarks/results/calibration_fit.json (`bundles.<label>.fits.<n>.{temperature, ece_top, ece_ci95, brier,
+winner_nll}`) and calibration_fit.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
+from model.metrics import top_mode_ece
+from model.trajectory.calibration import fit_temperature, temper, winner_log_prob, winner_nll
+
+DEFAULT_CACHE = "/work/cache/interaction_s10"
+DEFAULT_WORK = "/work/runs/calibration_fit"
+ECE_TARGET = 0.05
+
+
+def scores(prob: np.ndarray, winner: np.ndarray, temperature: float) -> dict[str, np.ndarray]:
+    """Per-sample top-mode probability, top-mode hit and Brier score of prob (N, M) tempered by T; winner (N,)."""
+    p = temper(torch.as_tensor(prob, dtype=torch.float64), temperature).numpy()
+    p = p / p.sum(1, keepdims=True)
+    top = p.argmax(1)
+    onehot = np.eye(p.shape[1])[winner]
+    return {"top_prob": p[np.arange(len(p)), top], "top_hit": (top == winner).astype(np.float64),
+            "brier": ((p - onehot) ** 2).sum(1)}
+
+
+def ece_interval(top_prob: np.ndarray, top_hit: np.ndarray, resamples: int, seed: int) -> list[float]:
+    """Bootstrap 95 % interval of the top-mode ECE over the samples (seeded)."""
+    rng = np.random.default_rng(seed)
+    n = len(top_prob)
+    draws = [top_mode_ece(top_prob[i], top_hit[i]) for i in (rng.integers(0, n, n) for _ in range(resamples))]
+    return [float(np.quantile(draws, 0.025)), float(np.quantile(draws, 0.975))]
+
+
+def scored_at(prob: np.ndarray, winner: np.ndarray, temperature: float, resamples: int, seed: int) -> dict[str, Any]:
+    """The held-out figures of one temperature: ECE (with its interval), Brier and winner NLL."""
+    s = scores(prob, winner, temperature)
+    log_prob, kept = winner_log_prob(prob, winner)
+    return {"temperature": float(temperature), "ece_top": top_mode_ece(s["top_prob"], s["top_hit"]),
+            "ece_ci95": ece_interval(s["top_prob"], s["top_hit"], resamples, seed),
+            "brier": float(s["brier"].mean()), "winner_nll": winner_nll(log_prob, kept, 1.0 / temperature)}
+
+
+def fit_spread(prob: np.ndarray, winner: np.ndarray, n: int, resamples: int, seed: int) -> dict[str, float]:
+    """T fitted on `resamples` bootstrap draws of n of the given samples: its 2.5 / 50 / 97.5 % quantiles."""
+    rng = np.random.default_rng(seed)
+    ts = [fit_temperature(prob[i], winner[i]) for i in (rng.integers(0, len(prob), n) for _ in range(resamples))]
+    q = np.quantile(ts, [0.025, 0.5, 0.975])
+    return {"n": int(n), "resamples": int(resamples), "t_q025": float(q[0]), "t_median": float(q[1]),
+            "t_q975": float(q[2])}
+
+
+def analyse(sel: tuple[np.ndarray, np.ndarray], val: tuple[np.ndarray, np.ndarray], fit_samples: list[int],
+            resamples: int, seed: int) -> dict[str, Any]:
+    """Every figure of one bundle from its selection and held-out (prob, winner) pairs."""
+    (p_sel, w_sel), (p_val, w_val) = sel, val
+    fits: dict[str, Any] = {"paper_weights": scored_at(p_val, w_val, 1.0, resamples, seed)}
+    spreads = []
+    for n in fit_samples:
+        n_used = len(w_sel) if n <= 0 or n > len(w_sel) else n
+        key = "all" if n_used == len(w_sel) else str(n_used)
+        t = fit_temperature(p_sel[:n_used], w_sel[:n_used])
+        fits[key] = {**scored_at(p_val, w_val, t, resamples, seed), "fit_samples": int(n_used)}
+        if n_used < len(w_sel):
+            spreads.append(fit_spread(p_sel, w_sel, n_used, min(resamples, 100), seed))
+    oracle_t = fit_temperature(p_val, w_val)
+    sel_scores = scores(p_sel, w_sel, 1.0)
+    return {"selection_samples": int(len(w_sel)), "heldout_samples": int(len(w_val)), "fits": fits,
+            "fit_spread": spreads,
+            "selection_ece_paper_weights": top_mode_ece(sel_scores["top_prob"], sel_scores["top_hit"]),
+            "heldout_oracle": scored_at(p_val, w_val, oracle_t, resamples, seed)}
+
+
+def collect(bundle: Path, split: str, n: int, args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]:
+    """(prob, winner) of the first n samples of `split` ("selection" or "val") under the bundle's untempered
+    weights; cached in args.work by bundle, split and n (a cache built for more samples serves fewer)."""
+    from benchmarks.table1_compact import open_data
+    from model.data.cache import open_split
+    from model.trajectory.bundle import load_bundle
+    from model.trajectory.calibration import collect_weights
+
+    key = hashlib.sha1(str(bundle.resolve()).encode()).hexdigest()[:12]
+    path = Path(args.work) / f"{key}_{split}.npz"
+    if path.exists():
+        cached = np.load(path)
+        if len(cached["winner"]) >= min(n, int(cached["total"])):
+            return cached["prob"][:n], cached["winner"][:n]
+    predictor = load_bundle(bundle)
+    cfg = predictor.model.cfg
+    if cfg.inference.weight_temperature != 1.0:
+        raise ValueError(f"{bundle}: its weights are tempered already (T = {cfg.inference.weight_temperature})")
+    ds = open_data(args.cache, cfg.sample)[1] if split == "selection" else open_split(args.cache, "val",
+                                                                                      sample=cfg.sample)
+    t0 = time.perf_counter()
+    prob, winner = collect_weights(predictor.predict, ds, n)
+    print(f"{bundle}: {split}, {len(winner)} samples in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.npz")
+    np.savez(tmp, prob=prob, winner=winner, total=len(ds))
+    tmp.replace(path)
+    return prob, winner
+
+
+def parse_bundles(items: list[str]) -> dict[str, Path]:
+    """LABEL=PATH pairs; SystemExit(2) naming the item when one is malformed or its bundle is absent."""
+    out: dict[str, Path] = {}
+    for item in items:
+        label, sep, path = item.partition("=")
+        if not sep or not label or not (Path(path) / "config.json").is_file():
+            raise SystemExit(f"calibration_fit: --bundles {item!r}: need LABEL=BUNDLE_DIR with a config.json")
+        out[label] = Path(path)
+    return out
+
+
+def markdown(result: dict[str, Any]) -> str:
+    lines = ["# Mode-weight temperature: fit size and the best one temperature does", "",
+             f"Command: `{result['command']}`. Held-out: the 16 reported recordings; selection: 6 training "
+             "recordings held out of training (the temperature's only data). The last column is a diagnostic "
+             "fitted on the held-out samples themselves (never a choice).", "",
+             "| bundle | paper weights: ECE | fit on n selection samples: T, ECE [95 % CI] | T's 95 % spread at that n "
+             "| held-out oracle T, ECE |", "|---|---|---|---|---|"]
+    for label, b in result["bundles"].items():
+        fits = [(k, v) for k, v in b["fits"].items() if k != "paper_weights"]
+        spread = {str(s["n"]): s for s in b["fit_spread"]}
+        cells = "<br>".join(f"n = {k}: T = {v['temperature']:.2f}, {v['ece_top']:.3f} [{v['ece_ci95'][0]:.3f}, "
+                            f"{v['ece_ci95'][1]:.3f}]" for k, v in fits)
+        spreads = "<br>".join(f"n = {k}: [{s['t_q025']:.2f}, {s['t_q975']:.2f}]" for k, s in spread.items()) or "-"
+        paper, oracle = b["fits"]["paper_weights"], b["heldout_oracle"]
+        lines.append(f"| {label} | {paper['ece_top']:.3f} [{paper['ece_ci95'][0]:.3f}, {paper['ece_ci95'][1]:.3f}] "
+                     f"| {cells} | {spreads} | T = {oracle['temperature']:.2f}, {oracle['ece_top']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.calibration_fit", description=__doc__.split("\n\n")[0])
+    p.add_argument("--bundles", nargs="+", required=True, metavar="LABEL=BUNDLE")
+    p.add_argument("--cache", default=DEFAULT_CACHE)
+    p.add_argument("--work", default=DEFAULT_WORK, help="the collected weights (outside the repository)")
+    p.add_argument("--fit-samples", type=int, nargs="+", default=[1500, 5000, 0], help="0: all selection samples")
+    p.add_argument("--selection-samples", type=int, default=0, help="collect this many (0: all)")
+    p.add_argument("--heldout-samples", type=int, default=0, help="collect this many (0: all)")
+    p.add_argument("--resamples", type=int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--quick", action="store_true", help="300 samples of each split, 50 resamples")
+    p.add_argument("--name", default="calibration_fit")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.selection_samples, args.heldout_samples, args.resamples = 300, 300, 50
+        args.fit_samples = [100, 0]
+        args.name = f"{args.name}_quick"
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    bundles = parse_bundles(args.bundles)
+    torch.set_num_threads(args.threads)
+    big = 10**9
+    out: dict[str, Any] = {}
+    for label, bundle in bundles.items():
+        sel = collect(bundle, "selection", args.selection_samples or big, args)
+        val = collect(bundle, "val", args.heldout_samples or big, args)
+        out[label] = {"bundle": str(bundle), **analyse(sel, val, args.fit_samples, args.resamples, args.seed)}
+    command = "python -m benchmarks.calibration_fit " + " ".join(sys.argv[1:] if argv is None else argv)
+    result = {"command": command, "ece_target": ECE_TARGET, "bundles": out, "environment": environment()}
+    write_atomic(RESULTS_DIR / f"{args.name}.md", markdown(result))
+    write_result(args.name, result)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
