@@ -76,7 +76,8 @@ def score(bundle: str, sel_view, n: int) -> tuple[dict[str, Any], np.ndarray]:
 
 def paired_ci(a: np.ndarray, b: np.ndarray, resamples: int = 1000) -> dict[str, Any]:
     """Mean of a - b with its paired-bootstrap 95 % interval (benchmarks.table1_report's rule and verdict)."""
-    from benchmarks.table1_report import bootstrap_indices, interval, verdict
+    from benchmarks.table1_report import bootstrap_indices, interval
+    from benchmarks.verdicts import verdict
 
     diff = a - b
     ci = interval(diff, bootstrap_indices(len(diff), resamples))

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shutil
 import time
 from pathlib import Path
@@ -29,6 +28,7 @@ import torch
 from benchmarks.common import RESULTS_DIR, environment, locked, write_atomic, write_result
 from benchmarks.paper_figures import PAPER_TABLE1, TRAINED_FROM
 from benchmarks.table1_compact import JOBS, ROUNDS, job_dir, job_rounds, open_data, stored_schedule
+from benchmarks.verdicts import fmt, over_seeds, verdict
 
 # (label, row A, row B): "A better than B" is the paper's claim; the interval is of mean(A) - mean(B)
 FINDINGS: tuple[tuple[str, str, str], ...] = (
@@ -54,15 +54,6 @@ def interval(values: np.ndarray, draws: np.ndarray) -> list[float]:
     """95 % percentile interval of the mean of `values` (n,) over the bootstrap draws (R, n)."""
     means = values[draws].mean(1)
     return [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
-
-
-def verdict(diff_ci: list[float]) -> str:
-    """A measured statement for "A < B" (lower error is better) from the interval of mean(A) - mean(B)."""
-    if diff_ci[1] < 0:
-        return "holds"
-    if diff_ci[0] > 0:
-        return "does not hold (the opposite holds)"
-    return "not resolved (the interval contains 0)"
 
 
 def row_bundle(row: str, seed: int, args: argparse.Namespace, train_view) -> Path | None:
@@ -198,6 +189,16 @@ def paired_diff(a: dict[str, np.ndarray], b: dict[str, np.ndarray], key: str, dr
     diff = va - vb
     return {"diff": float(diff.mean()), "ci95": interval(diff, draws_for(len(diff))), "samples": int(len(diff)),
             "a": float(va.mean()), "b": float(vb.mean())}
+
+
+def agreement_over_seeds(a: str, b: str, seeds: list[int], per_sample: dict[str, dict[str, np.ndarray]],
+                         draws_for) -> dict[str, Any]:
+    """Row a against row b in each of `seeds` (minADE, paired on each seed's samples) and the verdict over seeds
+    (benchmarks.verdicts: every seed's interval must say so)."""
+    per_seed = [paired_diff(per_sample[f"{a}_s{s}"], per_sample[f"{b}_s{s}"], "minADE", draws_for) for s in seeds]
+    return {"seeds": list(seeds), "minADE_diff_per_seed": [d["diff"] for d in per_seed],
+            "minADE_ci95_per_seed": [d["ci95"] for d in per_seed],
+            "verdict": over_seeds([verdict(d["ci95"]) for d in per_seed])}
 
 
 def paired(a: dict[str, np.ndarray], b: dict[str, np.ndarray], key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -355,12 +356,9 @@ def stage_eval(args: argparse.Namespace) -> int:
         for k in ("minADE", "minFDE"):
             d = paired_diff(per_sample[f"{a}_s{s0}"], per_sample[f"{b}_s{s0}"], k, draws_for)
             finding[k] = {"diff": d["diff"], "ci95": d["ci95"], "verdict": verdict(d["ci95"]), "samples": d["samples"]}
-        common = [s for s in seeds if f"{a}_s{s}" in stored and f"{b}_s{s}" in stored]
+        common = [s for s in seeds if f"{a}_s{s}" in per_sample and f"{b}_s{s}" in per_sample]
         if len(common) > 1:
-            d = [stored[f"{a}_s{s}"]["eval"]["overall"]["minADE"] - stored[f"{b}_s{s}"]["eval"]["overall"]["minADE"]
-                 for s in common]
-            finding["seeds"] = {"minADE_diff_per_seed": d, "all_seeds_agree": bool(all(x < 0 for x in d)
-                                                                                 or all(x > 0 for x in d))}
+            finding["seeds"] = agreement_over_seeds(a, b, common, per_sample, draws_for)
         results["findings"].append(finding)
     results["sigma_selection"] = {}
     for key, (row, changes) in INFER_VARIANTS.items():
@@ -465,12 +463,6 @@ def how_trained(row: dict[str, Any]) -> str:
     return f", {threads} torch thread{'s' if threads != 1 else ''}{', compiled' if row.get('compiled') else ''}"
 
 
-def _f(v: Any, digits: int = 3) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "n/a"
-    return f"{v:.{digits}f}"
-
-
 def subset_note(results: dict[str, Any]) -> str:
     """Which rows were scored on a seeded subset of the held-out samples (--subset-rows), for the table's header."""
     fewer = [f"{r['label']} {r['count']:,}" for r in results["rows"].values()
@@ -499,17 +491,17 @@ def markdown(results: dict[str, Any]) -> str:
     for r in results["rows"].values():
         m, p, ci = r["metrics"], r["paper"], r["ci95"]
         seeds = r.get("seeds")
-        ade = f"{_f(m['minADE'])} [{_f(ci['minADE'][0])}, {_f(ci['minADE'][1])}] ({_f(p.get('minADE'))})"
-        fde = f"{_f(m['minFDE'])} [{_f(ci['minFDE'][0])}, {_f(ci['minFDE'][1])}] ({_f(p.get('minFDE'))})"
+        ade = f"{fmt(m['minADE'])} [{fmt(ci['minADE'][0])}, {fmt(ci['minADE'][1])}] ({fmt(p.get('minADE'))})"
+        fde = f"{fmt(m['minFDE'])} [{fmt(ci['minFDE'][0])}, {fmt(ci['minFDE'][1])}] ({fmt(p.get('minFDE'))})"
         if seeds:
             n_seeds = len([k for k in seeds if k.isdigit()])
-            ade += f"; {n_seeds} seeds {_f(seeds['minADE_mean'])} +- {_f(seeds['minADE_std'])}"
-        lines.append(f"| {r['label']} | {r['epochs']} | {ade} | {fde} | {_f(m.get('miss'))} | "
-                     f"{_f(m.get('nll_mix_3s'), 2)} | {_f(m.get('nll_win_3s'), 2)} | {_f(m.get('ece_top'))} | "
-                     f"{_f(m.get('brier'))} |")
+            ade += f"; {n_seeds} seeds {fmt(seeds['minADE_mean'])} +- {fmt(seeds['minADE_std'])}"
+        lines.append(f"| {r['label']} | {r['epochs']} | {ade} | {fde} | {fmt(m.get('miss'))} | "
+                     f"{fmt(m.get('nll_mix_3s'), 2)} | {fmt(m.get('nll_win_3s'), 2)} | {fmt(m.get('ece_top'))} | "
+                     f"{fmt(m.get('brier'))} |")
     b = results["baseline"]["metrics"]
-    lines.append(f"| Constant velocity | - | {_f(b['minADE'])} | {_f(b['minFDE'])} | {_f(b.get('miss'))} | "
-                 f"{_f(b.get('nll_mix_3s'), 2)} | {_f(b.get('nll_win_3s'), 2)} | n/a | n/a |")
+    lines.append(f"| Constant velocity | - | {fmt(b['minADE'])} | {fmt(b['minFDE'])} | {fmt(b.get('miss'))} | "
+                 f"{fmt(b.get('nll_mix_3s'), 2)} | {fmt(b.get('nll_win_3s'), 2)} | n/a | n/a |")
     lines += ["", "## The paper's findings, measured (difference of mean minADE, A - B, with its paired 95 % CI)", "",
               "| claim (A better than B) | minADE diff [95 % CI] | verdict | minFDE diff [95 % CI] | verdict "
               "| minADE diff per seed (seed 0, 1, 2) |",
@@ -519,7 +511,7 @@ def markdown(results: dict[str, Any]) -> str:
         per_seed = f.get("seeds")
         only = f"seed {results.get('table_seed', 0)} only"
         seeds = (only if not per_seed else ", ".join(f"{x:+.3f}" for x in per_seed["minADE_diff_per_seed"])
-                 + (" (all agree)" if per_seed["all_seeds_agree"] else " (signs differ)"))
+                 + f" ({per_seed['verdict']})")
         lines.append(f"| {f['claim']} | {a['diff']:+.3f} [{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {a['verdict']} "
                      f"| {d['diff']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] | {d['verdict']} | {seeds} |")
     calibrated = {r["label"]: r["calibrated"] for r in results["rows"].values() if r.get("calibrated")}
@@ -527,14 +519,14 @@ def markdown(results: dict[str, Any]) -> str:
         lines += ["", "## Mode weights calibrated by one temperature (fitted on the selection recordings; modes and "
                   "minADE unchanged)", "", "| Model | T | top-mode ECE | Brier | mixNLL 3s |", "|---|---|---|---|---|"]
         for label, c in calibrated.items():
-            lines.append(f"| {label} | {_f(c['temperature'], 2)} | {_f(c['ece_top'])} | {_f(c['brier'])} | "
-                         f"{_f(c['nll_mix_3s'], 2)} |")
+            lines.append(f"| {label} | {fmt(c['temperature'], 2)} | {fmt(c['ece_top'])} | {fmt(c['brier'])} | "
+                         f"{fmt(c['nll_mix_3s'], 2)} |")
     if results.get("sigma_selection"):
         lines += ["", "## Sigma selection at inference (the trained rows, another rule; minADE diff vs the row's rule)",
                   "", "| row @ inference rule | minADE | minFDE | diff vs the row [95 % CI] |", "|---|---|---|---|"]
         for key, v in results["sigma_selection"].items():
             m, ci = v["metrics"], v["ci95"]
-            lines.append(f"| {key} | {_f(m['minADE'])} | {_f(m['minFDE'])} | {v['minADE_diff_vs_row']:+.3f} "
+            lines.append(f"| {key} | {fmt(m['minADE'])} | {fmt(m['minFDE'])} | {v['minADE_diff_vs_row']:+.3f} "
                          f"[{ci[0]:+.3f}, {ci[1]:+.3f}] |")
     titles = {"vs_warm_start": "What this stage bought over the jobs it was warm-started from",
               "vs_compare": "These jobs against the same jobs under --compare"}
@@ -557,8 +549,8 @@ def paired_lines(pairs: dict[str, Any], title: str) -> list[str]:
              "|---|---|---|---|---|"]
     for row, g in pairs.items():
         a, f = g["minADE"], g["minFDE"]
-        lines.append(f"| {labels.get(row, row)} | {_f(a['before'])} -> {_f(a['after'])} | {a['diff']:+.3f} "
-                     f"[{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {_f(f['before'])} -> {_f(f['after'])} | "
+        lines.append(f"| {labels.get(row, row)} | {fmt(a['before'])} -> {fmt(a['after'])} | {a['diff']:+.3f} "
+                     f"[{a['ci95'][0]:+.3f}, {a['ci95'][1]:+.3f}] | {fmt(f['before'])} -> {fmt(f['after'])} | "
                      f"{f['diff']:+.3f} [{f['ci95'][0]:+.3f}, {f['ci95'][1]:+.3f}] |")
     return lines
 

@@ -27,7 +27,7 @@ import numpy as np
 from scipy import stats
 
 from benchmarks.common import RESULTS_DIR, write_atomic, write_result
-from benchmarks.table1_report import verdict
+from benchmarks.verdicts import fmt, over_seeds, verdict
 
 RECIPE_KEYS = ("epochs", "round_samples", "schedule", "count", "train_samples_seen")
 METRICS = ("minADE", "minFDE")
@@ -77,14 +77,6 @@ def spread(values: list[float]) -> dict[str, Any]:
     return {"n": n, "mean": mean, "sd": sd, "ci95": [mean - half, mean + half]}
 
 
-def over_seeds(per_seed_verdicts: list[str]) -> str:
-    if all(v == "holds" for v in per_seed_verdicts):
-        return "holds in every seed"
-    if all(v.startswith("does not hold") for v in per_seed_verdicts):
-        return "the opposite holds in every seed"
-    return "not resolved across seeds"
-
-
 def combine(tables: dict[int, dict[str, Any]]) -> dict[str, Any]:
     rows = check_recipe(tables)
     seeds = list(tables)
@@ -110,12 +102,8 @@ def combine(tables: dict[int, dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _f(v: float | None, digits: int = 3, sign: bool = False) -> str:
-    return "n/a" if v is None else f"{v:+.{digits}f}" if sign else f"{v:.{digits}f}"
-
-
 def _mean_sd(s: dict[str, Any], sign: bool = False) -> str:
-    return _f(s["mean"], sign=sign) + ("" if s["sd"] is None else f" +- {s['sd']:.3f}")
+    return fmt(s["mean"], sign=sign) + ("" if s["sd"] is None else f" +- {s['sd']:.3f}")
 
 
 def markdown(result: dict[str, Any], name: str) -> str:
@@ -137,10 +125,10 @@ def markdown(result: dict[str, Any], name: str) -> str:
     for f in result["findings"]:
         for m in METRICS:
             d = f[m]
-            cells = [f"{_f(p['diff'], sign=True)} [{_f(p['ci95'][0], sign=True)}, {_f(p['ci95'][1], sign=True)}]"
+            cells = [f"{fmt(p['diff'], sign=True)} [{fmt(p['ci95'][0], sign=True)}, {fmt(p['ci95'][1], sign=True)}]"
                      for p in d["per_seed"]]
-            ci = "" if d["ci95"] is None else f" [{_f(d['ci95'][0], sign=True)}, {_f(d['ci95'][1], sign=True)}]"
-            lines.append(f"| {f['claim']} | {m} | " + " | ".join(cells) + f" | {_f(d['mean'], sign=True)}{ci} | "
+            ci = "" if d["ci95"] is None else f" [{fmt(d['ci95'][0], sign=True)}, {fmt(d['ci95'][1], sign=True)}]"
+            lines.append(f"| {f['claim']} | {m} | " + " | ".join(cells) + f" | {fmt(d['mean'], sign=True)}{ci} | "
                          f"{d['verdict']} |")
     lines += ["", "Per-seed intervals hold the sampling noise of the held-out samples at one set of weights; the "
               "interval over seeds (Student t, n - 1 degrees of freedom) holds the training-seed noise. A finding "

@@ -149,3 +149,27 @@ def test_the_budget_line_says_what_the_training_time_was_bought_with():
     assert how_trained({"torch_threads": 2, "compiled": True}) == ", 2 torch threads, compiled"
     assert how_trained({"torch_threads": 1, "compiled": False}) == ", 1 torch thread"
     assert how_trained({"train_s": 10.0}) == ""  # a job trained before the settings were recorded
+
+
+def test_a_finding_over_seeds_in_one_runs_directory_needs_every_seed_interval():
+    import numpy as np
+
+    from benchmarks.table1_report import agreement_over_seeds, bootstrap_indices
+
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.2, 0.4, 2000)
+    noise = rng.normal(0, 0.01, 2000)
+    per_sample = {"a_s0": {"minADE": base - 0.02 + noise}, "b_s0": {"minADE": base},
+                  "a_s1": {"minADE": base - 0.01 + noise}, "b_s1": {"minADE": base},
+                  "a_s2": {"minADE": base + noise}, "b_s2": {"minADE": base}}  # seed 2: no difference
+
+    def draws_for(n):
+        return bootstrap_indices(n, 200)
+
+    both = agreement_over_seeds("a", "b", [0, 1], per_sample, draws_for)
+    assert both["verdict"] == "holds in every seed" and both["seeds"] == [0, 1]
+    assert both["minADE_diff_per_seed"][0] < both["minADE_diff_per_seed"][1] < 0
+    assert all(hi < 0 for _, hi in both["minADE_ci95_per_seed"])
+    # the same signs are not enough: seed 2's interval contains 0
+    three = agreement_over_seeds("a", "b", [0, 1, 2], per_sample, draws_for)
+    assert three["verdict"] == "not resolved across seeds"

@@ -44,14 +44,6 @@ def test_rows_and_findings_over_seeds_with_the_between_seed_interval(tmp_path):
     assert "| A beats B | minADE | +0.020 [+0.010, +0.030] | -0.010 [-0.020, -0.005]" in md
 
 
-def test_a_finding_that_holds_in_every_seed_says_so():
-    from benchmarks.table1_seeds import over_seeds
-
-    assert over_seeds(["holds", "holds", "holds"]) == "holds in every seed"
-    assert over_seeds(["does not hold (the opposite holds)"] * 2) == "the opposite holds in every seed"
-    assert over_seeds(["holds", "not resolved (the interval contains 0)"]) == "not resolved across seeds"
-
-
 def test_tables_of_another_recipe_or_the_same_seed_are_refused(tmp_path):
     from benchmarks.table1_seeds import combine, load_tables
 
