@@ -30,6 +30,9 @@ from benchmarks.paper_figures import PAPER_TABLE1, TRAINED_FROM
 from benchmarks.table1_compact import JOBS, ROUNDS, job_dir, job_rounds, open_data, stored_schedule
 from benchmarks.verdicts import fmt, over_seeds, verdict
 
+LABELS = {v: label for v, label, _ in PAPER_TABLE1}
+PAPER = {v: figs for v, _, figs in PAPER_TABLE1}
+
 # (label, row A, row B): "A better than B" is the paper's claim; the interval is of mean(A) - mean(B)
 FINDINGS: tuple[tuple[str, str, str], ...] = (
     ("CUAE beats CVAE at K = M = 6", "cuae_k6", "cvae_k6"),
@@ -237,22 +240,19 @@ def save_curves(row: str, seed: int, log_csv: Path, curves_dir: Path) -> str | N
     return str(dst.relative_to(RESULTS_DIR.parent.parent))
 
 
-def stage_eval(args: argparse.Namespace) -> int:
+def score_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]]]:
+    """Score every trained job (and inference variant) not yet in RUNS/eval_cache.json, and the baseline unless
+    this is a --rows worker; returns (the stored results, the per-sample columns by job key)."""
     from model.data.cache import open_split
     from model.trajectory.baselines import ConstantVelocityPredictor
     from model.trajectory.evaluate import evaluate_predictor
-    from model.viz.reliability import plot_reliability
 
     runs = Path(args.runs)
-    curves_dir, reliability_dir = RESULTS_DIR / f"{args.name}_curves", RESULTS_DIR / f"{args.name}_reliability"
     cache_file = runs / "eval_cache.json"
     stored: dict[str, Any] = json.loads(cache_file.read_text()) if cache_file.exists() else {}
     per_sample: dict[str, dict[str, np.ndarray]] = {}
-    labels = {v: label for v, label, _ in PAPER_TABLE1}
-    paper = {v: figs for v, _, figs in PAPER_TABLE1}
-    seeds = sorted({s for _, s in JOBS})
     for row in [v for v, _, _ in PAPER_TABLE1 if not args.rows or v in args.rows]:
-        for seed in seeds:
+        for seed in sorted({s for _, s in JOBS}):
             key = f"{row}_s{seed}"
             npz = runs / f"{key}_eval.npz"
             if key not in stored or not npz.exists():
@@ -277,78 +277,86 @@ def stage_eval(args: argparse.Namespace) -> int:
             np.savez(npz, indices=res["eval"].pop("indices"), **res["eval"].pop("per_sample"))
             stored = store(cache_file, key, res)
         per_sample[key] = dict(np.load(npz))
-    if args.rows:  # a worker over some rows: the final report (no --rows) writes the table
-        return 0
-    val = open_split(args.cache, "val")
-    if "baseline" not in stored:
+    if not args.rows and "baseline" not in stored:
+        val = open_split(args.cache, "val")
         ev = evaluate_predictor(ConstantVelocityPredictor(), val, max_samples=args.eval_samples or None,
                                 scenarios=val.scenarios, keep_per_sample=True)
         np.savez(runs / "baseline_eval.npz", indices=ev.pop("indices"), **ev.pop("per_sample"))
         stored = store(cache_file, "baseline", {"eval": ev})
-    n = len(base_cols_of(runs))
-    draws_cache: dict[int, np.ndarray] = {}
+    return stored, per_sample
+
+
+def memoised_draws(resamples: int):
+    """draws_for(n): the one shared set of bootstrap indices for n samples (so every comparison is paired)."""
+    cache: dict[int, np.ndarray] = {}
 
     def draws_for(size: int) -> np.ndarray:
-        if size not in draws_cache:
-            draws_cache[size] = bootstrap_indices(size, args.bootstrap)
-        return draws_cache[size]
+        if size not in cache:
+            cache[size] = bootstrap_indices(size, resamples)
+        return cache[size]
 
-    results: dict[str, Any] = {"environment": environment(), "rows": {}, "findings": [], "budget": budget(args),
-                               "eval_samples": n, "bootstrap_resamples": args.bootstrap, "runs": str(runs)}
-    if args.name != "table1":
-        results["title"] = f": {args.name}, the jobs under {runs.name}"
-    s0 = table_seed(runs)
-    results["table_seed"] = s0
-    if s0:
-        results["title"] = results.get("title", "") + f" (training seed {s0})"
-    for row in [v for v, _, _ in PAPER_TABLE1]:
-        if f"{row}_s{s0}" not in stored:
-            continue
-        res = stored[f"{row}_s{s0}"]
-        cols = per_sample[f"{row}_s{s0}"]
-        job = res["job"]
-        schedule = job.get("schedule", "plateau")
-        entry = {"label": labels[row], "metrics": res["eval"]["overall"], "per_scenario": res["eval"]["per_scenario"],
-                 "count": res["eval"]["count"], "paper": paper[row],
-                 "ci95": {k: interval(cols[k], draws_for(len(cols[k]))) for k in ("minADE", "minFDE", "miss")},
-                 "epochs": job.get("rounds"), "round_samples": args.round_samples,
-                 "train_samples_seen": job.get("train_samples_seen"), "train_s": job.get("train_s"),
-                 "stopped_by": job.get("stopped_by"), "schedule": schedule,
-                 "torch_threads": job.get("torch_threads"), "compiled": job.get("compiled"),
-                 "plateau_patience": job.get("plateau_patience") if schedule == "plateau" else None,
-                 "warm_start": job.get("warm_start"),
-                 "selection_minADE": job.get("selection_minADE"),
-                 "curve": save_curves(row, s0, Path(res["log"]), curves_dir)}
-        extra = [s for s in seeds if f"{row}_s{s}" in stored]
-        if len(extra) > 1:
-            vals = {s: stored[f"{row}_s{s}"]["eval"]["overall"] for s in extra}
-            entry["seeds"] = {str(s): {k: vals[s][k] for k in ("minADE", "minFDE", "miss")} for s in extra}
-            for k in ("minADE", "minFDE"):
-                arr = np.asarray([vals[s][k] for s in extra])
-                entry["seeds"][f"{k}_mean"], entry["seeds"][f"{k}_std"] = float(arr.mean()), float(arr.std(ddof=1))
-            for s in [s for s in extra if s != s0]:
-                save_curves(row, s, Path(stored[f"{row}_s{s}"]["log"]), curves_dir)
-        tempered = res["eval"].get("tempered")
-        if tempered:
-            entry["calibrated"] = {k: tempered.get(k) for k in ("temperature", "ece_top", "brier", "nll_mix_3s",
-                                                                "winner_prob", "fit")}
-        cal = res["eval"]["calibration"]
-        if cal.get("weighted"):
-            reliability_dir.mkdir(parents=True, exist_ok=True)
-            png = plot_reliability(cal["top_mode_bins"], reliability_dir / f"{row}.png", title=labels[row],
-                                   ece=res["eval"]["overall"].get("ece_top"), weighted=True)
-            entry["reliability_png"] = str(Path(png).relative_to(RESULTS_DIR.parent.parent))
-            if tempered:
-                png = plot_reliability(tempered["top_mode_bins"], reliability_dir / f"{row}_calibrated.png",
-                                       title=f"{labels[row]}, T = {tempered['temperature']:.2f}",
-                                       ece=tempered["ece_top"], weighted=True)
-                entry["calibrated"]["reliability_png"] = str(Path(png).relative_to(RESULTS_DIR.parent.parent))
-        results["rows"][row] = entry
-    base = stored["baseline"]["eval"]
-    base_cols = dict(np.load(runs / "baseline_eval.npz"))
-    results["baseline"] = {"label": "Constant velocity", "metrics": base["overall"], "count": base["count"],
-                           "ci95": {k: interval(base_cols[k], draws_for(len(base_cols[k])))
-                                    for k in ("minADE", "minFDE")}}
+    return draws_for
+
+
+def row_entry(row: str, res: dict[str, Any], cols: dict[str, np.ndarray], args: argparse.Namespace, draws_for,
+              curves_dir: Path, s0: int) -> dict[str, Any]:
+    """One row of the table: its figures with intervals, how it was trained and its learning curve."""
+    job = res["job"]
+    schedule = job.get("schedule", "plateau")
+    return {"label": LABELS[row], "metrics": res["eval"]["overall"], "per_scenario": res["eval"]["per_scenario"],
+            "count": res["eval"]["count"], "paper": PAPER[row],
+            "ci95": {k: interval(cols[k], draws_for(len(cols[k]))) for k in ("minADE", "minFDE", "miss")},
+            "epochs": job.get("rounds"), "round_samples": args.round_samples,
+            "train_samples_seen": job.get("train_samples_seen"), "train_s": job.get("train_s"),
+            "stopped_by": job.get("stopped_by"), "schedule": schedule,
+            "torch_threads": job.get("torch_threads"), "compiled": job.get("compiled"),
+            "plateau_patience": job.get("plateau_patience") if schedule == "plateau" else None,
+            "warm_start": job.get("warm_start"),
+            "selection_minADE": job.get("selection_minADE"),
+            "curve": save_curves(row, s0, Path(res["log"]), curves_dir)}
+
+
+def seed_spread(row: str, stored: dict[str, Any], s0: int, curves_dir: Path) -> dict[str, Any] | None:
+    """A row's figures per seed with mean and standard deviation, when the runs directory has several seeds of it
+    (their learning curves saved too); None for one seed."""
+    extra = [s for s in sorted({s for _, s in JOBS}) if f"{row}_s{s}" in stored]
+    if len(extra) < 2:
+        return None
+    vals = {s: stored[f"{row}_s{s}"]["eval"]["overall"] for s in extra}
+    out: dict[str, Any] = {str(s): {k: vals[s][k] for k in ("minADE", "minFDE", "miss")} for s in extra}
+    for k in ("minADE", "minFDE"):
+        arr = np.asarray([vals[s][k] for s in extra])
+        out[f"{k}_mean"], out[f"{k}_std"] = float(arr.mean()), float(arr.std(ddof=1))
+    for s in [s for s in extra if s != s0]:
+        save_curves(row, s, Path(stored[f"{row}_s{s}"]["log"]), curves_dir)
+    return out
+
+
+def add_calibration(entry: dict[str, Any], row: str, ev: dict[str, Any], reliability_dir: Path) -> None:
+    """The tempered weights' figures and a reliability diagram per weighted row (paper's and tempered weights)."""
+    from model.viz.reliability import plot_reliability
+
+    tempered = ev.get("tempered")
+    if tempered:
+        entry["calibrated"] = {k: tempered.get(k) for k in ("temperature", "ece_top", "brier", "nll_mix_3s",
+                                                            "winner_prob", "fit")}
+    if not ev["calibration"].get("weighted"):
+        return
+    reliability_dir.mkdir(parents=True, exist_ok=True)
+    png = plot_reliability(ev["calibration"]["top_mode_bins"], reliability_dir / f"{row}.png", title=LABELS[row],
+                           ece=ev["overall"].get("ece_top"), weighted=True)
+    entry["reliability_png"] = str(Path(png).relative_to(RESULTS_DIR.parent.parent))
+    if tempered:
+        png = plot_reliability(tempered["top_mode_bins"], reliability_dir / f"{row}_calibrated.png",
+                               title=f"{LABELS[row]}, T = {tempered['temperature']:.2f}",
+                               ece=tempered["ece_top"], weighted=True)
+        entry["calibrated"]["reliability_png"] = str(Path(png).relative_to(RESULTS_DIR.parent.parent))
+
+
+def measured_findings(per_sample: dict[str, dict[str, np.ndarray]], s0: int, draws_for) -> list[dict[str, Any]]:
+    """The paper's findings at the table's seed (paired minADE / minFDE differences) and, where the runs directory
+    has several seeds of both rows, their verdict over seeds."""
+    findings = []
     for label, a, b in FINDINGS:
         if f"{a}_s{s0}" not in per_sample or f"{b}_s{s0}" not in per_sample:
             continue
@@ -356,19 +364,57 @@ def stage_eval(args: argparse.Namespace) -> int:
         for k in ("minADE", "minFDE"):
             d = paired_diff(per_sample[f"{a}_s{s0}"], per_sample[f"{b}_s{s0}"], k, draws_for)
             finding[k] = {"diff": d["diff"], "ci95": d["ci95"], "verdict": verdict(d["ci95"]), "samples": d["samples"]}
-        common = [s for s in seeds if f"{a}_s{s}" in per_sample and f"{b}_s{s}" in per_sample]
+        common = [s for s in sorted({s for _, s in JOBS}) if f"{a}_s{s}" in per_sample and f"{b}_s{s}" in per_sample]
         if len(common) > 1:
             finding["seeds"] = agreement_over_seeds(a, b, common, per_sample, draws_for)
-        results["findings"].append(finding)
-    results["sigma_selection"] = {}
+        findings.append(finding)
+    return findings
+
+
+def sigma_selection(stored: dict[str, Any], per_sample: dict[str, dict[str, np.ndarray]], s0: int,
+                    draws_for) -> dict[str, Any]:
+    """Each trained row scored under another inference rule, paired against the row's own rule."""
+    out = {}
     for key, (row, changes) in INFER_VARIANTS.items():
         if key not in per_sample or f"{row}_s{s0}" not in per_sample:
             continue
         d = paired_diff(per_sample[key], per_sample[f"{row}_s{s0}"], "minADE", draws_for)
-        results["sigma_selection"][key] = {
-            "row": row, "inference": changes, "metrics": {k: stored[key]["eval"]["overall"][k]
-                                                          for k in ("minADE", "minFDE", "miss")},
-            "minADE_diff_vs_row": d["diff"], "ci95": d["ci95"]}
+        out[key] = {"row": row, "inference": changes,
+                    "metrics": {k: stored[key]["eval"]["overall"][k] for k in ("minADE", "minFDE", "miss")},
+                    "minADE_diff_vs_row": d["diff"], "ci95": d["ci95"]}
+    return out
+
+
+def stage_eval(args: argparse.Namespace) -> int:
+    stored, per_sample = score_jobs(args)
+    if args.rows:  # a worker over some rows: the final report (no --rows) writes the table
+        return 0
+    runs = Path(args.runs)
+    curves_dir, reliability_dir = RESULTS_DIR / f"{args.name}_curves", RESULTS_DIR / f"{args.name}_reliability"
+    draws_for = memoised_draws(args.bootstrap)
+    s0 = table_seed(runs)
+    results: dict[str, Any] = {"environment": environment(), "rows": {}, "findings": [], "budget": budget(args),
+                               "eval_samples": len(base_cols_of(runs)), "bootstrap_resamples": args.bootstrap,
+                               "runs": str(runs), "table_seed": s0}
+    if args.name != "table1":
+        results["title"] = f": {args.name}, the jobs under {runs.name}"
+    if s0:
+        results["title"] = results.get("title", "") + f" (training seed {s0})"
+    for row in [v for v, _, _ in PAPER_TABLE1 if f"{v}_s{s0}" in stored]:
+        res = stored[f"{row}_s{s0}"]
+        entry = row_entry(row, res, per_sample[f"{row}_s{s0}"], args, draws_for, curves_dir, s0)
+        spread = seed_spread(row, stored, s0, curves_dir)
+        if spread:
+            entry["seeds"] = spread
+        add_calibration(entry, row, res["eval"], reliability_dir)
+        results["rows"][row] = entry
+    base = stored["baseline"]["eval"]
+    base_cols = dict(np.load(runs / "baseline_eval.npz"))
+    results["baseline"] = {"label": "Constant velocity", "metrics": base["overall"], "count": base["count"],
+                           "ci95": {k: interval(base_cols[k], draws_for(len(base_cols[k])))
+                                    for k in ("minADE", "minFDE")}}
+    results["findings"] = measured_findings(per_sample, s0, draws_for)
+    results["sigma_selection"] = sigma_selection(stored, per_sample, s0, draws_for)
     results["vs_warm_start"] = gain_over_warm_start(runs, per_sample, draws_for, s0)
     if args.compare:  # e.g. the same jobs trained another way, side by side, scored on the same samples
         results["vs_compare"] = paired_with_runs(Path(args.compare), per_sample, draws_for, s0)
