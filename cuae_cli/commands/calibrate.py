@@ -1,10 +1,10 @@
 """`cuae calibrate --bundle B --cache C --split S`: fit the mode-weight temperature of a trajectory bundle.
 
-The weights become w^(1/T) (model.trajectory.calibration), with T minimising the winner's categorical NLL on the
-first --samples samples of split S; the modes, their order and every minADE/minFDE stay as they are. Fit on
-recordings you do not report on (the Table I benchmark fits on training recordings held out of training, never on
-the held-out recordings it scores). Rewrites the bundle (inference.weight_temperature in its config, the fit in its
-metrics); prints the fit as the final JSON line.
+The weights become w^(1/T) (model.trajectory.calibration), with T minimising the winner's categorical NLL on
+--samples samples of split S drawn with --seed over all its recordings; the modes, their order and every
+minADE/minFDE stay as they are. Fit on recordings you do not report on (the Table I benchmark fits on training
+recordings held out of training, never on the held-out recordings it scores). Rewrites the bundle
+(inference.weight_temperature in its config, the fit in its metrics); prints the fit as the final JSON line.
 """
 
 from __future__ import annotations
@@ -21,7 +21,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_data_flags(parser)
     parser.add_argument("--split", required=True, choices=["train", "val"],
                         help="the split to fit on (not the one you report: the fit would be tuned to it)")
-    parser.add_argument("--samples", type=int, default=2000, help="samples of the split to fit on (its first N)")
+    parser.add_argument("--samples", type=int, default=2000,
+                        help="samples of the split to fit on: a seeded draw over all its recordings (all of it when "
+                        "N is at least its size)")
+    parser.add_argument("--seed", type=int, default=0, help="the seed of that draw")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
 
@@ -31,11 +34,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.samples < 1:
         raise UsageError(f"--samples must be >= 1, got {args.samples}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
     bundle = Path(args.bundle)
     set_threads(args.threads)
     ds = open_split(cache_path(args, bundle.parent / "cache"), args.split, bundle_sample_config(bundle))
     try:
-        summary = calibrate_bundle(bundle, ds, args.samples)
+        summary = calibrate_bundle(bundle, ds, args.samples, seed=args.seed)
     except (BundleError, ValueError) as exc:
         raise UsageError(f"--bundle {bundle}: {exc}") from None
     emit_json({"bundle": str(bundle), "split": args.split, **summary})

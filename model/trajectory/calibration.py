@@ -98,12 +98,24 @@ def fit_temperature(prob: np.ndarray, winner: np.ndarray, iters: int = 80) -> fl
     return float(1.0 / math.exp((lo + hi) / 2.0))
 
 
+def fit_indices(size: int, n: int, seed: int | None) -> np.ndarray:
+    """The indices of the samples a fit uses out of `size`: a seeded draw of n without replacement over all of them
+    (sorted), or the first n when `seed` is None (for a caller whose view is shuffled already). A split's samples run
+    recording by recording, so its first n are one or two recordings of one scenario."""
+    if n >= size:
+        return np.arange(size)
+    if seed is None:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(size, size=n, replace=False))
+
+
 def collect_weights(
-    predict: Callable[[TrajectoryBatch], ModePrediction], ds: _Dataset, n: int, batch_size: int = 256
+    predict: Callable[[TrajectoryBatch], ModePrediction], ds: _Dataset, n: int, batch_size: int = 256,
+    seed: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(prob (N, M), winner (N,)) of the first `n` samples of `ds` under `predict` (which must not temper)."""
+    """(prob (N, M), winner (N,)) of n samples of `ds` (`fit_indices`) under `predict` (which must not temper)."""
     probs, winners = [], []
-    idx = np.arange(min(n, len(ds)))
+    idx = fit_indices(len(ds), n, seed)
     for start in range(0, len(idx), batch_size):
         batch = ds.get_batch(idx[start : start + batch_size])
         pred = predict(batch)
@@ -112,13 +124,13 @@ def collect_weights(
     return np.concatenate(probs), np.concatenate(winners)
 
 
-def fit_predictor_temperature(predictor: Any, ds: _Dataset, n: int) -> dict[str, Any]:
-    """Fit the weight temperature of a TrajectoryPredictor on the first `n` samples of `ds`, from its untempered
+def fit_predictor_temperature(predictor: Any, ds: _Dataset, n: int, seed: int | None = None) -> dict[str, Any]:
+    """Fit the weight temperature of a TrajectoryPredictor on n samples of `ds` (`fit_indices`), from its untempered
     weights (the predictor is left as it was); returns {temperature, samples, winner_nll before/after}."""
     cfg = predictor.model.cfg
     predictor.model.cfg = cfg.replace(inference=dataclasses.replace(cfg.inference, weight_temperature=1.0))
     try:
-        prob, winner = collect_weights(predictor.predict, ds, n)
+        prob, winner = collect_weights(predictor.predict, ds, n, seed=seed)
     finally:
         predictor.model.cfg = cfg
     temperature = fit_temperature(prob, winner)
@@ -128,9 +140,9 @@ def fit_predictor_temperature(predictor: Any, ds: _Dataset, n: int) -> dict[str,
             "winner_nll_after": winner_nll(log_prob, scored, 1.0 / temperature)}
 
 
-def calibrate_predictor(predictor: Any, ds: _Dataset, n: int) -> dict[str, Any]:
+def calibrate_predictor(predictor: Any, ds: _Dataset, n: int, seed: int | None = None) -> dict[str, Any]:
     """fit_predictor_temperature, then set the temperature on the predictor's config (in place)."""
-    summary = fit_predictor_temperature(predictor, ds, n)
+    summary = fit_predictor_temperature(predictor, ds, n, seed)
     cfg = predictor.model.cfg
     new_cfg = cfg.replace(inference=dataclasses.replace(cfg.inference, weight_temperature=summary["temperature"]))
     predictor.model.cfg = new_cfg
@@ -138,7 +150,7 @@ def calibrate_predictor(predictor: Any, ds: _Dataset, n: int) -> dict[str, Any]:
     return summary
 
 
-def calibrate_bundle(bundle: str | Path, ds: _Dataset, n: int) -> dict[str, Any]:
+def calibrate_bundle(bundle: str | Path, ds: _Dataset, n: int, seed: int | None = None) -> dict[str, Any]:
     """Fit the weight temperature of a bundle on `ds` (held-out training recordings, never the reported split) and
     rewrite the bundle with it in its config (inference.weight_temperature) and the fit in its metrics."""
     from model.trajectory.bundle import load_model, save_bundle
@@ -148,7 +160,7 @@ def calibrate_bundle(bundle: str | Path, ds: _Dataset, n: int) -> dict[str, Any]
     if model.cfg.inference.method == "raw":
         raise ValueError(f"{bundle}: variant {model.cfg.name} has uniform weights (raw samples): nothing to calibrate")
     predictor = TrajectoryPredictor(model, mixture)
-    summary = calibrate_predictor(predictor, ds, n)
+    summary = {**calibrate_predictor(predictor, ds, n, seed), "sample_seed": seed}
     extra = manifest.get("extra", {})
     metrics = {**extra.get("metrics", {}), "weight_calibration": summary}
     save_bundle(bundle, predictor.model, predictor.model.cfg, mixture=mixture,

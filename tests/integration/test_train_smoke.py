@@ -117,5 +117,7 @@ def test_calibrate_refuses_bad_input_with_code_2(sim_cache, tmp_path, capsys):
     assert "uniform weights" in capsys.readouterr().err
     assert main(["calibrate", "--bundle", str(raw), "--cache", str(cache), "--split", "train", "--samples", "0"]) == 2
     assert "--samples" in capsys.readouterr().err
+    assert main(["calibrate", "--bundle", str(raw), "--cache", str(cache), "--split", "train", "--seed", "-1"]) == 2
+    assert "--seed" in capsys.readouterr().err
     assert main(["calibrate", "--bundle", str(tmp_path), "--cache", str(cache), "--split", "train"]) == 2
     assert "manifest.json missing" in capsys.readouterr().err

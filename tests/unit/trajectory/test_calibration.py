@@ -105,3 +105,37 @@ def test_evaluation_scores_tempered_weights_beside_the_predictor_weights(tmp_pat
     for k in ("brier", "winner_prob", "nll_mix_3s", "ece_top", "ece"):
         assert t[k] == pytest.approx(direct[k], rel=1e-5, abs=1e-6), k
     assert direct["minADE"] == plain["overall"]["minADE"]
+
+
+class _RecordingDS(_DS):
+    """A _DS that remembers which samples were asked for."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__(n)
+        self.asked: list[int] = []
+
+    def get_batch(self, idx):
+        self.asked += [int(i) for i in np.asarray(idx)]
+        return super().get_batch(idx)
+
+
+def test_the_fit_draws_its_samples_over_the_whole_split_with_its_seed():
+    from model.trajectory.calibration import fit_indices
+
+    drawn = fit_indices(1000, 50, seed=0)
+    assert len(set(drawn.tolist())) == 50 and np.all(np.diff(drawn) > 0)
+    assert drawn.max() > 500  # not the first recording's samples only
+    np.testing.assert_array_equal(drawn, fit_indices(1000, 50, seed=0))
+    assert not np.array_equal(drawn, fit_indices(1000, 50, seed=1))
+    np.testing.assert_array_equal(fit_indices(1000, 50, seed=None), np.arange(50))  # a shuffled view's first n
+    np.testing.assert_array_equal(fit_indices(30, 50, seed=0), np.arange(30))  # all of a small split
+
+
+def test_a_bundle_is_calibrated_on_the_seeded_draw_and_says_so(tmp_path):
+    bundle = make_random_bundle(tmp_path / "b", "tiny")
+    ds = _RecordingDS(40)
+    summary = calibrate_bundle(bundle, ds, n=10, seed=3)
+    from model.trajectory.calibration import fit_indices
+
+    assert ds.asked == fit_indices(40, 10, seed=3).tolist() and summary["sample_seed"] == 3
+    assert summary["samples"] == 10
