@@ -1,6 +1,6 @@
 """How much selection data the mode-weight temperature needs, and how far one temperature can calibrate a row.
 
-    python -m benchmarks.calibration_fit [--quick] --bundles LABEL=BUNDLE ... [--cache C] [--work W]
+    python -m benchmarks.calibration_fit [--quick] --bundles LABEL=BUNDLE_OR_JOB ... [--cache C] [--work W]
         [--fit-samples 1500 5000 0] [--threads 2]
 
 benchmarks.table1_report fits the temperature T of the weighted rows (model/trajectory/calibration.py) on the first
@@ -126,13 +126,16 @@ def collect(bundle: Path, split: str, n: int, args: argparse.Namespace) -> tuple
 
 
 def parse_bundles(items: list[str]) -> dict[str, Path]:
-    """LABEL=PATH pairs; SystemExit(2) naming the item when one is malformed or its bundle is absent."""
+    """LABEL=PATH pairs, PATH a bundle or a table1_compact job directory (then its checkpoints/best, the model that
+    table1_report scores); SystemExit naming the item when one is malformed or has no bundle."""
     out: dict[str, Path] = {}
     for item in items:
         label, sep, path = item.partition("=")
-        if not sep or not label or not (Path(path) / "config.json").is_file():
-            raise SystemExit(f"calibration_fit: --bundles {item!r}: need LABEL=BUNDLE_DIR with a config.json")
-        out[label] = Path(path)
+        bundle = Path(path) / "checkpoints" / "best" if (Path(path) / "checkpoints" / "best").is_dir() else Path(path)
+        if not sep or not label or not (bundle / "config.json").is_file():
+            raise SystemExit(f"calibration_fit: --bundles {item!r}: need LABEL=BUNDLE_DIR (or a job directory with "
+                             "checkpoints/best) with a config.json")
+        out[label] = bundle
     return out
 
 

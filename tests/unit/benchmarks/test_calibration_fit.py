@@ -56,6 +56,10 @@ def test_a_fit_size_beyond_the_selection_split_means_all_of_it():
 def test_bundles_are_label_equals_a_bundle_directory(tmp_path):
     (tmp_path / "config.json").write_text("{}")
     assert parse_bundles([f"a={tmp_path}"]) == {"a": tmp_path}
+    best = tmp_path / "job" / "checkpoints" / "best"
+    best.mkdir(parents=True)
+    (best / "config.json").write_text("{}")
+    assert parse_bundles([f"j={tmp_path / 'job'}"]) == {"j": best}  # a job directory: the model table1_report scores
     for bad in (str(tmp_path), f"={tmp_path}", f"a={tmp_path / 'missing'}"):
         with pytest.raises(SystemExit, match="--bundles"):
             parse_bundles([bad])
