@@ -60,6 +60,24 @@ def render_sample(sample: dict[str, np.ndarray], out_path: str | Path, title: st
     """
     out_path = Path(out_path)
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    _draw_map(ax, sample)
+    _draw_neighbours(ax, sample)
+    pts = _draw_target(ax, sample)
+    if pred_xy is not None:
+        _draw_modes(ax, pred_xy, pred_prob, pred_cov, ellipse_every)
+        pts.append(pred_xy.reshape(-1, 2))
+    _frame(ax, pts, view_m)
+    ax.set_title(title or f"speed {float(sample['speed']):.1f} m/s", fontsize=9)
+    ax.legend(loc="upper left", fontsize=7, framealpha=0.8)
+    fig.tight_layout()
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path)
+    plt.close(fig)
+    return out_path
+
+
+def _draw_map(ax, sample: dict[str, np.ndarray]) -> None:
+    """The map segments, one legend entry per segment type."""
     used_types = set()
     for seg, typ, m in zip(sample["map_xy"], sample["map_type"], sample["map_mask"], strict=True):
         if m.sum() < 2:
@@ -69,6 +87,10 @@ def render_sample(sample: dict[str, np.ndarray], out_path: str | Path, title: st
         ax.plot(seg[m, 0], seg[m, 1], color=colour, linestyle=ls, linewidth=lw, zorder=1,
                 label=name if name not in used_types else None)
         used_types.add(name)
+
+
+def _draw_neighbours(ax, sample: dict[str, np.ndarray]) -> None:
+    """Each neighbour's history, ending in its box (a dot for pedestrians and bicycles)."""
     for xy, yaw, m, size, typ in zip(sample["neigh_xy"], sample["neigh_yaw"], sample["neigh_mask"],
                                      sample["neigh_size"], sample["neigh_type"], strict=True):
         if not m.any():
@@ -80,6 +102,10 @@ def render_sample(sample: dict[str, np.ndarray], out_path: str | Path, title: st
         else:
             ax.add_patch(Polygon(_box(*xy[last], yaw[last], *size), closed=True, facecolor="#d9d9d9",
                                  edgecolor=NEIGH_COLOUR, zorder=3))
+
+
+def _draw_target(ax, sample: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """The target's history, box and ground-truth future; returns the points the view must hold."""
     hm = sample["hist_mask"]
     ax.plot(sample["hist_xy"][hm, 0], sample["hist_xy"][hm, 1], color=TARGET_COLOUR, linewidth=2.2, zorder=5,
             label="target history")
@@ -89,19 +115,26 @@ def render_sample(sample: dict[str, np.ndarray], out_path: str | Path, title: st
     if fm.any():
         ax.plot(sample["fut_xy"][fm, 0], sample["fut_xy"][fm, 1], ".-", color=GT_COLOUR, linewidth=1.8,
                 markersize=3, zorder=7, label="ground truth")
-    pts = [sample["hist_xy"][hm], sample["fut_xy"][fm]]
-    if pred_xy is not None:
-        M = len(pred_xy)
-        prob = np.full(M, 1.0 / M) if pred_prob is None else np.asarray(pred_prob)
-        cmap = plt.get_cmap("tab10")
-        for k in np.argsort(-prob):
-            colour = cmap(k % 10)
-            ax.plot(pred_xy[k, :, 0], pred_xy[k, :, 1], color=colour, linewidth=1 + 3 * prob[k], zorder=8,
-                    label=f"mode {k}: p={prob[k]:.2f}")
-            if pred_cov is not None:
-                for t in range(ellipse_every - 1, pred_xy.shape[1], ellipse_every):
-                    ax.add_patch(_ellipse(pred_xy[k, t], pred_cov[k, t], colour, 0.8))
-        pts.append(pred_xy.reshape(-1, 2))
+    return [sample["hist_xy"][hm], sample["fut_xy"][fm]]
+
+
+def _draw_modes(ax, pred_xy: np.ndarray, pred_prob: np.ndarray | None, pred_cov: np.ndarray | None,
+                ellipse_every: int) -> None:
+    """The predicted modes, most probable first, line width by weight, with covariance ellipses every few steps."""
+    M = len(pred_xy)
+    prob = np.full(M, 1.0 / M) if pred_prob is None else np.asarray(pred_prob)
+    cmap = plt.get_cmap("tab10")
+    for k in np.argsort(-prob):
+        colour = cmap(k % 10)
+        ax.plot(pred_xy[k, :, 0], pred_xy[k, :, 1], color=colour, linewidth=1 + 3 * prob[k], zorder=8,
+                label=f"mode {k}: p={prob[k]:.2f}")
+        if pred_cov is not None:
+            for t in range(ellipse_every - 1, pred_xy.shape[1], ellipse_every):
+                ax.add_patch(_ellipse(pred_xy[k, t], pred_cov[k, t], colour, 0.8))
+
+
+def _frame(ax, pts: list[np.ndarray], view_m: float | None) -> None:
+    """A square view centred on the points (half-width `view_m`, or fitted to them), axes in metres."""
     allp = np.concatenate([p for p in pts if len(p)] + [np.zeros((1, 2))])
     centre = 0.5 * (allp.min(0) + allp.max(0))
     half = view_m if view_m is not None else max(25.0, 0.6 * float((allp.max(0) - allp.min(0)).max()) + 10.0)
@@ -111,10 +144,3 @@ def render_sample(sample: dict[str, np.ndarray], out_path: str | Path, title: st
     ax.grid(alpha=0.2)
     ax.set_xlabel("x along target heading at t0 [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(title or f"speed {float(sample['speed']):.1f} m/s", fontsize=9)
-    ax.legend(loc="upper left", fontsize=7, framealpha=0.8)
-    fig.tight_layout()
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_path)
-    plt.close(fig)
-    return out_path
