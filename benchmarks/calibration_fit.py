@@ -12,6 +12,9 @@ scores the paper's weights (T = 1) and the weights tempered by the T fitted on t
 n of --fit-samples (0: all), each with a bootstrap 95 % interval of the ECE over held-out samples; the spread of T
 over bootstrap resamples of n selection samples (how noisy one fit is); and, as a diagnostic that is never a choice,
 the T that minimises the winner NLL on the held-out samples themselves (the best one temperature can do there).
+Split by motion: the ECE of standing targets (speed < 0.5 m/s at t0, whose near-stationary modes lie centimetres
+apart, so that which of them is the min-ADE winner is noise) and of moving ones, under one temperature and under
+two (one per regime, each fitted on that regime's selection samples).
 
 Writes benchmarks/results/calibration_fit.json (`bundles.<label>.fits.<n>.{temperature, ece_top, ece_ci95, brier,
 winner_nll}`) and calibration_fit.md.
@@ -30,12 +33,14 @@ import numpy as np
 import torch
 
 from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
+from benchmarks.verdicts import fmt
 from model.metrics import top_mode_ece
 from model.trajectory.calibration import fit_temperature, temper, winner_log_prob, winner_nll
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_WORK = "/work/runs/calibration_fit"
 ECE_TARGET = 0.05
+STANDING_MPS = 0.5  # a target slower than this at t0 stands: its near-stationary modes lie centimetres apart
 
 
 def scores(prob: np.ndarray, winner: np.ndarray, temperature: float) -> dict[str, np.ndarray]:
@@ -72,6 +77,42 @@ def fit_spread(prob: np.ndarray, winner: np.ndarray, n: int, resamples: int, see
     q = np.quantile(ts, [0.025, 0.5, 0.975])
     return {"n": int(n), "resamples": int(resamples), "t_q025": float(q[0]), "t_median": float(q[1]),
             "t_q975": float(q[2])}
+
+
+def tempered_by_regime(prob: np.ndarray, winner: np.ndarray, standing: np.ndarray, t_standing: float,
+                       t_moving: float) -> dict[str, np.ndarray]:
+    """`scores` with one temperature for the standing targets and another for the moving ones."""
+    out = {k: np.zeros(len(winner)) for k in ("top_prob", "top_hit", "brier")}
+    for mask, t in ((standing, t_standing), (~standing, t_moving)):
+        if mask.any():
+            for k, v in scores(prob[mask], winner[mask], t).items():
+                out[k][mask] = v
+    return out
+
+
+def regime_eces(s: dict[str, np.ndarray], standing: np.ndarray) -> dict[str, float | None]:
+    """Top-mode ECE of all, the standing and the moving targets."""
+    return {"all": top_mode_ece(s["top_prob"], s["top_hit"]),
+            "standing": top_mode_ece(s["top_prob"][standing], s["top_hit"][standing]),
+            "moving": top_mode_ece(s["top_prob"][~standing], s["top_hit"][~standing])}
+
+
+def by_motion(sel: tuple[np.ndarray, np.ndarray], val: tuple[np.ndarray, np.ndarray], sel_standing: np.ndarray,
+              val_standing: np.ndarray, resamples: int, seed: int) -> dict[str, Any]:
+    """The held-out ECE of standing and moving targets under the paper's weights, one temperature and two (one per
+    regime, each fitted on that regime's selection samples)."""
+    (p_sel, w_sel), (p_val, w_val) = sel, val
+    t_one = fit_temperature(p_sel, w_sel)
+    t_stand = fit_temperature(p_sel[sel_standing], w_sel[sel_standing]) if sel_standing.any() else 1.0
+    t_move = fit_temperature(p_sel[~sel_standing], w_sel[~sel_standing]) if (~sel_standing).any() else 1.0
+    two = tempered_by_regime(p_val, w_val, val_standing, t_stand, t_move)
+    return {"standing_mps": STANDING_MPS, "standing_share": {"selection": float(sel_standing.mean()),
+                                                             "heldout": float(val_standing.mean())},
+            "paper_weights": regime_eces(scores(p_val, w_val, 1.0), val_standing),
+            "one_temperature": {"temperature": t_one, **regime_eces(scores(p_val, w_val, t_one), val_standing)},
+            "two_temperatures": {"t_standing": t_stand, "t_moving": t_move, **regime_eces(two, val_standing),
+                                 "ece_ci95": ece_interval(two["top_prob"], two["top_hit"], resamples, seed),
+                                 "brier": float(two["brier"].mean())}}
 
 
 def analyse(sel: tuple[np.ndarray, np.ndarray], val: tuple[np.ndarray, np.ndarray], fit_samples: list[int],
@@ -125,6 +166,19 @@ def collect(bundle: Path, split: str, n: int, args: argparse.Namespace) -> tuple
     return prob, winner
 
 
+def standing(split: str, n: int, cache: str) -> np.ndarray:
+    """(n,) True where the target of the first n samples of `split` (as `collect` orders them) stands at t0."""
+    from benchmarks.table1_compact import open_data
+    from model.data.cache import open_split
+
+    if split == "selection":
+        view = open_data(cache, None)[1]
+        speed = view.ds.column("speed")[view.indices]
+    else:
+        speed = open_split(cache, "val").column("speed")
+    return np.asarray(speed[:n]) < STANDING_MPS
+
+
 def parse_bundles(items: list[str]) -> dict[str, Path]:
     """LABEL=PATH pairs, PATH a bundle or a table1_compact job directory (then its checkpoints/best, the model that
     table1_report scores); SystemExit naming the item when one is malformed or has no bundle."""
@@ -155,7 +209,23 @@ def markdown(result: dict[str, Any]) -> str:
         paper, oracle = b["fits"]["paper_weights"], b["heldout_oracle"]
         lines.append(f"| {label} | {paper['ece_top']:.3f} [{paper['ece_ci95'][0]:.3f}, {paper['ece_ci95'][1]:.3f}] "
                      f"| {cells} | {spreads} | T = {oracle['temperature']:.2f}, {oracle['ece_top']:.3f} |")
+    lines += ["", f"## Standing (speed < {STANDING_MPS} m/s at t0) and moving targets", "",
+              "Held-out top-mode ECE of all / standing / moving targets; the two temperatures are fitted on the "
+              "selection samples of each regime.", "",
+              "| bundle | standing share (selection / held-out) | paper weights | one T | two T: T standing, T moving "
+              "| two T: ECE [95 % CI] |", "|---|---|---|---|---|---|"]
+    for label, b in result["bundles"].items():
+        m = b["by_motion"]
+        share, two = m["standing_share"], m["two_temperatures"]
+        lines.append(f"| {label} | {share['selection']:.3f} / {share['heldout']:.3f} | {_eces(m['paper_weights'])} "
+                     f"| {_eces(m['one_temperature'])} (T = {m['one_temperature']['temperature']:.2f}) "
+                     f"| {two['t_standing']:.2f}, {two['t_moving']:.2f} | {_eces(two)} "
+                     f"[{two['ece_ci95'][0]:.3f}, {two['ece_ci95'][1]:.3f}] |")
     return "\n".join(lines) + "\n"
+
+
+def _eces(e: dict[str, Any]) -> str:
+    return " / ".join(fmt(e[k]) for k in ("all", "standing", "moving"))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -188,7 +258,9 @@ def main(argv: list[str] | None = None) -> int:
     for label, bundle in bundles.items():
         sel = collect(bundle, "selection", args.selection_samples or big, args)
         val = collect(bundle, "val", args.heldout_samples or big, args)
-        out[label] = {"bundle": str(bundle), **analyse(sel, val, args.fit_samples, args.resamples, args.seed)}
+        out[label] = {"bundle": str(bundle), **analyse(sel, val, args.fit_samples, args.resamples, args.seed),
+                      "by_motion": by_motion(sel, val, standing("selection", len(sel[1]), args.cache),
+                                             standing("val", len(val[1]), args.cache), args.resamples, args.seed)}
     command = "python -m benchmarks.calibration_fit " + " ".join(sys.argv[1:] if argv is None else argv)
     result = {"command": command, "ece_target": ECE_TARGET, "bundles": out, "environment": environment()}
     write_atomic(RESULTS_DIR / f"{args.name}.md", markdown(result))

@@ -63,3 +63,25 @@ def test_bundles_are_label_equals_a_bundle_directory(tmp_path):
     for bad in (str(tmp_path), f"={tmp_path}", f"a={tmp_path / 'missing'}"):
         with pytest.raises(SystemExit, match="--bundles"):
             parse_bundles([bad])
+
+
+def test_a_temperature_per_motion_regime_calibrates_where_one_cannot():
+    from benchmarks.calibration_fit import by_motion
+
+    def split(n_move: int, n_stand: int, seed: int):
+        rng = np.random.default_rng(seed)
+        move_prob, move_winner = _overconfident(n_move, 6, true_t=1.0, seed=seed)  # calibrated as they are
+        stand_prob = rng.dirichlet(np.full(6, 0.7), size=n_stand) ** 2  # confident weights ...
+        stand_prob /= stand_prob.sum(1, keepdims=True)
+        stand_winner = rng.integers(0, 6, n_stand)  # ... but any standing mode may be the closest
+        prob, winner = np.concatenate([move_prob, stand_prob]), np.concatenate([move_winner, stand_winner])
+        return (prob, winner), np.r_[np.zeros(n_move, bool), np.ones(n_stand, bool)]
+
+    sel, sel_standing = split(3000, 1000, 0)
+    val, val_standing = split(3000, 1000, 1)
+    out = by_motion(sel, val, sel_standing, val_standing, resamples=20, seed=0)
+    assert out["standing_share"] == {"selection": 0.25, "heldout": 0.25}
+    two, one = out["two_temperatures"], out["one_temperature"]
+    assert two["t_standing"] > 10 and two["t_moving"] == pytest.approx(1.0, rel=0.15)
+    assert two["standing"] < 0.05 < out["paper_weights"]["standing"]
+    assert two["all"] < one["all"] and two["all"] < out["paper_weights"]["all"]
