@@ -181,14 +181,15 @@ def standing(split: str, n: int, cache: str) -> np.ndarray:
 
 def parse_bundles(items: list[str]) -> dict[str, Path]:
     """LABEL=PATH pairs, PATH a bundle or a table1_compact job directory (then its checkpoints/best, the model that
-    table1_report scores); SystemExit naming the item when one is malformed or has no bundle."""
+    table1_report scores); exit 2 with a line naming the item when one is malformed or has no bundle."""
     out: dict[str, Path] = {}
     for item in items:
         label, sep, path = item.partition("=")
         bundle = Path(path) / "checkpoints" / "best" if (Path(path) / "checkpoints" / "best").is_dir() else Path(path)
         if not sep or not label or not (bundle / "config.json").is_file():
-            raise SystemExit(f"calibration_fit: --bundles {item!r}: need LABEL=BUNDLE_DIR (or a job directory with "
-                             "checkpoints/best) with a config.json")
+            print(f"calibration_fit: --bundles {item!r}: need LABEL=BUNDLE_DIR (or a job directory with "
+                  "checkpoints/best) with a config.json", file=sys.stderr, flush=True)
+            raise SystemExit(2)
         out[label] = bundle
     return out
 

@@ -53,7 +53,7 @@ def test_a_fit_size_beyond_the_selection_split_means_all_of_it():
     assert set(out["fits"]) == {"paper_weights", "all"} and out["fit_spread"] == []
 
 
-def test_bundles_are_label_equals_a_bundle_directory(tmp_path):
+def test_bundles_are_label_equals_a_bundle_directory(tmp_path, capsys):
     (tmp_path / "config.json").write_text("{}")
     assert parse_bundles([f"a={tmp_path}"]) == {"a": tmp_path}
     best = tmp_path / "job" / "checkpoints" / "best"
@@ -61,8 +61,9 @@ def test_bundles_are_label_equals_a_bundle_directory(tmp_path):
     (best / "config.json").write_text("{}")
     assert parse_bundles([f"j={tmp_path / 'job'}"]) == {"j": best}  # a job directory: the model table1_report scores
     for bad in (str(tmp_path), f"={tmp_path}", f"a={tmp_path / 'missing'}"):
-        with pytest.raises(SystemExit, match="--bundles"):
+        with pytest.raises(SystemExit) as exc:
             parse_bundles([bad])
+        assert exc.value.code == 2 and "--bundles" in capsys.readouterr().err
 
 
 def test_a_temperature_per_motion_regime_calibrates_where_one_cannot():
