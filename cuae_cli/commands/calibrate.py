@@ -2,8 +2,8 @@
 
 The weights become w^(1/T) (model.trajectory.calibration), with T minimising the winner's categorical NLL on
 --samples samples of split S drawn with --seed over all its recordings; the modes, their order and every
-minADE/minFDE stay as they are. Fit on recordings you do not report on (the Table I benchmark fits on training
-recordings held out of training, never on the held-out recordings it scores). Rewrites the bundle
+minADE/minFDE stay as they are. Fit on recordings you neither trained on nor report on (the Table I benchmark fits
+on training recordings held out of training, never on the held-out recordings it scores). Rewrites the bundle
 (inference.weight_temperature in its config, the fit in its metrics); prints the fit as the final JSON line.
 """
 
@@ -20,7 +20,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bundle", required=True, help="a trajectory bundle with weighted modes (+clusters, CXP, GMM)")
     add_data_flags(parser)
     parser.add_argument("--split", required=True, choices=["train", "val"],
-                        help="the split to fit on (not the one you report: the fit would be tuned to it)")
+                        help="the split to fit on (not the one you report, nor recordings the bundle trained on)")
     parser.add_argument("--samples", type=int, default=2000,
                         help="samples of the split to fit on: a seeded draw over all its recordings (all of it when "
                         "N is at least its size)")
