@@ -34,7 +34,7 @@ import torch
 
 from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
 from benchmarks.verdicts import fmt
-from model.metrics import top_mode_ece
+from model.metrics import top_mode_ece, top_mode_scores
 from model.trajectory.calibration import fit_temperature, temper, winner_log_prob, winner_nll
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
@@ -45,12 +45,9 @@ STANDING_MPS = 0.5  # a target slower than this at t0 stands: its near-stationar
 
 def scores(prob: np.ndarray, winner: np.ndarray, temperature: float) -> dict[str, np.ndarray]:
     """Per-sample top-mode probability, top-mode hit and Brier score of prob (N, M) tempered by T; winner (N,)."""
-    p = temper(torch.as_tensor(prob, dtype=torch.float64), temperature).numpy()
-    p = p / p.sum(1, keepdims=True)
-    top = p.argmax(1)
-    onehot = np.eye(p.shape[1])[winner]
-    return {"top_prob": p[np.arange(len(p)), top], "top_hit": (top == winner).astype(np.float64),
-            "brier": ((p - onehot) ** 2).sum(1)}
+    p = temper(torch.as_tensor(prob, dtype=torch.float64), temperature)
+    s = top_mode_scores(p / p.sum(1, keepdim=True), torch.as_tensor(winner, dtype=torch.int64))
+    return {k: v.numpy() for k, v in s.items()}
 
 
 def ece_interval(top_prob: np.ndarray, top_hit: np.ndarray, resamples: int, seed: int) -> list[float]:
@@ -166,8 +163,9 @@ def collect(bundle: Path, split: str, n: int, args: argparse.Namespace) -> tuple
     return prob, winner
 
 
-def standing(split: str, n: int, cache: str) -> np.ndarray:
-    """(n,) True where the target of the first n samples of `split` (as `collect` orders them) stands at t0."""
+def standing(split: str, cache: str) -> np.ndarray:
+    """True where the target of each sample of `split`, in the order `collect` takes them, stands at t0 (one read of
+    the speed column, the same for every bundle)."""
     from benchmarks.table1_compact import open_data
     from model.data.cache import open_split
 
@@ -176,7 +174,7 @@ def standing(split: str, n: int, cache: str) -> np.ndarray:
         speed = view.ds.column("speed")[view.indices]
     else:
         speed = open_split(cache, "val").column("speed")
-    return np.asarray(speed[:n]) < STANDING_MPS
+    return np.asarray(speed) < STANDING_MPS
 
 
 def parse_bundles(items: list[str]) -> dict[str, Path]:
@@ -255,13 +253,14 @@ def main(argv: list[str] | None = None) -> int:
     bundles = parse_bundles(args.bundles)
     torch.set_num_threads(args.threads)
     big = 10**9
+    sel_standing, val_standing = standing("selection", args.cache), standing("val", args.cache)
     out: dict[str, Any] = {}
     for label, bundle in bundles.items():
         sel = collect(bundle, "selection", args.selection_samples or big, args)
         val = collect(bundle, "val", args.heldout_samples or big, args)
         out[label] = {"bundle": str(bundle), **analyse(sel, val, args.fit_samples, args.resamples, args.seed),
-                      "by_motion": by_motion(sel, val, standing("selection", len(sel[1]), args.cache),
-                                             standing("val", len(val[1]), args.cache), args.resamples, args.seed)}
+                      "by_motion": by_motion(sel, val, sel_standing[:len(sel[1])], val_standing[:len(val[1])],
+                                             args.resamples, args.seed)}
     command = "python -m benchmarks.calibration_fit " + " ".join(sys.argv[1:] if argv is None else argv)
     result = {"command": command, "ece_target": ECE_TARGET, "bundles": out, "environment": environment()}
     write_atomic(RESULTS_DIR / f"{args.name}.md", markdown(result))

@@ -32,6 +32,7 @@ from benchmarks.verdicts import fmt, over_seeds, verdict
 
 LABELS = {v: label for v, label, _ in PAPER_TABLE1}
 PAPER = {v: figs for v, _, figs in PAPER_TABLE1}
+SEEDS = sorted({s for _, s in JOBS})  # every training seed a job of the table may have
 
 # (label, row A, row B): "A better than B" is the paper's claim; the interval is of mean(A) - mean(B)
 FINDINGS: tuple[tuple[str, str, str], ...] = (
@@ -252,7 +253,7 @@ def score_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict
     stored: dict[str, Any] = json.loads(cache_file.read_text()) if cache_file.exists() else {}
     per_sample: dict[str, dict[str, np.ndarray]] = {}
     for row in [v for v, _, _ in PAPER_TABLE1 if not args.rows or v in args.rows]:
-        for seed in sorted({s for _, s in JOBS}):
+        for seed in SEEDS:
             key = f"{row}_s{seed}"
             npz = runs / f"{key}_eval.npz"
             if key not in stored or not npz.exists():
@@ -319,7 +320,7 @@ def row_entry(row: str, res: dict[str, Any], cols: dict[str, np.ndarray], args: 
 def seed_spread(row: str, stored: dict[str, Any], s0: int, curves_dir: Path) -> dict[str, Any] | None:
     """A row's figures per seed with mean and standard deviation, when the runs directory has several seeds of it
     (their learning curves saved too); None for one seed."""
-    extra = [s for s in sorted({s for _, s in JOBS}) if f"{row}_s{s}" in stored]
+    extra = [s for s in SEEDS if f"{row}_s{s}" in stored]
     if len(extra) < 2:
         return None
     vals = {s: stored[f"{row}_s{s}"]["eval"]["overall"] for s in extra}
@@ -364,7 +365,7 @@ def measured_findings(per_sample: dict[str, dict[str, np.ndarray]], s0: int, dra
         for k in ("minADE", "minFDE"):
             d = paired_diff(per_sample[f"{a}_s{s0}"], per_sample[f"{b}_s{s0}"], k, draws_for)
             finding[k] = {"diff": d["diff"], "ci95": d["ci95"], "verdict": verdict(d["ci95"]), "samples": d["samples"]}
-        common = [s for s in sorted({s for _, s in JOBS}) if f"{a}_s{s}" in per_sample and f"{b}_s{s}" in per_sample]
+        common = [s for s in SEEDS if f"{a}_s{s}" in per_sample and f"{b}_s{s}" in per_sample]
         if len(common) > 1:
             finding["seeds"] = agreement_over_seeds(a, b, common, per_sample, draws_for)
         findings.append(finding)

@@ -232,15 +232,16 @@ def top_mode_terms(
     """Per-sample (B,) top-mode probability, top-mode hit (1.0 if the most probable mode is the winner; ties go to
     the lowest index), Brier score and the uniform-weights flag. prob (B, M) is renormalised over finite modes."""
     p = _log_prob(prob, pred).exp()
-    winner = mode_winner(pred, gt, mask)
+    return {**top_mode_scores(p, mode_winner(pred, gt, mask)), "uniform": uniform_weights(prob).to(p.dtype)}
+
+
+def top_mode_scores(p: torch.Tensor, winner: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-sample (B,) top-mode probability, top-mode hit and Brier score of normalised weights p (B, M) against
+    the winner indices (B,) (ties of p go to the lowest index)."""
     onehot = torch.nn.functional.one_hot(winner, p.shape[1]).to(p.dtype)
     top = p.argmax(-1)
-    return {
-        "top_prob": p.gather(1, top[:, None])[:, 0],
-        "top_hit": (top == winner).to(p.dtype),
-        "brier": ((p - onehot) ** 2).sum(-1),
-        "uniform": uniform_weights(prob).to(p.dtype),
-    }
+    return {"top_prob": p.gather(1, top[:, None])[:, 0], "top_hit": (top == winner).to(p.dtype),
+            "brier": ((p - onehot) ** 2).sum(-1)}
 
 
 def calibration_bins(p: np.ndarray, hit: np.ndarray, bins: int = 10) -> dict[str, list]:
