@@ -5,11 +5,14 @@ The weights become w^(1/T) (model.trajectory.calibration), with T minimising the
 minADE/minFDE stay as they are. Fit on recordings you neither trained on nor report on (the Table I benchmark fits
 on training recordings held out of training, never on the held-out recordings it scores). Rewrites the bundle
 (inference.weight_temperature in its config, the fit in its metrics); prints the fit as the final JSON line.
+--merge-radius-m R also sets inference.merge_radius_m (modes within R metres of each other at every step are served
+as one, model.trajectory.mode_merge) before the fit, so T is fitted on the merged modes; 0 turns merging off.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from cuae_cli.commands.model_flags import add_data_flags, bundle_sample_config, cache_path, open_split, set_threads
@@ -25,6 +28,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="samples of the split to fit on: a seeded draw over all its recordings (all of it when "
                         "N is at least its size)")
     parser.add_argument("--seed", type=int, default=0, help="the seed of that draw")
+    parser.add_argument("--merge-radius-m", type=float, default=None,
+                        help="set the bundle's mode-merge radius in metres before the fit (0: off; default: keep)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
 
@@ -36,11 +41,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--samples must be >= 1, got {args.samples}")
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if args.merge_radius_m is not None and not (args.merge_radius_m >= 0 and math.isfinite(args.merge_radius_m)):
+        raise UsageError(f"--merge-radius-m must be a finite number >= 0 (metres), got {args.merge_radius_m}")
     bundle = Path(args.bundle)
     set_threads(args.threads)
     ds = open_split(cache_path(args, bundle.parent / "cache"), args.split, bundle_sample_config(bundle))
     try:
-        summary = calibrate_bundle(bundle, ds, args.samples, seed=args.seed)
+        summary = calibrate_bundle(bundle, ds, args.samples, seed=args.seed, merge_radius_m=args.merge_radius_m)
     except (BundleError, ValueError) as exc:
         raise UsageError(f"--bundle {bundle}: {exc}") from None
     emit_json({"bundle": str(bundle), "split": args.split, **summary})

@@ -13,6 +13,7 @@ components vs the winner only).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
@@ -88,6 +89,14 @@ class InferenceConfig:
     cxp_permutations: int = 1000  # candidates of the authors' "permutations" pairing (best by summed L2 distance)
     # mode weights w^(1/T), T fitted on held-out training recordings (model.trajectory.calibration); 1 = the paper's
     weight_temperature: float = 1.0
+    # modes within this many metres of each other at every step merged into one (model.trajectory.mode_merge,
+    # before the temperature); 0 = off, the paper's M modes
+    merge_radius_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        r = self.merge_radius_m
+        if isinstance(r, bool) or not isinstance(r, int | float) or not math.isfinite(r) or r < 0:
+            raise ValueError(f"inference.merge_radius_m must be a finite number >= 0 (metres); got {r!r}")
 
 
 TRAIN_PRECISIONS = ("float32", "bfloat16")

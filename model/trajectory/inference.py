@@ -32,10 +32,11 @@ from model.clustering import cluster_trajectories
 from model.data.batch import TrajectoryBatch
 from model.sampling import sample_sigma
 from model.trajectory.calibration import tempered
-from model.trajectory.config import ModelConfig
+from model.trajectory.config import InferenceConfig, ModelConfig
 from model.trajectory.cvae import TrajectoryCVAE
 from model.trajectory.heads import LatentDist
 from model.trajectory.losses import component_moments
+from model.trajectory.mode_merge import merge_close_modes
 from model.types import ModePrediction
 
 QUANTUM_M = 1e-6  # float64 decodes are rounded to this grid before any discrete choice (clustering)
@@ -252,8 +253,14 @@ def predict_modes(
         modes = _gmm_modes(cfg, xy.view(B, C, S // C, T, 2), dist)
     else:
         raise ValueError(f"inference.method must be raw, clusters, cxp or gmm; got {method!r}")
-    # the fitted weight temperature (model.trajectory.calibration; 1 = the paper's weights)
-    return tempered(modes, cfg.inference.weight_temperature)
+    return finish_modes(modes, cfg.inference)
+
+
+def finish_modes(modes: ModePrediction, inference: InferenceConfig) -> ModePrediction:
+    """The output stage after the method: modes within `inference.merge_radius_m` of each other merged
+    (model.trajectory.mode_merge; 0 = off, the paper's modes), then the weights tempered by the fitted
+    `inference.weight_temperature` (model.trajectory.calibration; 1 = the paper's weights)."""
+    return tempered(merge_close_modes(modes, inference.merge_radius_m), inference.weight_temperature)
 
 
 @torch.no_grad()

@@ -140,7 +140,8 @@ def reconstruction_metrics(xy: np.ndarray, cov: np.ndarray, prob: np.ndarray, fu
 
 def scene_modes(samples: dict[str, np.ndarray], pred: dict[str, np.ndarray | str], target_ids: list[str],
                 with_metrics: bool = False) -> list[AgentModes]:
-    """Per target, in order: modes sorted by decreasing probability (stable), in the world frame.
+    """Per target, in order: modes sorted by decreasing probability (stable), in the world frame; modes of weight 0
+    (the freed slots of inference.merge_radius_m, model.trajectory.mode_merge) are dropped.
 
     samples: stage 1's arrays of these targets; pred: `modes_to_numpy` of their forward (B = len(target_ids)).
     with_metrics (Reconstruct): minADE / minFDE / NLL against samples' fut_xy, computed in the agent frame.
@@ -148,11 +149,12 @@ def scene_modes(samples: dict[str, np.ndarray], pred: dict[str, np.ndarray | str
     agents = []
     for b, agent_id in enumerate(target_ids):
         order = np.argsort(-pred["prob"][b], kind="stable")
-        xy, yaw, cov = pred["xy"][b][order], pred["yaw"][b][order], pred["cov"][b][order]
+        order = order[: max(1, int(np.count_nonzero(pred["prob"][b] > 0)))]  # weight-0 slots: merged copies
+        xy, yaw, cov, prob = pred["xy"][b][order], pred["yaw"][b][order], pred["cov"][b][order], pred["prob"][b][order]
         scores = None
         if with_metrics:
-            scores = reconstruction_metrics(xy, cov, pred["prob"][b][order],
-                                            samples["fut_xy"][b].astype(np.float64), samples["fut_mask"][b])
+            scores = reconstruction_metrics(xy, cov, prob, samples["fut_xy"][b].astype(np.float64),
+                                            samples["fut_mask"][b])
         xy_w, yaw_w, cov_w = to_world_frame(xy, yaw, cov, samples["origin_xy"][b], float(samples["origin_yaw"][b]))
-        agents.append(AgentModes(agent_id, pred["prob"][b][order], xy_w, yaw_w, cov_w, scores))
+        agents.append(AgentModes(agent_id, prob, xy_w, yaw_w, cov_w, scores))
     return agents

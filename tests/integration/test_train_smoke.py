@@ -119,5 +119,9 @@ def test_calibrate_refuses_bad_input_with_code_2(sim_cache, tmp_path, capsys):
     assert "--samples" in capsys.readouterr().err
     assert main(["calibrate", "--bundle", str(raw), "--cache", str(cache), "--split", "train", "--seed", "-1"]) == 2
     assert "--seed" in capsys.readouterr().err
+    for bad in ("-0.5", "nan"):
+        assert main(["calibrate", "--bundle", str(raw), "--cache", str(cache), "--split", "train",
+                     "--merge-radius-m", bad]) == 2
+        assert "--merge-radius-m" in capsys.readouterr().err
     assert main(["calibrate", "--bundle", str(tmp_path), "--cache", str(cache), "--split", "train"]) == 2
     assert "manifest.json missing" in capsys.readouterr().err
