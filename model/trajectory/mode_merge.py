@@ -77,7 +77,7 @@ def merge_close_modes(pred: ModePrediction, radius_m: float) -> ModePrediction:
     if check_radius(radius_m) == 0.0:
         return pred
     order = torch.argsort(-pred.prob, dim=1, stable=True)
-    xy, yaw, cov, prob = (_gather(t, order) for t in (pred.xy, pred.yaw, pred.cov, pred.prob))
+    xy, yaw, cov, prob = (_gather(t, order).to(pred.xy.dtype) for t in (pred.xy, pred.yaw, pred.cov, pred.prob))
     lead = leaders(xy.to(torch.float64), radius_m)
     merged_w, mean, merged_yaw, merged_cov = _moments(xy, yaw, cov, prob, lead)
     is_leader = lead == torch.arange(lead.shape[1])
@@ -85,5 +85,6 @@ def merge_close_modes(pred: ModePrediction, radius_m: float) -> ModePrediction:
     slot = torch.argsort(-torch.where(is_leader, merged_w, torch.full_like(merged_w, -1.0)), dim=1, stable=True)
     source = lead.gather(1, slot)  # the merged mode each output slot shows
     out_prob = torch.where(is_leader.gather(1, slot), merged_w.gather(1, source), torch.zeros_like(merged_w))
+    out_prob = out_prob.to(pred.prob.dtype)
     return dataclasses.replace(pred, xy=_gather(mean, source), yaw=_gather(merged_yaw, source),
                                cov=_gather(merged_cov, source), prob=out_prob)

@@ -17,6 +17,7 @@ from model.trajectory.inference import finish_modes
 from model.trajectory.mode_merge import leaders, merge_close_modes
 from model.types import ModePrediction
 from tests.unit.trajectory.conftest import SMALL, SyntheticSplit
+from tests.unit.trajectory.test_serving import _scene
 
 
 def _modes(xy: torch.Tensor, prob: torch.Tensor, seed: int = 0) -> ModePrediction:
@@ -111,20 +112,27 @@ def test_the_output_stage_merges_before_it_tempers():
     assert bool((out.prob[merged.prob == 0] == 0).all())
 
 
-def test_a_merging_bundle_serves_only_its_kept_modes_and_calibrates_on_them(tmp_path):
-    bundle = make_random_bundle(tmp_path / "b", "tiny")  # clusters: weighted modes
+@pytest.mark.parametrize("variant", ["tiny", "tiny_gmm"])  # weights from k-means (float64) and a GMM head (float32)
+def test_a_merging_bundle_serves_only_its_kept_modes_and_calibrates_on_them(tmp_path, variant):
+    bundle = make_random_bundle(tmp_path / "b", variant)
     ds = SyntheticSplit(24, seed=5)
     summary = calibrate_bundle(bundle, ds, n=24, merge_radius_m=50.0)  # wide: an untrained model's modes all merge
     assert summary["merge_radius_m"] == 50.0 and summary["temperature"] > 0
     predictor = load_bundle(bundle)
     assert predictor.model.cfg.inference.merge_radius_m == 50.0
     pred = predictor.predict(ds.get_batch(np.arange(6)))
-    assert pred.xy.shape[1] == 6 and bool((pred.prob[:, 1:] == 0).all())
-    from model.trajectory.serving import modes_to_numpy, scene_modes
+    assert pred.xy.shape[1] == predictor.model.cfg.inference.num_modes and bool((pred.prob[:, 1:] == 0).all())
+    agents, lanes, futures = _scene()
+    for out in (predictor.predict_scene(agents, ["car0", "car2"], lanes),
+                predictor.predict_scene(agents, ["car0", "car2"], lanes, futures)):
+        for modes in out:
+            assert len(modes.prob) == 1 and modes.prob[0] == pytest.approx(1.0)
+            assert modes.xy_m.shape == (1, SMALL.future_frames, 2) and modes.cov_m2.shape[0] == 1
 
-    samples = {k: v.numpy() for k, v in dataclasses.asdict(ds.get_batch(np.arange(6))).items()
-               if isinstance(v, torch.Tensor)}
-    samples.update(origin_xy=np.zeros((6, 2)), origin_yaw=np.zeros(6))
-    agents = scene_modes(samples, modes_to_numpy(pred), [str(i) for i in range(6)], with_metrics=True)
-    assert all(len(a.prob) == 1 and a.prob[0] == pytest.approx(1.0) for a in agents)
-    assert all(a.xy_m.shape == (1, SMALL.future_frames, 2) for a in agents)
+
+def test_float32_weights_beside_float64_modes_merge_and_keep_their_dtype():
+    pred = _clustered(4, 4)
+    pred = dataclasses.replace(pred, prob=pred.prob.float())
+    out = merge_close_modes(pred, 0.25)
+    assert out.prob.dtype == torch.float32 and out.xy.dtype == torch.float64
+    torch.testing.assert_close(out.prob.sum(1), torch.ones(4))
