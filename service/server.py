@@ -77,7 +77,13 @@ async def serve(settings: Settings, on_ready: Callable[..., None]) -> int:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
-    await grpc_server.start()
+    try:
+        await grpc_server.start()
+    except RuntimeError as exc:  # a failed warm-up: one line and exit 2, with nothing left listening or running
+        await grpc_server.stop(grace_s=0.5, drain_delay_s=0.0)
+        metrics_server.shutdown()
+        metrics_server.server_close()
+        raise UsageError(str(exc)) from exc
     on_ready(**ports)
     await stop.wait()
     log.info("signal received: NOT_SERVING, serving on for %.1f s, then draining for up to %.1f s",

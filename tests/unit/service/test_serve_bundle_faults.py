@@ -43,3 +43,28 @@ def test_damaged_bundle_exits_2_with_one_line(tmp_path, capsys, damage, message)
     assert code == 2
     assert len(err) == 1, err
     assert err[0].startswith("error: ") and "weights.safetensors" in err[0] and message in err[0]
+
+
+def test_a_failed_warm_up_exits_2_with_one_line_and_leaves_nothing_listening(tmp_path, capsys, monkeypatch):
+    import socket
+
+    from service.predictor import Predictor
+
+    def fail(*_args, **_kwargs):
+        raise RuntimeError("expected scalar type Double but found Float")
+
+    monkeypatch.setattr(Predictor, "_run_trajectory_group", fail)
+    bundle = make_random_bundle(tmp_path / "traj", variant="tiny", seed=0)
+    ports = []
+    for _ in range(2):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    code = main(["serve", "--trajectory-bundle", str(bundle), "--grpc-port", str(ports[0]), "--metrics-port",
+                 str(ports[1]), "--compute", "thread"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert err[0].startswith("error: warm-up of bucket") and "Double but found Float" in err[0]
+    for port in ports:  # the gRPC listener and the metrics server are closed
+        with socket.socket() as s, pytest.raises(ConnectionRefusedError):
+            s.connect(("127.0.0.1", port))
