@@ -13,11 +13,11 @@ components vs the winner only).
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
 from model.data.batch import SampleConfig
+from model.trajectory.mode_merge import check_radius
 
 
 @dataclass(frozen=True)
@@ -94,9 +94,7 @@ class InferenceConfig:
     merge_radius_m: float = 0.0
 
     def __post_init__(self) -> None:
-        r = self.merge_radius_m
-        if isinstance(r, bool) or not isinstance(r, int | float) or not math.isfinite(r) or r < 0:
-            raise ValueError(f"inference.merge_radius_m must be a finite number >= 0 (metres); got {r!r}")
+        check_radius(self.merge_radius_m)
 
 
 TRAIN_PRECISIONS = ("float32", "bfloat16")

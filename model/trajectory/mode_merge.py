@@ -27,7 +27,9 @@ from model.types import ModePrediction
 
 
 def check_radius(radius_m: float) -> float:
-    if not (isinstance(radius_m, int | float) and math.isfinite(radius_m) and radius_m >= 0):
+    """radius_m as a float, or ValueError naming the config field (a bool, a non-number, negative or non-finite)."""
+    if isinstance(radius_m, bool) or not isinstance(radius_m, int | float) or not math.isfinite(radius_m) \
+            or radius_m < 0:
         raise ValueError(f"inference.merge_radius_m must be a finite number >= 0 (metres); got {radius_m!r}")
     return float(radius_m)
 
@@ -44,8 +46,8 @@ def leaders(xy_sorted: torch.Tensor, radius_m: float) -> torch.Tensor:
     B, M = xy_sorted.shape[:2]
     gap_m = (xy_sorted[:, :, None] - xy_sorted[:, None]).norm(dim=-1).amax(-1)  # (B, M, M) worst step
     close = gap_m <= radius_m
-    lead = torch.arange(M).repeat(B, 1)
-    is_leader = torch.ones(B, M, dtype=torch.bool)
+    lead = torch.arange(M, device=xy_sorted.device).repeat(B, 1)
+    is_leader = torch.ones(B, M, dtype=torch.bool, device=xy_sorted.device)
     for j in range(1, M):
         candidates = is_leader[:, :j] & close[:, :j, j]  # (B, j)
         joins = candidates.any(1)
@@ -80,7 +82,7 @@ def merge_close_modes(pred: ModePrediction, radius_m: float) -> ModePrediction:
     xy, yaw, cov, prob = (_gather(t, order).to(pred.xy.dtype) for t in (pred.xy, pred.yaw, pred.cov, pred.prob))
     lead = leaders(xy.to(torch.float64), radius_m)
     merged_w, mean, merged_yaw, merged_cov = _moments(xy, yaw, cov, prob, lead)
-    is_leader = lead == torch.arange(lead.shape[1])
+    is_leader = lead == torch.arange(lead.shape[1], device=lead.device)
     # leaders first in decreasing merged weight (stable), then the freed slots in their weight order
     slot = torch.argsort(-torch.where(is_leader, merged_w, torch.full_like(merged_w, -1.0)), dim=1, stable=True)
     source = lead.gather(1, slot)  # the merged mode each output slot shows
