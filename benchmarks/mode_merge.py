@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
+import json
 import sys
 import time
 from pathlib import Path
@@ -116,11 +117,11 @@ class Replay:
         return finish_modes(modes, self.inference)
 
 
-def _inference(bundle: Path, radius_m: float, temperature: float = 1.0) -> InferenceConfig:
-    from model.trajectory.bundle import load_model
+def _inference(bundle: Path) -> InferenceConfig:
+    """The bundle's inference config (its method and mode count; the radius and temperature are set per run)."""
+    from model.trajectory.config import ModelConfig
 
-    cfg = load_model(bundle)[0].cfg.inference
-    return dataclasses.replace(cfg, merge_radius_m=radius_m, weight_temperature=temperature)
+    return ModelConfig.from_dict(json.loads((bundle / "config.json").read_text())).inference
 
 
 def fit_on_selection(sel: dict[str, np.ndarray], inference: InferenceConfig) -> float:
@@ -174,10 +175,11 @@ def analyse(bundle: Path, sel: dict[str, np.ndarray], val: dict[str, np.ndarray]
 
     radii: dict[str, Any] = {}
     base_minade = None
+    base = _inference(bundle)
     for r in sorted(set([0.0, *args.radii])):
         t0 = time.perf_counter()
-        temperature = fit_on_selection(sel, _inference(bundle, r))
-        inference = _inference(bundle, r, temperature)
+        temperature = fit_on_selection(sel, dataclasses.replace(base, merge_radius_m=r))
+        inference = dataclasses.replace(base, merge_radius_m=r, weight_temperature=temperature)
         selection, _ = scored(sel, inference, stands[0], args.resamples, args.seed)
         heldout, minade = scored(val, inference, stands[1], args.resamples, args.seed)
         base_minade = minade if base_minade is None else base_minade
