@@ -26,6 +26,7 @@ import argparse
 import hashlib
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -248,19 +249,27 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
+def bundle_splits(args: argparse.Namespace, collect_split: Callable[..., Any], count: Callable[[Any], int]
+                  ) -> Iterator[tuple[str, Path, Any, Any, tuple[np.ndarray, np.ndarray]]]:
+    """Per --bundles item: (label, bundle, its selection and held-out collections by `collect_split(bundle, split,
+    n, args)` (--selection-samples / --heldout-samples, 0: all), the standing flags of the samples collected
+    (`count(collection)` of them)); torch runs on --threads."""
     bundles = parse_bundles(args.bundles)
     torch.set_num_threads(args.threads)
-    big = 10**9
+    every = 10**9
     sel_standing, val_standing = standing("selection", args.cache), standing("val", args.cache)
-    out: dict[str, Any] = {}
     for label, bundle in bundles.items():
-        sel = collect(bundle, "selection", args.selection_samples or big, args)
-        val = collect(bundle, "val", args.heldout_samples or big, args)
+        sel = collect_split(bundle, "selection", args.selection_samples or every, args)
+        val = collect_split(bundle, "val", args.heldout_samples or every, args)
+        yield label, bundle, sel, val, (sel_standing[:count(sel)], val_standing[:count(val)])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    out: dict[str, Any] = {}
+    for label, bundle, sel, val, stands in bundle_splits(args, collect, lambda c: len(c[1])):
         out[label] = {"bundle": str(bundle), **analyse(sel, val, args.fit_samples, args.resamples, args.seed),
-                      "by_motion": by_motion(sel, val, sel_standing[:len(sel[1])], val_standing[:len(val[1])],
-                                             args.resamples, args.seed)}
+                      "by_motion": by_motion(sel, val, *stands, args.resamples, args.seed)}
     command = "python -m benchmarks.calibration_fit " + " ".join(sys.argv[1:] if argv is None else argv)
     result = {"command": command, "ece_target": ECE_TARGET, "bundles": out, "environment": environment()}
     write_atomic(RESULTS_DIR / f"{args.name}.md", markdown(result))

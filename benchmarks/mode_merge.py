@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.calibration_fit import STANDING_MPS, ece_interval, parse_bundles, standing
+from benchmarks.calibration_fit import STANDING_MPS, bundle_splits, ece_interval
 from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
 from benchmarks.verdicts import fmt
 from model.metrics import top_mode_ece
@@ -238,15 +238,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    bundles = parse_bundles(args.bundles)
-    torch.set_num_threads(args.threads)
-    big = 10**9
-    sel_standing, val_standing = standing("selection", args.cache), standing("val", args.cache)
     out: dict[str, Any] = {}
-    for label, bundle in bundles.items():
-        sel = collect(bundle, "selection", args.selection_samples or big, args)
-        val = collect(bundle, "val", args.heldout_samples or big, args)
-        stands = (sel_standing[:len(sel["prob"])], val_standing[:len(val["prob"])])
+    for label, bundle, sel, val, stands in bundle_splits(args, collect, lambda c: len(c["prob"])):
         out[label] = analyse(bundle, sel, val, stands, args)
     command = "python -m benchmarks.mode_merge " + " ".join(sys.argv[1:] if argv is None else argv)
     result = {"command": command, "ece_target": ECE_TARGET, "max_minade_cost": MAX_MINADE_COST, "bundles": out,
