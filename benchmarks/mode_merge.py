@@ -42,6 +42,7 @@ from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_resu
 from benchmarks.verdicts import fmt
 from model.metrics import top_mode_ece
 from model.trajectory.config import InferenceConfig
+from model.trajectory.mode_merge import check_radius
 from model.types import ModePrediction
 
 DEFAULT_CACHE = "/work/cache/interaction_s10"
@@ -228,7 +229,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="300 samples of each split, radii 0 and 0.5, 50 resamples")
     p.add_argument("--name", default="mode_merge")
     args = p.parse_args(argv)
-    if any(not (r >= 0 and np.isfinite(r)) for r in args.radii):
+    try:
+        for r in args.radii:
+            check_radius(r)
+    except ValueError:
         p.error(f"--radii: every radius must be a finite number >= 0 (metres); got {args.radii}")
     if args.quick:
         args.selection_samples, args.heldout_samples, args.resamples, args.radii = 300, 300, 50, [0.5]

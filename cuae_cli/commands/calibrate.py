@@ -12,7 +12,6 @@ as one, model.trajectory.mode_merge) before the fit, so T is fitted on the merge
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 from cuae_cli.commands.model_flags import add_data_flags, bundle_sample_config, cache_path, open_split, set_threads
@@ -36,13 +35,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from model.checkpoint import BundleError
     from model.trajectory.calibration import calibrate_bundle
+    from model.trajectory.mode_merge import check_radius
 
     if args.samples < 1:
         raise UsageError(f"--samples must be >= 1, got {args.samples}")
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    if args.merge_radius_m is not None and not (args.merge_radius_m >= 0 and math.isfinite(args.merge_radius_m)):
-        raise UsageError(f"--merge-radius-m must be a finite number >= 0 (metres), got {args.merge_radius_m}")
+    if args.merge_radius_m is not None:
+        try:
+            check_radius(args.merge_radius_m)
+        except ValueError:
+            raise UsageError(f"--merge-radius-m must be a finite number >= 0 (metres), got {args.merge_radius_m}"
+                             ) from None
     bundle = Path(args.bundle)
     set_threads(args.threads)
     ds = open_split(cache_path(args, bundle.parent / "cache"), args.split, bundle_sample_config(bundle))
