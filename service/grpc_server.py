@@ -286,6 +286,7 @@ class GrpcServer:
         self.port = self.server.add_secure_port(address, creds) if creds else self.server.add_insecure_port(address)
         if self.port == 0:
             raise RuntimeError(f"could not bind gRPC to {address}")
+        self.started = False  # set once `start` has warmed up and reported SERVING
 
     async def _set_all(self, status: int) -> None:
         for name in ("", *SERVICE_NAMES):
@@ -303,6 +304,7 @@ class GrpcServer:
         if self.settings.listen_after_warm_up:
             await self.server.start()
         await self._set_all(health_pb2.HealthCheckResponse.SERVING)
+        self.started = True
 
     async def stop(self, grace_s: float | None = None, drain_delay_s: float | None = None) -> None:
         """NOT_SERVING, serve on for the drain delay, refuse new RPCs, finish in-flight ones, stop (see the module)."""

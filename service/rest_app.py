@@ -122,12 +122,14 @@ def _polylines_to_draw(predictor: Predictor, request: dict[str, Any]) -> list[di
 
 
 def create_app(predictor: Predictor, grpc_server: Any | None = None, demo_scenes: list[dict] | None = None) -> FastAPI:
-    """The FastAPI app over `predictor`; starts (warms up) the predictor, and the gRPC server if given."""
+    """The FastAPI app over `predictor`; starts (warms up) the predictor, and the gRPC server if given, unless
+    already started (`cuae serve` warms up before uvicorn starts, so that a failed warm-up exits 2 with one line)."""
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         if grpc_server is not None:
-            await grpc_server.start()  # warms the predictor up as well
+            if not grpc_server.started:
+                await grpc_server.start()  # warms the predictor up as well
         elif not predictor.ready:
             await predictor.start()
         yield

@@ -45,9 +45,29 @@ def test_damaged_bundle_exits_2_with_one_line(tmp_path, capsys, damage, message)
     assert err[0].startswith("error: ") and "weights.safetensors" in err[0] and message in err[0]
 
 
-def test_a_failed_warm_up_exits_2_with_one_line_and_leaves_nothing_listening(tmp_path, capsys, monkeypatch):
+def _free_ports(n):
     import socket
 
+    ports = []
+    for _ in range(n):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    return ports
+
+
+def _assert_closed(ports):
+    import socket
+
+    for port in ports:
+        with socket.socket() as s, pytest.raises(ConnectionRefusedError):
+            s.connect(("127.0.0.1", port))
+
+
+@pytest.mark.parametrize("transports", [[], ["--rest"], ["--rest", "--no-grpc"]],
+                         ids=["grpc", "grpc+rest", "rest"])
+def test_a_failed_warm_up_exits_2_with_one_line_and_leaves_nothing_listening(tmp_path, capsys, monkeypatch,
+                                                                             transports):
     from service.predictor import Predictor
 
     def fail(*_args, **_kwargs):
@@ -55,16 +75,28 @@ def test_a_failed_warm_up_exits_2_with_one_line_and_leaves_nothing_listening(tmp
 
     monkeypatch.setattr(Predictor, "_run_trajectory_group", fail)
     bundle = make_random_bundle(tmp_path / "traj", variant="tiny", seed=0)
-    ports = []
-    for _ in range(2):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            ports.append(s.getsockname()[1])
+    ports = _free_ports(3)
     code = main(["serve", "--trajectory-bundle", str(bundle), "--grpc-port", str(ports[0]), "--metrics-port",
-                 str(ports[1]), "--compute", "thread"])
+                 str(ports[1]), "--rest-port", str(ports[2]), "--compute", "thread", *transports])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1, err
     assert err[0].startswith("error: warm-up of bucket") and "Double but found Float" in err[0]
-    for port in ports:  # the gRPC listener and the metrics server are closed
-        with socket.socket() as s, pytest.raises(ConnectionRefusedError):
-            s.connect(("127.0.0.1", port))
+    _assert_closed(ports)  # the gRPC listener, the metrics server and the REST port are closed
+
+
+@pytest.mark.parametrize("taken", ["grpc", "metrics", "rest"])
+def test_a_taken_port_exits_2_with_one_line_naming_it_and_closes_the_others(tmp_path, capsys, taken):
+    import socket
+
+    bundle = make_random_bundle(tmp_path / "traj", variant="tiny", seed=0)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        ports = dict(zip(["grpc", "metrics", "rest"], _free_ports(3), strict=True)) | {taken: busy.getsockname()[1]}
+        code = main(["serve", "--trajectory-bundle", str(bundle), "--grpc-port", str(ports["grpc"]), "--metrics-port",
+                     str(ports["metrics"]), "--rest-port", str(ports["rest"]), "--compute", "process", "--rest"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    what = {"grpc": "gRPC", "metrics": "metrics", "rest": "REST"}[taken]
+    assert err[0].startswith(f"error: could not serve {what} on 127.0.0.1:{ports[taken]}: "), err
+    _assert_closed([port for name, port in ports.items() if name != taken])
