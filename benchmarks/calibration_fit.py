@@ -23,16 +23,13 @@ winner_nll}`) and calibration_fit.md.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import sys
-import time
-from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from benchmarks.collected import STANDING_MPS, bundle_splits
 from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
 from benchmarks.verdicts import fmt
 from model.metrics import top_mode_ece, top_mode_scores
@@ -41,7 +38,6 @@ from model.trajectory.calibration import fit_temperature, temper, winner_log_pro
 DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_WORK = "/work/runs/calibration_fit"
 ECE_TARGET = 0.05
-STANDING_MPS = 0.5  # a target slower than this at t0 stands: its near-stationary modes lie centimetres apart
 
 
 def scores(prob: np.ndarray, winner: np.ndarray, temperature: float) -> dict[str, np.ndarray]:
@@ -134,63 +130,13 @@ def analyse(sel: tuple[np.ndarray, np.ndarray], val: tuple[np.ndarray, np.ndarra
             "heldout_oracle": scored_at(p_val, w_val, oracle_t, resamples, seed)}
 
 
-def collect(bundle: Path, split: str, n: int, args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]:
-    """(prob, winner) of the first n samples of `split` ("selection" or "val") under the bundle's untempered
-    weights; cached in args.work by bundle, split and n (a cache built for more samples serves fewer)."""
-    from benchmarks.table1_compact import open_data
-    from model.data.cache import open_split
-    from model.trajectory.bundle import load_bundle
+def gather_weights(predictor: Any, ds: Any, n: int) -> dict[str, np.ndarray]:
+    """(prob, winner) of the first n samples of `ds` under the predictor's untempered weights
+    (`benchmarks.collected` caches them per bundle and split)."""
     from model.trajectory.calibration import collect_weights
 
-    key = hashlib.sha1(str(bundle.resolve()).encode()).hexdigest()[:12]
-    path = Path(args.work) / f"{key}_{split}.npz"
-    if path.exists():
-        cached = np.load(path)
-        if len(cached["winner"]) >= min(n, int(cached["total"])):
-            return cached["prob"][:n], cached["winner"][:n]
-    predictor = load_bundle(bundle)
-    cfg = predictor.model.cfg
-    if cfg.inference.weight_temperature != 1.0:
-        raise ValueError(f"{bundle}: its weights are tempered already (T = {cfg.inference.weight_temperature})")
-    ds = open_data(args.cache, cfg.sample)[1] if split == "selection" else open_split(args.cache, "val",
-                                                                                      sample=cfg.sample)
-    t0 = time.perf_counter()
     prob, winner = collect_weights(predictor.predict, ds, n)
-    print(f"{bundle}: {split}, {len(winner)} samples in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.npz")
-    np.savez(tmp, prob=prob, winner=winner, total=len(ds))
-    tmp.replace(path)
-    return prob, winner
-
-
-def standing(split: str, cache: str) -> np.ndarray:
-    """True where the target of each sample of `split`, in the order `collect` takes them, stands at t0 (one read of
-    the speed column, the same for every bundle)."""
-    from benchmarks.table1_compact import open_data
-    from model.data.cache import open_split
-
-    if split == "selection":
-        view = open_data(cache, None)[1]
-        speed = view.ds.column("speed")[view.indices]
-    else:
-        speed = open_split(cache, "val").column("speed")
-    return np.asarray(speed) < STANDING_MPS
-
-
-def parse_bundles(items: list[str]) -> dict[str, Path]:
-    """LABEL=PATH pairs, PATH a bundle or a table1_compact job directory (then its checkpoints/best, the model that
-    table1_report scores); exit 2 with a line naming the item when one is malformed or has no bundle."""
-    out: dict[str, Path] = {}
-    for item in items:
-        label, sep, path = item.partition("=")
-        bundle = Path(path) / "checkpoints" / "best" if (Path(path) / "checkpoints" / "best").is_dir() else Path(path)
-        if not sep or not label or not (bundle / "config.json").is_file():
-            print(f"calibration_fit: --bundles {item!r}: need LABEL=BUNDLE_DIR (or a job directory with "
-                  "checkpoints/best) with a config.json", file=sys.stderr, flush=True)
-            raise SystemExit(2)
-        out[label] = bundle
-    return out
+    return {"prob": prob, "winner": winner}
 
 
 def markdown(result: dict[str, Any]) -> str:
@@ -249,25 +195,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def bundle_splits(args: argparse.Namespace, collect_split: Callable[..., Any], count: Callable[[Any], int]
-                  ) -> Iterator[tuple[str, Path, Any, Any, tuple[np.ndarray, np.ndarray]]]:
-    """Per --bundles item: (label, bundle, its selection and held-out collections by `collect_split(bundle, split,
-    n, args)` (--selection-samples / --heldout-samples, 0: all), the standing flags of the samples collected
-    (`count(collection)` of them)); torch runs on --threads."""
-    bundles = parse_bundles(args.bundles)
-    torch.set_num_threads(args.threads)
-    every = 10**9
-    sel_standing, val_standing = standing("selection", args.cache), standing("val", args.cache)
-    for label, bundle in bundles.items():
-        sel = collect_split(bundle, "selection", args.selection_samples or every, args)
-        val = collect_split(bundle, "val", args.heldout_samples or every, args)
-        yield label, bundle, sel, val, (sel_standing[:count(sel)], val_standing[:count(val)])
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     out: dict[str, Any] = {}
-    for label, bundle, sel, val, stands in bundle_splits(args, collect, lambda c: len(c[1])):
+    for label, bundle, sel_arrays, val_arrays, stands in bundle_splits(args, gather_weights, "calibration_fit"):
+        sel, val = (sel_arrays["prob"], sel_arrays["winner"]), (val_arrays["prob"], val_arrays["winner"])
         out[label] = {"bundle": str(bundle), **analyse(sel, val, args.fit_samples, args.resamples, args.seed),
                       "by_motion": by_motion(sel, val, *stands, args.resamples, args.seed)}
     command = "python -m benchmarks.calibration_fit " + " ".join(sys.argv[1:] if argv is None else argv)

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
 import sys
 import time
@@ -37,7 +36,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.calibration_fit import STANDING_MPS, bundle_splits, ece_interval
+from benchmarks.calibration_fit import ece_interval
+from benchmarks.collected import STANDING_MPS, bundle_splits
 from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
 from benchmarks.verdicts import fmt
 from model.metrics import top_mode_ece
@@ -49,30 +49,13 @@ DEFAULT_CACHE = "/work/cache/interaction_s10"
 DEFAULT_WORK = "/work/runs/mode_merge"
 ECE_TARGET = 0.05
 MAX_MINADE_COST = 0.01  # the radius rule: at most 1 % more selection minADE than no merging
-FIELDS = ("xy", "yaw", "cov", "prob", "fut_xy", "fut_yaw", "fut_mask")
+MODE_FIELDS = ("xy", "yaw", "cov", "prob")
+FIELDS = (*MODE_FIELDS, "fut_xy", "fut_yaw", "fut_mask")
 
 
-def collect(bundle: Path, split: str, n: int, args: argparse.Namespace) -> dict[str, np.ndarray]:
+def gather_modes(predictor: Any, ds: Any, n: int) -> dict[str, np.ndarray]:
     """The untempered, unmerged modes (xy, yaw, cov, prob) and ground truth (fut_xy, fut_yaw, fut_mask) with the
-    scenario of the first n samples of `split` ("selection": calibration_fit's order, or "val"), cached in
-    args.work by bundle and split (a cache built for more samples serves fewer)."""
-    from benchmarks.table1_compact import open_data
-    from model.data.cache import open_split
-    from model.trajectory.bundle import load_bundle
-
-    key = hashlib.sha1(str(bundle.resolve()).encode()).hexdigest()[:12]
-    path = Path(args.work) / f"{key}_{split}.npz"
-    if path.exists():
-        cached = np.load(path)
-        if len(cached["prob"]) >= min(n, int(cached["total"])):
-            return {k: cached[k][:n] for k in (*FIELDS, "scenario")}
-    predictor = load_bundle(bundle)
-    inference = predictor.model.cfg.inference
-    if inference.weight_temperature != 1.0 or inference.merge_radius_m != 0.0:
-        raise ValueError(f"{bundle}: its modes are tempered or merged already ({inference})")
-    ds = open_data(args.cache, predictor.model.cfg.sample)[1] if split == "selection" else open_split(
-        args.cache, "val", sample=predictor.model.cfg.sample)
-    t0 = time.perf_counter()
+    scenario of the first n samples of `ds` (`benchmarks.collected` caches them per bundle and split)."""
     parts: dict[str, list[np.ndarray]] = {k: [] for k in (*FIELDS, "scenario")}
     for start in range(0, min(n, len(ds)), 256):
         batch = ds.get_batch(np.arange(start, min(start + 256, n, len(ds))))
@@ -81,14 +64,7 @@ def collect(bundle: Path, split: str, n: int, args: argparse.Namespace) -> dict[
                      ("fut_xy", batch.fut_xy), ("fut_yaw", batch.fut_yaw), ("fut_mask", batch.fut_mask)):
             parts[k].append(v.detach().cpu().numpy())
         parts["scenario"].append(np.asarray(batch.meta.get("scenario", ["all"] * batch.batch_size), dtype=str))
-    arrays = {k: np.concatenate(v) for k, v in parts.items()}
-    print(f"{bundle}: {split}, {len(arrays['prob'])} samples in {time.perf_counter() - t0:.0f} s", file=sys.stderr,
-          flush=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.npz")
-    np.savez(tmp, **arrays, total=len(ds))
-    tmp.replace(path)
-    return arrays
+    return {k: np.concatenate(v) for k, v in parts.items()}
 
 
 class Replay:
@@ -133,12 +109,25 @@ def fit_on_selection(sel: dict[str, np.ndarray], inference: InferenceConfig) -> 
     return fit_temperature(*collect_weights(replay.predict, replay, len(replay), batch_size=1024))
 
 
-def kept_modes(arrays: dict[str, np.ndarray], inference: InferenceConfig) -> float:
-    """The mean number of modes of non-zero weight a planner gets (the service drops the zero-weight slots)."""
-    replay = Replay(arrays, inference)
-    counts = [(replay.predict(replay.get_batch(np.arange(s, min(s + 1024, len(replay))))).prob > 0).sum(1)
-              for s in range(0, len(replay), 1024)]
-    return float(torch.cat(counts).double().mean())
+def kept_modes(arrays: dict[str, np.ndarray]) -> float:
+    """The mean number of modes of non-zero weight a planner gets (the service drops the zero-weight slots; the
+    temperature keeps a zero weight zero)."""
+    return float((arrays["prob"] > 0).sum(1).mean())
+
+
+def merged(arrays: dict[str, np.ndarray], radius_m: float, chunk: int = 4096) -> dict[str, np.ndarray]:
+    """`arrays` with its modes merged at radius_m, in float64 as the product's output stage merges them; the
+    temperature is not applied (merging does not depend on it), so one merge serves the fit and every score."""
+    from model.trajectory.mode_merge import merge_close_modes
+
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in MODE_FIELDS}
+    for start in range(0, len(arrays["prob"]), chunk):
+        rows = slice(start, start + chunk)
+        modes = ModePrediction(*(torch.from_numpy(arrays[k][rows]).double() for k in MODE_FIELDS), method="replay")
+        out = merge_close_modes(modes, radius_m)
+        for k in MODE_FIELDS:
+            parts[k].append(getattr(out, k).numpy())
+    return arrays | {k: np.concatenate(v) for k, v in parts.items()}
 
 
 SUMMARY_KEYS = ("minADE", "minFDE", "miss", "nll_mix_3s", "nll_win_3s", "brier", "top1_is_winner", "ece_top")
@@ -158,7 +147,7 @@ def scored(arrays: dict[str, np.ndarray], inference: InferenceConfig, stand: np.
     out.update({"ece_ci95": ece_interval(top_p, top_hit, resamples, seed),
                 "ece_top_standing": top_mode_ece(top_p[stand], top_hit[stand]),
                 "ece_top_moving": top_mode_ece(top_p[~stand], top_hit[~stand]),
-                "modes_kept": kept_modes(arrays, inference)})
+                "modes_kept": kept_modes(arrays)})
     return out, ps["minADE"]
 
 
@@ -179,10 +168,12 @@ def analyse(bundle: Path, sel: dict[str, np.ndarray], val: dict[str, np.ndarray]
     base = _inference(bundle)
     for r in sorted(set([0.0, *args.radii])):
         t0 = time.perf_counter()
-        temperature = fit_on_selection(sel, dataclasses.replace(base, merge_radius_m=r))
-        inference = dataclasses.replace(base, merge_radius_m=r, weight_temperature=temperature)
-        selection, _ = scored(sel, inference, stands[0], args.resamples, args.seed)
-        heldout, minade = scored(val, inference, stands[1], args.resamples, args.seed)
+        sel_r, val_r = merged(sel, r), merged(val, r)  # the replays below then only temper
+        premerged = dataclasses.replace(base, merge_radius_m=0.0)
+        temperature = fit_on_selection(sel_r, premerged)
+        inference = dataclasses.replace(premerged, weight_temperature=temperature)
+        selection, _ = scored(sel_r, inference, stands[0], args.resamples, args.seed)
+        heldout, minade = scored(val_r, inference, stands[1], args.resamples, args.seed)
         base_minade = minade if base_minade is None else base_minade
         heldout["minADE_vs_unmerged"] = paired_ci(minade, base_minade, args.resamples)
         radii[str(r)] = {"radius_m": r, "temperature": temperature, "selection": selection, "heldout": heldout}
@@ -243,7 +234,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     out: dict[str, Any] = {}
-    for label, bundle, sel, val, stands in bundle_splits(args, collect, lambda c: len(c["prob"])):
+    for label, bundle, sel, val, stands in bundle_splits(args, gather_modes, "mode_merge"):
         out[label] = analyse(bundle, sel, val, stands, args)
     command = "python -m benchmarks.mode_merge " + " ".join(sys.argv[1:] if argv is None else argv)
     result = {"command": command, "ece_target": ECE_TARGET, "max_minade_cost": MAX_MINADE_COST, "bundles": out,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks.calibration_fit import analyse, parse_bundles, scores
+from benchmarks.calibration_fit import analyse, scores
 from model.metrics import mode_winner, top_mode_terms
 
 
@@ -51,19 +51,6 @@ def test_a_fit_size_beyond_the_selection_split_means_all_of_it():
     sel, val = _overconfident(300, 3, 1.5, 2), _overconfident(300, 3, 1.5, 3)
     out = analyse(sel, val, fit_samples=[10_000], resamples=10, seed=0)
     assert set(out["fits"]) == {"paper_weights", "all"} and out["fit_spread"] == []
-
-
-def test_bundles_are_label_equals_a_bundle_directory(tmp_path, capsys):
-    (tmp_path / "config.json").write_text("{}")
-    assert parse_bundles([f"a={tmp_path}"]) == {"a": tmp_path}
-    best = tmp_path / "job" / "checkpoints" / "best"
-    best.mkdir(parents=True)
-    (best / "config.json").write_text("{}")
-    assert parse_bundles([f"j={tmp_path / 'job'}"]) == {"j": best}  # a job directory: the model table1_report scores
-    for bad in (str(tmp_path), f"={tmp_path}", f"a={tmp_path / 'missing'}"):
-        with pytest.raises(SystemExit) as exc:
-            parse_bundles([bad])
-        assert exc.value.code == 2 and "--bundles" in capsys.readouterr().err
 
 
 def test_a_temperature_per_motion_regime_calibrates_where_one_cannot():

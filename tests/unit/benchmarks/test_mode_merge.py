@@ -10,20 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks.mode_merge import Replay, analyse, chosen_radius, markdown, parse_args
+from benchmarks.mode_merge import Replay, analyse, chosen_radius, gather_modes, markdown, parse_args
 from model.trajectory.bundle import load_bundle, make_random_bundle
 from model.trajectory.evaluate import evaluate_predictor
 from tests.unit.trajectory.conftest import SyntheticSplit
 
 
 def _collected(predictor, ds) -> dict[str, np.ndarray]:
-    """What benchmarks.mode_merge.collect stores, from the predictor's own output on every sample of ds."""
-    batch = ds.get_batch(np.arange(len(ds)))
-    pred = predictor.predict(batch)
-    out = {k: getattr(pred, k).numpy() for k in ("xy", "yaw", "cov", "prob")}
-    out.update(fut_xy=batch.fut_xy.numpy(), fut_yaw=batch.fut_yaw.numpy(), fut_mask=batch.fut_mask.numpy(),
-               scenario=np.asarray(batch.meta.get("scenario", ["all"] * len(ds)), dtype=str))
-    return out
+    return gather_modes(predictor, ds, len(ds))
 
 
 @pytest.fixture()
