@@ -132,3 +132,30 @@ def test_an_answer_finished_after_the_deadline_is_not_sent_but_answered_deadline
     with pytest.raises(grpc.aio.AbortError):
         asyncio.run(servicer._rpc("Predict", ctx, b"", empty_pb2.Empty, lambda msg: msg, run, lambda r: r))
     assert ctx.aborted[0][0] == grpc.StatusCode.DEADLINE_EXCEEDED and "not sent" in ctx.aborted[0][1]
+
+
+def _ipv6_loopback() -> bool:
+    import socket
+
+    try:
+        with socket.socket(socket.AF_INET6) as s:
+            s.bind(("::1", 0))
+        return True
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _ipv6_loopback(), reason="no IPv6 loopback on this machine")
+def test_an_ipv6_host_binds_grpc():
+    """`--host ::1` binds gRPC too (the address needs brackets: "::1:0" was refused, "[::1]:0" binds)."""
+    from types import SimpleNamespace
+
+    from service.grpc_server import GrpcServer
+    from service.settings import Settings
+
+    async def bind() -> int:
+        server = GrpcServer(SimpleNamespace(), Settings(host="::1", grpc_port=0))
+        await server.server.stop(0)
+        return server.port
+
+    assert asyncio.run(bind()) > 0
