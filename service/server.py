@@ -1,4 +1,6 @@
-"""The serving process: load the bundles, warm up, serve gRPC and/or REST until SIGTERM/SIGINT, drain, stop.
+"""The serving process: load the bundles, bind the ports, warm up, serve gRPC and/or REST until SIGTERM/SIGINT,
+drain, stop. A port that cannot be bound or a failed warm-up is a UsageError (one line, exit 2) with nothing left
+listening or running; a signal during the warm-up stops the server after it.
 
 `cuae serve` (the command-line layer) parses flags into `Settings` and calls `serve(settings, on_ready)`; this
 module never parses arguments or prints. `on_ready(ports)` is called once the servers listen and every bucket is
@@ -144,13 +146,13 @@ async def serve(settings: Settings, on_ready: Callable[..., None]) -> int:
         if rest_socket is not None:
             rest_socket.close()
         raise
-    if rest_socket is not None and stop.is_set():
+    if rest_socket is not None:
+        if not stop.is_set():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                loop.remove_signal_handler(sig)  # uvicorn takes the signals over
+            return await _serve_rest(settings, predictor, grpc_server, metrics_server, rest_socket, scenes, ports,
+                                     on_ready)
         rest_socket.close()
-    elif rest_socket is not None:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            loop.remove_signal_handler(sig)
-        return await _serve_rest(settings, predictor, grpc_server, metrics_server, rest_socket, scenes, ports,
-                                 on_ready)
     if not stop.is_set():
         on_ready(**ports)
         await stop.wait()
