@@ -94,12 +94,17 @@ def size(collection: Collection) -> int:
 def bundle_splits(args: argparse.Namespace, gather: Gather, prog: str
                   ) -> Iterator[tuple[str, Path, Collection, Collection, tuple[np.ndarray, np.ndarray]]]:
     """Per --bundles item: (label, bundle, its selection and held-out collections (--selection-samples /
-    --heldout-samples, 0: all), the standing flags of the samples collected); torch runs on --threads."""
+    --heldout-samples, 0: all), the standing flags of the samples collected); torch runs on --threads. A bundle
+    that cannot be collected exits 2 with one line naming it."""
     bundles = parse_bundles(args.bundles, prog)
     torch.set_num_threads(args.threads)
     every = 10**9
     sel_standing, val_standing = standing("selection", args.cache), standing("val", args.cache)
     for label, bundle in bundles.items():
-        sel = cached_collection(bundle, "selection", args.selection_samples or every, args, gather)
-        val = cached_collection(bundle, "val", args.heldout_samples or every, args, gather)
+        try:
+            sel = cached_collection(bundle, "selection", args.selection_samples or every, args, gather)
+            val = cached_collection(bundle, "val", args.heldout_samples or every, args, gather)
+        except ValueError as exc:  # a tempered or merged bundle: one line naming it, exit 2
+            print(f"{prog}: --bundles {label}: {exc}", file=sys.stderr, flush=True)
+            raise SystemExit(2) from exc
         yield label, bundle, sel, val, (sel_standing[:size(sel)], val_standing[:size(val)])

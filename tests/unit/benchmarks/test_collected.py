@@ -67,3 +67,18 @@ def test_a_tempered_or_merged_bundle_is_refused(tmp_path, split):
         path = save_bundle(tmp_path / f"changed_{next(iter(change))}", predictor.model, changed)
         with pytest.raises(ValueError, match="tempered or merged already"):
             cached_collection(path, "val", 10, args, gather_modes)
+
+
+def test_the_benchmarks_refuse_a_tempered_bundle_with_exit_2_and_one_line(tmp_path, split, monkeypatch, capsys):
+    from benchmarks import mode_merge
+
+    predictor = load_bundle(make_random_bundle(tmp_path / "b", "tiny"))
+    cfg = predictor.model.cfg
+    tempered = save_bundle(tmp_path / "tempered", predictor.model,
+                           cfg.replace(inference=dataclasses.replace(cfg.inference, weight_temperature=2.0)))
+    monkeypatch.setattr(collected, "standing", lambda name, cache: np.zeros(len(split), dtype=bool))
+    with pytest.raises(SystemExit) as exc:
+        mode_merge.main(["--bundles", f"t={tempered}", "--work", str(tmp_path / "work"), "--name", "unused"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and err[0].startswith("mode_merge: --bundles t: "), err
+    assert "tempered or merged already" in err[0]
