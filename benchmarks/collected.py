@@ -3,9 +3,10 @@ mode_merge score again and again without running the model.
 
 The selection split is table1_report's (6 training recordings held out of training, in its seeded order:
 `table1_compact.open_data`), the held-out split the cache's `val` recordings. A collection is a dict of arrays, one
-row per sample in that order, written atomically to `<work>/<hash of the bundle's path>_<split>.npz` with the
-split's size; a cache built for more samples serves fewer. A bundle whose modes are tempered or merged already is
-refused: both benchmarks start from the paper's weights and modes.
+row per sample in that order, written atomically to `<work>/<key>_<split>.npz` with the split's size; the key hashes
+the bundle's path and its manifest, so a bundle retrained at the same path is collected again, and a cache built for
+more samples serves fewer. A bundle whose modes are tempered or merged already is refused: both benchmarks start
+from the paper's weights and modes.
 """
 
 from __future__ import annotations
@@ -58,13 +59,19 @@ def standing(split: str, cache: str) -> np.ndarray:
     return np.asarray(speed) < STANDING_MPS
 
 
+def cache_key(bundle: Path) -> str:
+    """The bundle's path and its manifest (every file's hash): a bundle retrained at the same path gets a new key."""
+    manifest = bundle / "manifest.json"
+    content = manifest.read_bytes() if manifest.is_file() else (bundle / "config.json").read_bytes()
+    return hashlib.sha1(str(bundle.resolve()).encode() + b"\0" + content).hexdigest()[:12]
+
+
 def cached_collection(bundle: Path, split: str, n: int, args: argparse.Namespace, gather: Gather) -> Collection:
     """`gather`'s arrays for the first n samples of `split` under the bundle's untempered, unmerged modes, from
     the cache in args.work when it holds enough samples, else from one prediction pass (then cached)."""
     from model.trajectory.bundle import load_bundle
 
-    key = hashlib.sha1(str(bundle.resolve()).encode()).hexdigest()[:12]
-    path = Path(args.work) / f"{key}_{split}.npz"
+    path = Path(args.work) / f"{cache_key(bundle)}_{split}.npz"
     if path.exists():
         with np.load(path) as cached:
             arrays = {k: cached[k] for k in cached.files if k != "total"}

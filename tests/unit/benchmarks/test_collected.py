@@ -56,6 +56,9 @@ def test_one_prediction_pass_then_the_cache_serves_it_and_fewer(tmp_path, split)
     assert all(np.array_equal(fewer[k], first[k][:5]) for k in first)
     other = cached_collection(bundle, "selection", 3, args, gather)  # its own file per split
     assert calls == [10**9, 3] and len(other["prob"]) == 3
+    make_random_bundle(bundle, "tiny", seed=1)  # retrained at the same path: collected again
+    cached_collection(bundle, "val", 10**9, args, gather)
+    assert calls == [10**9, 3, 10**9]
 
 
 def test_a_tempered_or_merged_bundle_is_refused(tmp_path, split):
