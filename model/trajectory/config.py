@@ -13,6 +13,7 @@ components vs the winner only).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
@@ -92,9 +93,21 @@ class InferenceConfig:
     # modes within this many metres of each other at every step merged into one (model.trajectory.mode_merge,
     # before the temperature); 0 = off, the paper's M modes
     merge_radius_m: float = 0.0
+    # distance of the decoded prior sigma points from the mean at inference, in units of the scale's columns;
+    # 0 = the training spread sqrt(D + sampling.sigma_lambda) (the paper's sqrt(D)); chosen on held-out training
+    # recordings (benchmarks.sigma_spread), never trained
+    sigma_spread: float = 0.0
 
     def __post_init__(self) -> None:
         check_radius(self.merge_radius_m)
+        check_spread(self.sigma_spread)
+
+
+def check_spread(spread: float) -> float:
+    """`inference.sigma_spread` if valid (a finite number >= 0, 0 = the training spread), else ValueError."""
+    if isinstance(spread, bool) or not isinstance(spread, (int, float)) or not math.isfinite(spread) or spread < 0:
+        raise ValueError(f"inference.sigma_spread must be a finite number >= 0 (0: the training spread); got {spread!r}")
+    return float(spread)
 
 
 TRAIN_PRECISIONS = ("float32", "bfloat16")

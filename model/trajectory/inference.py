@@ -73,13 +73,21 @@ SIGMA_SALT = 0x51C3A  # xor-ed into the per-sample seeds of a random sigma-point
 RANDOM_HEURISTICS = ("random_pairs", "mean_random_pairs", "random")
 
 
+def inference_lambda(cfg: ModelConfig) -> float:
+    """The UT lambda of the prior sigma points decoded at inference: `inference.sigma_spread` s gives s^2 - D; 0 (the
+    default) the training `sampling.sigma_lambda`."""
+    spread = cfg.inference.sigma_spread
+    return cfg.sampling.sigma_lambda if spread == 0.0 else spread * spread - cfg.latent.dim
+
+
 def infer_sigma(cfg: ModelConfig, dist: LatentDist, seeds: list[int]) -> torch.Tensor:
-    """Sigma points (B, C, K, D) with `sampling.infer_heuristic`; a random heuristic draws per sample from its seed."""
-    s = cfg.sampling
+    """Sigma points (B, C, K, D) with `sampling.infer_heuristic` at the inference spread (`inference_lambda`); a
+    random heuristic draws per sample from its seed."""
+    s, lam = cfg.sampling, inference_lambda(cfg)
     if s.infer_heuristic not in RANDOM_HEURISTICS:
-        return sample_sigma(dist.mu, dist.std, s.num_samples, s.infer_heuristic, s.sigma_lambda)
+        return sample_sigma(dist.mu, dist.std, s.num_samples, s.infer_heuristic, lam)
     rows = [
-        sample_sigma(dist.mu[b : b + 1], dist.std[b : b + 1], s.num_samples, s.infer_heuristic, s.sigma_lambda,
+        sample_sigma(dist.mu[b : b + 1], dist.std[b : b + 1], s.num_samples, s.infer_heuristic, lam,
                      torch.Generator().manual_seed(seed ^ SIGMA_SALT))
         for b, seed in enumerate(seeds)
     ]

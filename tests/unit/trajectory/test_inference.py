@@ -233,3 +233,38 @@ def test_float32_serving_runs_no_product_with_few_rows(batch):
             pred.predict(batch.index([0]))
             pred.reconstruct(batch.index([0]))
     assert few == []
+
+
+def test_the_inference_sigma_spread_places_the_prior_points_and_zero_keeps_the_training_one(batch):
+    """`inference.sigma_spread` s puts the decoded prior sigma points at mean +- s std (0: sqrt(D + sampling lambda),
+    the paper's sqrt(D)); it changes the modes, not the training."""
+    from model.trajectory.inference import infer_latents
+
+    model = init_model(get_variant("tiny"), 0)  # sigma sampling, K = 2D + 1
+    dist = model.prior(model.condition(batch))
+    seeds = sample_seeds(batch)
+    cfg = model.cfg
+    D = cfg.latent.dim
+
+    def offsets(spread: float) -> torch.Tensor:
+        c = cfg.replace(inference=dataclasses.replace(cfg.inference, sigma_spread=spread))
+        z = infer_latents(c, dist, seeds)[:, 0]  # (B, K, D)
+        return ((z - dist.mu[:, 0, None]) / dist.std[:, 0, None]).abs().amax(-1)  # per point, in stds
+
+    paper = offsets(0.0)
+    assert torch.allclose(paper.amax(-1), torch.full_like(paper[:, 0], D ** 0.5), rtol=1e-5)
+    assert torch.allclose(offsets(D ** 0.5), paper, rtol=1e-5, atol=1e-6)  # s = sqrt(D): the paper's points
+    wide = offsets(7.0)
+    assert torch.allclose(wide.amax(-1), torch.full_like(wide[:, 0], 7.0), rtol=1e-5)
+    assert float(wide.amin()) == pytest.approx(0.0, abs=1e-5)  # the mean point stays
+    before = predict_modes(model, batch)
+    model.cfg = cfg.replace(inference=dataclasses.replace(cfg.inference, sigma_spread=7.0))
+    assert not torch.allclose(predict_modes(model, batch).xy, before.xy)
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), True, "2"])
+def test_a_bad_sigma_spread_is_refused(bad):
+    from model.trajectory.config import InferenceConfig
+
+    with pytest.raises(ValueError, match="sigma_spread"):
+        InferenceConfig(sigma_spread=bad)
