@@ -7,6 +7,8 @@ on training recordings held out of training, never on the held-out recordings it
 (inference.weight_temperature in its config, the fit in its metrics); prints the fit as the final JSON line.
 --merge-radius-m R also sets inference.merge_radius_m (modes within R metres of each other at every step are served
 as one, model.trajectory.mode_merge) before the fit, so T is fitted on the merged modes; 0 turns merging off.
+--sigma-spread S likewise sets inference.sigma_spread (the decoded prior sigma points at mean +- S std; 0: the
+training spread, the paper's sqrt(D)); choose S on held-out training recordings (python -m benchmarks.sigma_spread).
 """
 
 from __future__ import annotations
@@ -29,12 +31,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="the seed of that draw")
     parser.add_argument("--merge-radius-m", type=float, default=None,
                         help="set the bundle's mode-merge radius in metres before the fit (0: off; default: keep)")
+    parser.add_argument("--sigma-spread", type=float, default=None,
+                        help="set the bundle's inference sigma-point spread in stds before the fit (0: the training "
+                        "spread; default: keep)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
 
 def run(args: argparse.Namespace) -> int:
     from model.checkpoint import BundleError
     from model.trajectory.calibration import calibrate_bundle
+    from model.trajectory.config import check_spread
     from model.trajectory.mode_merge import check_radius
 
     if args.samples < 1:
@@ -47,11 +53,17 @@ def run(args: argparse.Namespace) -> int:
         except ValueError:
             raise UsageError(f"--merge-radius-m must be a finite number >= 0 (metres), got {args.merge_radius_m}"
                              ) from None
+    if args.sigma_spread is not None:
+        try:
+            check_spread(args.sigma_spread)
+        except ValueError:
+            raise UsageError(f"--sigma-spread must be a finite number >= 0 (stds), got {args.sigma_spread}") from None
     bundle = Path(args.bundle)
     set_threads(args.threads)
     ds = open_split(cache_path(args, bundle.parent / "cache"), args.split, bundle_sample_config(bundle))
     try:
-        summary = calibrate_bundle(bundle, ds, args.samples, seed=args.seed, merge_radius_m=args.merge_radius_m)
+        summary = calibrate_bundle(bundle, ds, args.samples, seed=args.seed, merge_radius_m=args.merge_radius_m,
+                                   sigma_spread=args.sigma_spread)
     except (BundleError, ValueError) as exc:
         raise UsageError(f"--bundle {bundle}: {exc}") from None
     emit_json({"bundle": str(bundle), "split": args.split, **summary})

@@ -151,22 +151,23 @@ def calibrate_predictor(predictor: Any, ds: _Dataset, n: int, seed: int | None =
 
 
 def calibrate_bundle(bundle: str | Path, ds: _Dataset, n: int, seed: int | None = None,
-                     merge_radius_m: float | None = None) -> dict[str, Any]:
+                     merge_radius_m: float | None = None, sigma_spread: float | None = None) -> dict[str, Any]:
     """Fit the weight temperature of a bundle on `ds` (held-out training recordings, never the reported split) and
     rewrite the bundle with it in its config (inference.weight_temperature) and the fit in its metrics.
-    merge_radius_m: first set inference.merge_radius_m (model.trajectory.mode_merge), so that T is fitted on the
-    merged modes the bundle will serve; None keeps the bundle's."""
+    merge_radius_m / sigma_spread: first set inference.merge_radius_m (model.trajectory.mode_merge) / the inference
+    sigma-point spread (inference.sigma_spread), so that T is fitted on the modes the bundle will serve; None keeps
+    the bundle's."""
     from model.trajectory.bundle import load_model, save_bundle
     from model.trajectory.predictor import TrajectoryPredictor
 
     model, mixture, manifest, _ = load_model(bundle)
     if model.cfg.inference.method == "raw":
         raise ValueError(f"{bundle}: variant {model.cfg.name} has uniform weights (raw samples): nothing to calibrate")
-    if merge_radius_m is not None:
-        model.cfg = model.cfg.replace(inference=dataclasses.replace(model.cfg.inference, merge_radius_m=merge_radius_m))
+    changes = {k: v for k, v in (("merge_radius_m", merge_radius_m), ("sigma_spread", sigma_spread)) if v is not None}
+    model.cfg = model.cfg.replace(inference=dataclasses.replace(model.cfg.inference, **changes))
     predictor = TrajectoryPredictor(model, mixture)
     summary = {**calibrate_predictor(predictor, ds, n, seed), "sample_seed": seed,
-               "merge_radius_m": model.cfg.inference.merge_radius_m}
+               "merge_radius_m": model.cfg.inference.merge_radius_m, "sigma_spread": model.cfg.inference.sigma_spread}
     extra = manifest.get("extra", {})
     metrics = {**extra.get("metrics", {}), "weight_calibration": summary}
     save_bundle(bundle, predictor.model, predictor.model.cfg, mixture=mixture,

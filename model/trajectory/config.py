@@ -106,7 +106,8 @@ class InferenceConfig:
 def check_spread(spread: float) -> float:
     """`inference.sigma_spread` if valid (a finite number >= 0, 0 = the training spread), else ValueError."""
     if isinstance(spread, bool) or not isinstance(spread, (int, float)) or not math.isfinite(spread) or spread < 0:
-        raise ValueError(f"inference.sigma_spread must be a finite number >= 0 (0: the training spread); got {spread!r}")
+        raise ValueError(f"inference.sigma_spread must be a finite number >= 0 (0: the training spread); "
+                         f"got {spread!r}")
     return float(spread)
 
 

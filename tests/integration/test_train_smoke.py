@@ -123,5 +123,8 @@ def test_calibrate_refuses_bad_input_with_code_2(sim_cache, tmp_path, capsys):
         assert main(["calibrate", "--bundle", str(raw), "--cache", str(cache), "--split", "train",
                      "--merge-radius-m", bad]) == 2
         assert "--merge-radius-m" in capsys.readouterr().err
+        assert main(["calibrate", "--bundle", str(raw), "--cache", str(cache), "--split", "train",
+                     "--sigma-spread", bad]) == 2
+        assert "--sigma-spread" in capsys.readouterr().err
     assert main(["calibrate", "--bundle", str(tmp_path), "--cache", str(cache), "--split", "train"]) == 2
     assert "manifest.json missing" in capsys.readouterr().err

@@ -83,6 +83,24 @@ def test_a_calibrated_bundle_keeps_its_modes_and_tempers_its_weights(tmp_path):
     assert torch.allclose(after.prob, expected, atol=1e-6)
 
 
+def test_calibrate_can_set_the_sigma_spread_the_bundle_then_serves(tmp_path):
+    import dataclasses
+
+    bundle = make_random_bundle(tmp_path / "b", "tiny")
+    ds = _DS(24)
+    expected_model = load_bundle(bundle).model
+    cfg = expected_model.cfg
+    expected_model.cfg = cfg.replace(inference=dataclasses.replace(cfg.inference, sigma_spread=4.0))
+    summary = calibrate_bundle(bundle, ds, n=24, sigma_spread=4.0)
+    predictor = load_bundle(bundle)
+    assert summary["sigma_spread"] == 4.0 and predictor.model.cfg.inference.sigma_spread == 4.0
+    batch = ds.get_batch(np.arange(8))
+    from model.trajectory.inference import predict_modes
+
+    wide = predict_modes(expected_model, batch)  # the untempered modes at spread 4
+    assert torch.allclose(predictor.predict(batch).xy.double(), wide.xy.double(), atol=1e-4)
+
+
 def test_a_raw_sample_bundle_has_nothing_to_calibrate(tmp_path):
     bundle = make_random_bundle(tmp_path / "b", "tiny_cvae")
     with pytest.raises(ValueError, match="uniform weights"):
