@@ -93,9 +93,10 @@ class InferenceConfig:
     # modes within this many metres of each other at every step merged into one (model.trajectory.mode_merge,
     # before the temperature); 0 = off, the paper's M modes
     merge_radius_m: float = 0.0
-    # distance of the decoded prior sigma points from the mean at inference, in units of the scale's columns;
-    # 0 = the training spread sqrt(D + sampling.sigma_lambda) (the paper's sqrt(D)); chosen on held-out training
-    # recordings (benchmarks.sigma_spread), never trained
+    # distance of the prior sigma points from the mean at inference (every method that draws them: raw, clusters,
+    # GMM, and the prior points CXP conditions on, though its mixture was fitted at the training spread), in units
+    # of the scale's columns; 0 = the training spread sqrt(D + sampling.sigma_lambda) (the paper's sqrt(D)); chosen
+    # on held-out training recordings (benchmarks.sigma_spread), never trained
     sigma_spread: float = 0.0
 
     def __post_init__(self) -> None:
