@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.collected import STANDING_MPS, bundle_splits
+from benchmarks.collected import STANDING_MPS, add_split_flags, bundle_splits, quick_sizes
 from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
 from benchmarks.verdicts import fmt
 from model.metrics import top_mode_ece, top_mode_scores
@@ -180,18 +180,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--cache", default=DEFAULT_CACHE)
     p.add_argument("--work", default=DEFAULT_WORK, help="the collected weights (outside the repository)")
     p.add_argument("--fit-samples", type=int, nargs="+", default=[1500, 5000, 0], help="0: all selection samples")
-    p.add_argument("--selection-samples", type=int, default=0, help="collect this many (0: all)")
-    p.add_argument("--heldout-samples", type=int, default=0, help="collect this many (0: all)")
-    p.add_argument("--resamples", type=int, default=500)
+    add_split_flags(p, "collect")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="300 samples of each split, 50 resamples")
     p.add_argument("--name", default="calibration_fit")
     args = p.parse_args(argv)
     if args.quick:
-        args.selection_samples, args.heldout_samples, args.resamples = 300, 300, 50
+        quick_sizes(args)
         args.fit_samples = [100, 0]
-        args.name = f"{args.name}_quick"
     return args
 
 

@@ -115,3 +115,27 @@ def bundle_splits(args: argparse.Namespace, gather: Gather, prog: str
             print(f"{prog}: --bundles {label}: {exc}", file=sys.stderr, flush=True)
             raise SystemExit(2) from exc
         yield label, bundle, sel, val, (sel_standing[:size(sel)], val_standing[:size(val)])
+
+
+def add_split_flags(p: argparse.ArgumentParser, verb: str) -> None:
+    """The flags every benchmark over the two splits shares: how many samples of each, resamples, threads."""
+    p.add_argument("--selection-samples", type=int, default=0, help=f"{verb} this many (0: all)")
+    p.add_argument("--heldout-samples", type=int, default=0, help=f"{verb} this many (0: all)")
+    p.add_argument("--resamples", type=int, default=500)
+    p.add_argument("--threads", type=int, default=1)
+
+
+def check_grid(p: argparse.ArgumentParser, flag: str, values: list[float], check: Callable[[float], float],
+               unit: str) -> None:
+    """Exit 2 through the parser, naming the flag, unless `check` accepts every value of the grid."""
+    try:
+        for value in values:
+            check(value)
+    except ValueError:
+        p.error(f"{flag}: every value must be a finite number >= 0 ({unit}); got {values}")
+
+
+def quick_sizes(args: argparse.Namespace) -> None:
+    """--quick: 300 samples of each split, 50 resamples, results under NAME_quick."""
+    args.selection_samples, args.heldout_samples, args.resamples = 300, 300, 50
+    args.name = f"{args.name}_quick"

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from benchmarks.calibration_fit import ece_interval
-from benchmarks.collected import STANDING_MPS, bundle_splits
+from benchmarks.collected import STANDING_MPS, add_split_flags, bundle_splits, check_grid, quick_sizes
 from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
 from benchmarks.verdicts import fmt
 from model.metrics import top_mode_ece
@@ -212,22 +212,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--radii", type=float, nargs="+", default=[0.1, 0.25, 0.5, 1.0], help="metres (0 is always in)")
     p.add_argument("--cache", default=DEFAULT_CACHE)
     p.add_argument("--work", default=DEFAULT_WORK, help="the collected modes (outside the repository)")
-    p.add_argument("--selection-samples", type=int, default=0, help="collect this many (0: all)")
-    p.add_argument("--heldout-samples", type=int, default=0, help="collect this many (0: all)")
-    p.add_argument("--resamples", type=int, default=500)
+    add_split_flags(p, "collect")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--quick", action="store_true", help="300 samples of each split, radii 0 and 0.5, 50 resamples")
     p.add_argument("--name", default="mode_merge")
     args = p.parse_args(argv)
-    try:
-        for r in args.radii:
-            check_radius(r)
-    except ValueError:
-        p.error(f"--radii: every radius must be a finite number >= 0 (metres); got {args.radii}")
+    check_grid(p, "--radii", args.radii, check_radius, "metres")
     if args.quick:
-        args.selection_samples, args.heldout_samples, args.resamples, args.radii = 300, 300, 50, [0.5]
-        args.name = f"{args.name}_quick"
+        quick_sizes(args)
+        args.radii = [0.5]
     return args
 
 

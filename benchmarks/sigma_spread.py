@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.collected import open_split, parse_bundles
+from benchmarks.collected import add_split_flags, check_grid, open_split, parse_bundles, quick_sizes
 from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
 from benchmarks.verdicts import fmt
 from model.trajectory.config import check_spread
@@ -137,21 +137,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--spreads", type=float, nargs="+", default=[6.0, 6.5, 7.0, 8.0],
                    help="stds (the training spread is always in)")
     p.add_argument("--cache", default=DEFAULT_CACHE)
-    p.add_argument("--selection-samples", type=int, default=0, help="score this many (0: all)")
-    p.add_argument("--heldout-samples", type=int, default=0, help="score this many (0: all)")
-    p.add_argument("--resamples", type=int, default=500)
-    p.add_argument("--threads", type=int, default=1)
+    add_split_flags(p, "score")
     p.add_argument("--quick", action="store_true", help="300 samples of each split, spread 7 only, 50 resamples")
     p.add_argument("--name", default="sigma_spread")
     args = p.parse_args(argv)
-    try:
-        for s in args.spreads:
-            check_spread(s)
-    except ValueError:
-        p.error(f"--spreads: every spread must be a finite number >= 0 (stds); got {args.spreads}")
+    check_grid(p, "--spreads", args.spreads, check_spread, "stds")
     if args.quick:
-        args.selection_samples, args.heldout_samples, args.resamples, args.spreads = 300, 300, 50, [7.0]
-        args.name = f"{args.name}_quick"
+        quick_sizes(args)
+        args.spreads = [7.0]
     return args
 
 
