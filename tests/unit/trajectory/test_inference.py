@@ -241,7 +241,8 @@ def test_the_inference_sigma_spread_places_the_prior_points_and_zero_keeps_the_t
     from model.trajectory.inference import infer_latents
 
     model = init_model(get_variant("tiny"), 0)  # sigma sampling, K = 2D + 1
-    dist = model.prior(model.condition(batch))
+    with torch.no_grad():
+        dist = model.prior(model.condition(batch))
     seeds = sample_seeds(batch)
     cfg = model.cfg
     D = cfg.latent.dim
