@@ -59,6 +59,14 @@ def standing(split: str, cache: str) -> np.ndarray:
     return np.asarray(speed) < STANDING_MPS
 
 
+def refuse_fitted(bundle: Path, inference: Any) -> None:
+    """ValueError when the bundle's weights are tempered or its modes merged already (fitted to its modes as they
+    were): these benchmarks start from the paper's weights and modes."""
+    if inference.weight_temperature != 1.0 or inference.merge_radius_m != 0.0:
+        raise ValueError(f"{bundle}: its modes are tempered or merged already (T = {inference.weight_temperature}, "
+                         f"merge radius {inference.merge_radius_m} m)")
+
+
 def cache_key(bundle: Path) -> str:
     """The bundle's path and its manifest (every file's hash): a bundle retrained at the same path gets a new key."""
     manifest = bundle / "manifest.json"
@@ -78,10 +86,7 @@ def cached_collection(bundle: Path, split: str, n: int, args: argparse.Namespace
             if len(next(iter(arrays.values()))) >= min(n, int(cached["total"])):
                 return {k: v[:n] for k, v in arrays.items()}
     predictor = load_bundle(bundle)
-    inference = predictor.model.cfg.inference
-    if inference.weight_temperature != 1.0 or inference.merge_radius_m != 0.0:
-        raise ValueError(f"{bundle}: its modes are tempered or merged already (T = {inference.weight_temperature}, "
-                         f"merge radius {inference.merge_radius_m} m)")
+    refuse_fitted(bundle, predictor.model.cfg.inference)
     ds = open_split(args.cache, split, predictor.model.cfg.sample)
     t0 = time.perf_counter()
     arrays = gather(predictor, ds, n)

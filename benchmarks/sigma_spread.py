@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.collected import add_split_flags, check_grid, open_split, parse_bundles, quick_sizes
+from benchmarks.collected import add_split_flags, check_grid, open_split, parse_bundles, quick_sizes, refuse_fitted
 from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
 from benchmarks.verdicts import fmt
 from model.trajectory.config import check_spread
@@ -42,17 +42,11 @@ DEFAULT_CACHE = "/work/cache/interaction_s10"
 KEYS = ("minADE", "minFDE", "miss", "nll_mix_3s", "nll_win_3s", "brier", "ece_top")
 
 
-class Subset:
-    """The first n samples of a dataset (len, get_batch)."""
+def first(ds: Any, n: int) -> Any:
+    """The first n samples of a dataset (table1_compact's view over indices)."""
+    from benchmarks.table1_compact import IndexedView
 
-    def __init__(self, ds: Any, n: int) -> None:
-        self.ds, self.n = ds, min(n, len(ds))
-
-    def __len__(self) -> int:
-        return self.n
-
-    def get_batch(self, rows: np.ndarray) -> Any:
-        return self.ds.get_batch(rows)
+    return IndexedView(ds, np.arange(min(n, len(ds))))
 
 
 def at_spread(predictor: Any, spread: float) -> Any:
@@ -155,11 +149,13 @@ def load(bundle: Path, prog: str) -> Any:
 
     predictor = load_bundle(bundle)
     cfg = predictor.model.cfg
-    why = ("its weights are tempered or its modes merged (fitted at one spread)"
-           if cfg.inference.weight_temperature != 1.0 or cfg.inference.merge_radius_m != 0.0
-           else "it samples randomly, not sigma points" if cfg.sampling.method != "sigma"
+    why = ("it samples randomly, not sigma points" if cfg.sampling.method != "sigma"
            else "CXP conditions on its prior points (its mixture was fitted at the training spread)"
            if cfg.inference.method == "cxp" else None)
+    try:
+        refuse_fitted(bundle, cfg.inference)  # a temperature or merge radius fitted at one spread
+    except ValueError as exc:
+        why = str(exc)
     if why is not None:
         print(f"{prog}: --bundles {bundle}: {why}", file=sys.stderr, flush=True)
         raise SystemExit(2)
@@ -174,8 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     for label, bundle in parse_bundles(args.bundles, "sigma_spread").items():
         predictor = load(bundle, "sigma_spread")
         sample = predictor.model.cfg.sample
-        sel = Subset(open_split(args.cache, "selection", sample), args.selection_samples or every)
-        val = Subset(open_split(args.cache, "val", sample), args.heldout_samples or every)
+        sel, val = (first(open_split(args.cache, split, sample), n or every)
+                    for split, n in (("selection", args.selection_samples), ("val", args.heldout_samples)))
         print(f"{label}: {bundle}", file=sys.stderr, flush=True)
         out[label] = {"bundle": str(bundle), **analyse(predictor, sel, val, args.spreads, args.resamples)}
     command = "python -m benchmarks.sigma_spread " + " ".join(sys.argv[1:] if argv is None else argv)
