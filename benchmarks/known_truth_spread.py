@@ -93,7 +93,9 @@ def scored(predictor: Any, ds: Any, idx: np.ndarray, spread: float) -> dict[str,
 
 def summary(res: dict[str, Any]) -> dict[str, Any]:
     out = {k: res[k] for k in FIGURES if k in res}
-    return out | {"multimodal_recall": res["multimodal"]["route_recall"], "misses": res.get("misses")}
+    return out | {"multimodal_recall": res["multimodal"]["route_recall"], "misses": res.get("misses"),
+                  "recall_by_route_prob": res.get("recall_by_route_prob"),
+                  "per_scenario_recall": {s: v["route_recall"] for s, v in res["per_scenario"].items()}}
 
 
 def chosen_spread(validation: dict[str, dict[str, Any]]) -> float:
@@ -134,6 +136,17 @@ def figure_line(name: str, v: dict[str, Any]) -> str:
             f"{fmt(v['true_nll'], 2)} | {fmt(v.get('rollout_recall'))} | {fmt(v['minFDE'])} | {causes} |")
 
 
+def split_line(a: dict[str, Any], b: dict[str, Any]) -> str:
+    """Per scenario and per band of the true route's probability, spread a's recall -> spread b's."""
+    scenarios = a.get("per_scenario_recall") or {}
+    parts = [f"{name.removeprefix('Sim_')} {fmt(v)} -> {fmt(b['per_scenario_recall'][name])}"
+             for name, v in scenarios.items()]
+    bands = a.get("recall_by_route_prob") or {}
+    parts += [f"{band} ({v['routes']} routes) {fmt(v['route_recall'])} -> "
+              f"{fmt(b['recall_by_route_prob'][band]['route_recall'])}" for band, v in bands.items()]
+    return "; ".join(parts)
+
+
 HEADER = ["| spread (std) | route recall | multimodal recall | weight TV | true NLL 3 s | rollout recall | minFDE | "
           "missed: no mode / behind / ahead / beside |", "|---|---|---|---|---|---|---|---|"]
 
@@ -155,6 +168,7 @@ def markdown(result: dict[str, Any]) -> str:
                   figure_line("training", t["training"])]
         if "chosen" in t:
             lines.append(figure_line(f"chosen {r['chosen_spread']:.2f}", t["chosen"]))
+            lines += ["", "Route recall, training -> chosen: " + split_line(t["training"], t["chosen"])]
             for metric, d in (t["chosen_minus_training"] or {}).items():
                 verdict = {True: "better", False: "worse", None: "not resolved"}[d["better"]]
                 lines.append(f"\n{metric} chosen - training: {d['diff']:+.4f} [{d['ci95'][0]:+.4f}, "

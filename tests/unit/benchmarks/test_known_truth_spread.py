@@ -69,3 +69,24 @@ def test_bad_spreads_are_refused_and_quick_is_small():
         parse_args(["--root", "r", "--validate-on", "v", "--spreads", "-1"])
     args = parse_args(["--root", "r", "--validate-on", "v", "--quick"])
     assert args.samples == 60 and args.spreads == [7.0] and args.name == "known_truth_spread_quick"
+
+
+def test_the_report_bolds_the_chosen_spread_and_splits_the_test_recall_by_scenario_and_band():
+    from benchmarks.known_truth_spread import markdown
+
+    def figures(recall):
+        return {"route_recall": recall, "multimodal_recall": 0.5, "weight_tv": 0.03, "true_nll": 4.0, "minFDE": 0.6,
+                "misses": {"count": {"off_route": 1, "behind": 2, "ahead": 3, "lateral": 4}},
+                "per_scenario_recall": {"Sim_Merge": recall}, "recall_by_route_prob": {
+                    "p in [0.6, 1]": {"routes": 10, "route_recall": recall}}}
+
+    result = {"command": "c", "root": "R", "validate_on": "V", "rows": {"cuae_k65": {
+        "bundle": "B", "training_spread": 5.657, "chosen_spread": 7.0,
+        "validation": {"0.0": figures(0.8), "7.0": figures(0.9)},
+        "test": {"samples": 5, "training": figures(0.7), "chosen": figures(0.75), "chosen_minus_training": {
+            "route_recall": {"diff": 0.05, "ci95": [0.01, 0.09], "better": True}}}}}}
+    text = markdown(result)
+    assert "| **7.00** | 0.900 |" in text and "| 5.66 (training) | 0.800 |" in text
+    assert "Merge 0.700 -> 0.750" in text and "p in [0.6, 1] (10 routes) 0.700 -> 0.750" in text
+    assert "route_recall chosen - training: +0.0500 [+0.0100, +0.0900] (better)" in text
+    assert "| 1 / 2 / 3 / 4 |" in text
