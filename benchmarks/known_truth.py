@@ -119,6 +119,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--neighbour-radius-m", type=float, default=None,
                    help="neighbour radius of a sample (default: the backbone's; at most the cache's 100 m)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--train-sigma-spread", type=float, default=None, metavar="S",
+                   help="train the sigma rows with their posterior sigma points S stds from the mean "
+                        "(sampling.sigma_lambda = S^2 - D; default: the row's, sqrt(D)); the decoded prior points "
+                        "are then at S too unless benchmarks.known_truth_spread chooses another")
     p.add_argument("--precision", choices=["float32", "bfloat16"], default="float32",
                    help="training products of every row (TrainConfig.precision; bfloat16: autocast of the encoder "
                         "and decoder trunk, scoring stays float32)")
@@ -147,6 +151,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.cosine_epochs is not None and (args.lr_schedule != "cosine" or args.cosine_epochs < 1):
         p.error("--cosine-epochs needs --lr-schedule cosine and a positive count")
+    if args.train_sigma_spread is not None and not (math.isfinite(args.train_sigma_spread)
+                                                    and args.train_sigma_spread > 0):
+        p.error(f"--train-sigma-spread: {args.train_sigma_spread} must be a finite number of stds > 0")
     return args
 
 
@@ -175,6 +182,7 @@ def budget_of(args: argparse.Namespace, rows: list[str]) -> dict[str, Any]:
             "process": f"{args.workers} process(es), {args.threads} torch thread(s) each",
             **({"compiled": True} if args.compile else {}),
             **({"train_precision": args.precision} if args.precision != "float32" else {}),
+            **({"train_sigma_spread": args.train_sigma_spread} if args.train_sigma_spread is not None else {}),
             **({"sample_view": sample_view(args)} if sample_view(args) else {})}
 
 
@@ -408,6 +416,10 @@ def row_config(name: str, args: argparse.Namespace):
     train = dataclasses.replace(cfg.train, epochs=10_000, max_samples=0, round_samples=args.train_samples,
                                 batch_size=args.batch_size, lr=args.lr, milestones=(), gamma=0.5,
                                 schedule="milestones", precision=args.precision)
+    if args.train_sigma_spread is not None and cfg.sampling.method == "sigma":  # the UT's lambda, wider or narrower
+        lam = args.train_sigma_spread**2 - cfg.latent.dim
+        cfg = cfg.replace(sampling=dataclasses.replace(cfg.sampling, sigma_lambda=lam))
+        backbone += f" (sigma spread {args.train_sigma_spread:g})"
     view = sample_view(args)
     if view:  # the same network over a wider (or narrower) view of the scene
         cfg = cfg.replace(sample=dataclasses.replace(cfg.sample, **view))

@@ -455,3 +455,18 @@ def test_validation_refuses_a_root_whose_recordings_were_added_to_training(tmp_p
     assert kt.extra_training_seeds(root / "data" / "simulate.json") == {14: "r14"}
     with pytest.raises(SystemExit, match="seed 14, whose recordings were added .*--extra-train r14"):
         kt.main(["--quick", "--seed", "12", "--validate-on", str(val), "--root", str(tmp_path / "root")])
+
+
+def test_a_training_sigma_spread_sets_the_sigma_rows_lambda_and_is_part_of_the_budget():
+    from benchmarks.known_truth import budget_of
+
+    wide = parse_args(["--backbone", "compact", "--train-sigma-spread", "12"])
+    cfg, backbone = row_config("cuae_k65", wide)
+    assert cfg.sampling.sigma_lambda == pytest.approx(144 - cfg.latent.dim) and "sigma spread 12" in backbone
+    assert row_config("cvae_k65", wide)[0].sampling.sigma_lambda == row_config("cvae_k65", parse_args([]))[
+        0].sampling.sigma_lambda  # random sampling has no sigma points
+    assert budget_of(wide, ["cuae_k65"])["train_sigma_spread"] == 12.0
+    assert "train_sigma_spread" not in budget_of(parse_args([]), ["cuae_k65"])  # earlier budgets unchanged
+    for bad in ("0", "-3", "nan"):
+        with pytest.raises(SystemExit):
+            parse_args(["--train-sigma-spread", bad])
