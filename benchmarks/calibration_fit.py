@@ -23,14 +23,13 @@ winner_nll}`) and calibration_fit.md.
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any
 
 import numpy as np
 import torch
 
 from benchmarks.collected import STANDING_MPS, add_split_flags, bundle_splits, quick_sizes
-from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
+from benchmarks.common import publish
 from benchmarks.verdicts import fmt
 from model.metrics import top_mode_ece, top_mode_scores
 from model.trajectory.calibration import fit_temperature, temper, winner_log_prob, winner_nll
@@ -198,10 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         sel, val = (sel_arrays["prob"], sel_arrays["winner"]), (val_arrays["prob"], val_arrays["winner"])
         out[label] = {"bundle": str(bundle), **analyse(sel, val, args.fit_samples, args.resamples, args.seed),
                       "by_motion": by_motion(sel, val, *stands, args.resamples, args.seed)}
-    command = "python -m benchmarks.calibration_fit " + " ".join(sys.argv[1:] if argv is None else argv)
-    result = {"command": command, "ece_target": ECE_TARGET, "bundles": out, "environment": environment()}
-    write_atomic(RESULTS_DIR / f"{args.name}.md", markdown(result))
-    write_result(args.name, result)
+    publish(args.name, "calibration_fit", argv, {"ece_target": ECE_TARGET, "bundles": out}, markdown)
     return 0
 
 

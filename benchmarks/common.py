@@ -52,6 +52,16 @@ def write_result(name: str, result: dict[str, Any]) -> None:
     sys.stdout.flush()
 
 
+def publish(name: str, module: str, argv: list[str] | None, fields: dict[str, Any],
+            markdown: Callable[[dict[str, Any]], str]) -> None:
+    """Write benchmarks/results/NAME.md (`markdown` of the result) and NAME.json, printing the JSON: the result is
+    the command line that ran `benchmarks.<module>`, then `fields`, then this machine's environment."""
+    command = f"python -m benchmarks.{module} " + " ".join(sys.argv[1:] if argv is None else argv)
+    result = {"command": command, **fields, "environment": environment()}
+    write_atomic(RESULTS_DIR / f"{name}.md", markdown(result))
+    write_result(name, result)
+
+
 @contextmanager
 def locked(path: Path) -> Iterator[None]:
     """An exclusive advisory lock (fcntl) on the file at `path`, for a read-modify-write of a results file that

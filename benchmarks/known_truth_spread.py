@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from benchmarks.collected import check_grid
-from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
+from benchmarks.common import publish
 from benchmarks.known_truth import paired_differences
 from benchmarks.sigma_spread import at_spread, load
 from model.trajectory.config import check_spread
@@ -198,11 +198,8 @@ def main(argv: list[str] | None = None) -> int:
         test = forked(root, sample, args.samples, "--root")
         print(f"{row}: {bundle}", file=sys.stderr, flush=True)
         out[row] = {"bundle": str(bundle), **analyse(predictor, val, test, args.spreads)}
-    command = "python -m benchmarks.known_truth_spread " + " ".join(sys.argv[1:] if argv is None else argv)
-    result = {"command": command, "root": str(root), "validate_on": str(val_root), "rows": out,
-              "environment": environment()}
-    write_atomic(RESULTS_DIR / f"{args.name}.md", markdown(result))
-    write_result(args.name, result)
+    publish(args.name, "known_truth_spread", argv, {"root": str(root), "validate_on": str(val_root), "rows": out},
+            markdown)
     return 0
 
 

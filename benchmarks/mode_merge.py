@@ -38,7 +38,7 @@ import torch
 
 from benchmarks.calibration_fit import ece_interval
 from benchmarks.collected import STANDING_MPS, add_split_flags, bundle_splits, check_grid, quick_sizes
-from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
+from benchmarks.common import publish
 from benchmarks.verdicts import fmt
 from model.metrics import top_mode_ece
 from model.trajectory.config import InferenceConfig
@@ -229,11 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     out: dict[str, Any] = {}
     for label, bundle, sel, val, stands in bundle_splits(args, gather_modes, "mode_merge"):
         out[label] = analyse(bundle, sel, val, stands, args)
-    command = "python -m benchmarks.mode_merge " + " ".join(sys.argv[1:] if argv is None else argv)
-    result = {"command": command, "ece_target": ECE_TARGET, "max_minade_cost": MAX_MINADE_COST, "bundles": out,
-              "environment": environment()}
-    write_atomic(RESULTS_DIR / f"{args.name}.md", markdown(result))
-    write_result(args.name, result)
+    publish(args.name, "mode_merge", argv,
+            {"ece_target": ECE_TARGET, "max_minade_cost": MAX_MINADE_COST, "bundles": out}, markdown)
     return 0
 
 

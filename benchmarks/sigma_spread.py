@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from benchmarks.collected import add_split_flags, check_grid, open_split, parse_bundles, quick_sizes, refuse_fitted
-from benchmarks.common import RESULTS_DIR, environment, write_atomic, write_result
+from benchmarks.common import publish
 from benchmarks.verdicts import fmt
 from model.trajectory.config import check_spread
 
@@ -174,10 +174,7 @@ def main(argv: list[str] | None = None) -> int:
                     for split, n in (("selection", args.selection_samples), ("val", args.heldout_samples)))
         print(f"{label}: {bundle}", file=sys.stderr, flush=True)
         out[label] = {"bundle": str(bundle), **analyse(predictor, sel, val, args.spreads, args.resamples)}
-    command = "python -m benchmarks.sigma_spread " + " ".join(sys.argv[1:] if argv is None else argv)
-    result = {"command": command, "bundles": out, "environment": environment()}
-    write_atomic(RESULTS_DIR / f"{args.name}.md", markdown(result))
-    write_result(args.name, result)
+    publish(args.name, "sigma_spread", argv, {"bundles": out}, markdown)
     return 0
 
 

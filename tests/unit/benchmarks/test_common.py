@@ -43,3 +43,14 @@ def test_processes_sharing_a_record_never_read_it_half_written(tmp_path):
         p.join(60)
     assert [p.exitcode for p in procs] == [0, 0]
     assert queue.get(timeout=5) + queue.get(timeout=5) == 0
+
+
+def test_publish_writes_the_report_and_the_json_with_the_command_first_and_prints_it(tmp_path, monkeypatch, capsys):
+    import benchmarks.common as common
+
+    monkeypatch.setattr(common, "RESULTS_DIR", tmp_path)
+    common.publish("demo", "demo_bench", ["--quick"], {"rows": {"a": 1}}, lambda r: f"# {r['command']}\n")
+    assert (tmp_path / "demo.md").read_text() == "# python -m benchmarks.demo_bench --quick\n"
+    stored = json.loads((tmp_path / "demo.json").read_text())
+    assert stored["rows"] == {"a": 1} and stored["benchmark"] == "demo" and "python" in stored["environment"]
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == stored
