@@ -1,6 +1,6 @@
 """The inference spread of the decoded sigma points on the known-truth benchmark, chosen on a validation simulation.
 
-    python -m benchmarks.known_truth_spread --root R --validate-on R13 [--rows cuae_k65] [--spreads 6.5 7 8 9 10]
+    python -m benchmarks.known_truth_spread --root R --validate-on R13 [--rows cuae_k65 ...] [--spreads 6 7 8 ...]
 
 Every sigma row of a stored known-truth run (its bundle under `--root`/runs, trained by benchmarks.known_truth) is
 decoded at each spread of the grid (`inference.sigma_spread`, in stds of the prior; the training spread
@@ -38,6 +38,7 @@ PROG = "python -m benchmarks.known_truth_spread"
 SIGMA_ROWS = ("cuae_k65", "cuae_k6", "cuae_clusters", "gmm_cuae")  # the known-truth rows that decode sigma points
 FIGURES = ("route_recall", "weight_tv", "true_nll", "minADE", "minFDE", "rollout_recall")
 QUICK_SAMPLES = 60
+GRID = (6.0, 6.5, 7.0, 8.0, 9.0, 10.0, 12.0, 14.0, 16.0)  # stds: the grid every committed run used
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -46,8 +47,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--validate-on", required=True, metavar="ROOT",
                    help="a known-truth root simulated with another --seed: the spreads are chosen on it")
     p.add_argument("--rows", nargs="+", default=["cuae_k65"], choices=SIGMA_ROWS)
-    p.add_argument("--spreads", type=float, nargs="+", default=[6.5, 7.0, 8.0, 9.0, 10.0],
-                   help="stds (the training spread is always in)")
+    p.add_argument("--spreads", type=float, nargs="+", default=list(GRID),
+                   help="stds (the training spread is always in; default: session 28's grid)")
     p.add_argument("--samples", type=int, default=0, help="first N forked samples of each root (0: all)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--quick", action="store_true", help=f"{QUICK_SAMPLES} samples of each root, spread 7 only")
@@ -192,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         if not bundle.is_dir():
             print(f"{PROG}: --rows {row}: no trained bundle at {bundle}", file=sys.stderr, flush=True)
             raise SystemExit(2)
-        predictor = load(bundle, PROG)
+        predictor = load(bundle, PROG, f"--rows {row}:")
         sample = predictor.sample_config
         val = forked(val_root, sample, args.samples, "--validate-on")
         test = forked(root, sample, args.samples, "--root")

@@ -142,7 +142,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def load(bundle: Path, prog: str) -> Any:
+def load(bundle: Path, prog: str, flag: str = "--bundles") -> Any:
     """The bundle's predictor; exit 2 with one line when its weights are tempered or its modes merged (both were
     fitted at one spread) or it does not decode sigma points."""
     from model.trajectory.bundle import load_bundle
@@ -157,7 +157,7 @@ def load(bundle: Path, prog: str) -> Any:
     except ValueError as exc:
         why = str(exc)
     if why is not None:
-        print(f"{prog}: --bundles {bundle}: {why}", file=sys.stderr, flush=True)
+        print(f"{prog}: {flag} {bundle}: {why}", file=sys.stderr, flush=True)
         raise SystemExit(2)
     return predictor
 

@@ -90,3 +90,25 @@ def test_the_report_bolds_the_chosen_spread_and_splits_the_test_recall_by_scenar
     assert "Merge 0.700 -> 0.750" in text and "p in [0.6, 1] (10 routes) 0.700 -> 0.750" in text
     assert "route_recall chosen - training: +0.0500 [+0.0100, +0.0900] (better)" in text
     assert "| 1 / 2 / 3 / 4 |" in text
+
+
+def test_the_default_grid_is_the_committed_runs():
+    import benchmarks.known_truth_spread as kts
+
+    assert parse_args(["--root", "r", "--validate-on", "v"]).spreads == [6.0, 6.5, 7.0, 8.0, 9.0, 10.0, 12.0, 14.0,
+                                                                         16.0] == list(kts.GRID)
+
+
+def test_a_tempered_bundle_is_refused_naming_its_row(tmp_path, capsys):
+    import dataclasses
+
+    from model.trajectory.bundle import save_bundle
+
+    tiny = load_bundle(make_random_bundle(tmp_path / "b", "tiny"))
+    cfg = tiny.model.cfg
+    save_bundle(tmp_path / "run" / "runs" / "cuae_k65" / "bundle", tiny.model,
+                cfg.replace(inference=dataclasses.replace(cfg.inference, weight_temperature=2.0)))
+    with pytest.raises(SystemExit) as exc:
+        main(["--root", str(tmp_path / "run"), "--validate-on", str(tmp_path / "val")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--rows cuae_k65:" in err and "tempered" in err
