@@ -1021,6 +1021,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def simulated_seed(root: Path) -> int | None:
+    """The --seed a known-truth root was simulated with (its data/simulate.json), None without one."""
+    meta = root / "data" / "simulate.json"
+    return json.loads(meta.read_text()).get("seed") if meta.is_file() else None
+
+
 def validate(names: list[str], args: argparse.Namespace) -> dict[str, Any]:
     """Every trained row of the stored run (its bundle under --root) scored on the forked test recordings of the
     known-truth root --validate-on (a simulation with another seed), with per-sample figures for paired comparisons."""
@@ -1032,8 +1038,7 @@ def validate(names: list[str], args: argparse.Namespace) -> dict[str, Any]:
     if not (cache / "manifest.json").is_file():
         raise SystemExit(f"--validate-on: no known-truth cache at {cache} (make one with --data-only --root "
                          f"{args.validate_on} --seed S, S other than the run's --seed)")
-    simulated = Path(args.validate_on) / "data" / "simulate.json"
-    seed = json.loads(simulated.read_text()).get("seed") if simulated.is_file() else None
+    seed = simulated_seed(Path(args.validate_on))
     if seed == args.seed:
         raise SystemExit(f"--validate-on: {args.validate_on} was simulated with the run's own --seed {args.seed}: "
                          "its recordings would be the test data, not a validation set")

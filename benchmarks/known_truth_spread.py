@@ -18,8 +18,6 @@ NAME.md; `cuae calibrate --sigma-spread S` sets a chosen spread on a bundle.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -30,8 +28,8 @@ import torch
 
 from benchmarks.collected import check_grid
 from benchmarks.common import publish
-from benchmarks.known_truth import paired_differences
-from benchmarks.sigma_spread import at_spread, load
+from benchmarks.known_truth import paired_differences, simulated_seed
+from benchmarks.sigma_spread import at_spread, load, training_spread
 from model.trajectory.config import check_spread
 
 PROG = "python -m benchmarks.known_truth_spread"
@@ -60,11 +58,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.quick:
         args.samples, args.spreads, args.name = QUICK_SAMPLES, [7.0], args.name + "_quick"
     return args
-
-
-def simulated_seed(root: Path) -> int | None:
-    meta = root / "data" / "simulate.json"
-    return json.loads(meta.read_text()).get("seed") if meta.is_file() else None
 
 
 def forked(root: Path, sample: Any, n: int, flag: str) -> tuple[Any, np.ndarray]:
@@ -108,8 +101,7 @@ def chosen_spread(validation: dict[str, dict[str, Any]]) -> float:
 def analyse(predictor: Any, val: tuple[Any, np.ndarray], test: tuple[Any, np.ndarray],
             spreads: list[float]) -> dict[str, Any]:
     """Every spread's validation figures, the chosen spread, and the test figures of it and of the training one."""
-    cfg = predictor.model.cfg
-    training = math.sqrt(cfg.latent.dim + cfg.sampling.sigma_lambda)
+    training = training_spread(predictor)
     validation: dict[str, dict[str, Any]] = {}
     for s in sorted({0.0, *spreads}):
         t0 = time.perf_counter()

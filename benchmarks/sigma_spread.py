@@ -49,6 +49,12 @@ def first(ds: Any, n: int) -> Any:
     return IndexedView(ds, np.arange(min(n, len(ds))))
 
 
+def training_spread(predictor: Any) -> float:
+    """The stds the predictor's sigma points were trained at, sqrt(D + sampling.sigma_lambda) (what spread 0 means)."""
+    cfg = predictor.model.cfg
+    return math.sqrt(cfg.latent.dim + cfg.sampling.sigma_lambda)
+
+
 def at_spread(predictor: Any, spread: float) -> Any:
     """The predictor with its inference sigma spread set (0: the training spread)."""
     cfg = predictor.model.cfg
@@ -75,8 +81,7 @@ def analyse(predictor: Any, sel: Any, val: Any, spreads: list[float], resamples:
     """Every spread's selection figures, the chosen spread, and the held-out figures of it and of the training one."""
     from benchmarks.gmm_loss import paired_ci
 
-    cfg = predictor.model.cfg
-    training = math.sqrt(cfg.latent.dim + cfg.sampling.sigma_lambda)
+    training = training_spread(predictor)
     selection: dict[str, dict[str, float]] = {}
     for s in sorted({0.0, *spreads}):
         t0 = time.perf_counter()
